@@ -28,6 +28,8 @@ pub struct RobotConfig {
     pub sensor: SensorConfig,
     /// Electric grippers.
     pub gripper: GripperConfig,
+    /// Baxter's passive shoulder spring.
+    pub spring: SpringConfig,
     /// Command timeout [s]: with no command for this long an arm holds where it is. Baxter's
     /// `baxter_interface` documents 0.2 s for joint commands.
     pub command_timeout_s: f64,
@@ -54,11 +56,13 @@ pub struct MotionLimits {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Stiffness [N m/rad]. Chosen so that each joint, at the inertia it typically moves, has a
-    /// natural frequency of ~4–6 Hz: stiff enough to follow dance moves within a few
+    /// Stiffness [N m/rad]. Chosen so that each joint, at the inertia it moves near the neutral
+    /// pose (s0/s1 ≈ 3.5, e0/e1 ≈ 0.7, w0/w1 ≈ 0.1, w2 ≈ 0.04 kg m², from the URDF), has a
+    /// natural frequency of ~3–5 Hz: stiff enough to follow dance moves within a few
     /// centiradians, soft like Baxter's series-elastic actuators.
     pub kp: [f64; ARM_JOINTS],
-    /// Damping [N m s/rad], about critical at the typical inertia.
+    /// Damping [N m s/rad]: about critical (2·√(kp·I)) at those inertias. Trajectories send a
+    /// velocity feed-forward, so damping costs no tracking lag.
     pub kd: [f64; ARM_JOINTS],
 }
 
@@ -77,6 +81,27 @@ pub struct SensorConfig {
     pub effort_noise: f64,
 }
 
+/// Baxter's s1 joint is helped by a passive gravity-assist spring: the URDF's 50 N m s1 effort
+/// cannot even hold the neutral pose alone (gravity there is 50.2 N m; 56 N m arm outstretched),
+/// and baxter_common PR #45 raised the simulator's s1 effort to 100 N m only because its
+/// simulator had no spring. The spring's curve is not published; it is modelled as carrying a
+/// fixed share of the s1 gravity torque, in every mode (it is hardware).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SpringConfig {
+    /// Share of the s1 gravity torque the spring carries (0 … 1). Half leaves the motor
+    /// ~28 N m of its 50 N m for holding and ~22 N m for moving.
+    pub s1_gravity_share: f64,
+}
+
+impl Default for SpringConfig {
+    fn default() -> Self {
+        SpringConfig {
+            s1_gravity_share: 0.5,
+        }
+    }
+}
+
 /// Gripper model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -93,6 +118,7 @@ impl Default for RobotConfig {
             controller: ControllerConfig::default(),
             sensor: SensorConfig::default(),
             gripper: GripperConfig::default(),
+            spring: SpringConfig::default(),
             command_timeout_s: 0.2,
         }
     }
@@ -111,7 +137,7 @@ impl Default for ControllerConfig {
     fn default() -> Self {
         ControllerConfig {
             kp: [1200.0, 1200.0, 600.0, 600.0, 120.0, 120.0, 40.0],
-            kd: [60.0, 60.0, 20.0, 20.0, 3.0, 3.0, 0.8],
+            kd: [130.0, 130.0, 40.0, 40.0, 7.0, 7.0, 2.5],
         }
     }
 }
@@ -176,6 +202,12 @@ impl RobotConfig {
         non_negative("sensor.position_noise_rad", self.sensor.position_noise_rad)?;
         non_negative("sensor.velocity_noise", self.sensor.velocity_noise)?;
         non_negative("sensor.effort_noise", self.sensor.effort_noise)?;
+        if !(0.0..=1.0).contains(&self.spring.s1_gravity_share) {
+            return Err(ConfigError::Value(format!(
+                "spring.s1_gravity_share = {} must be within 0..=1",
+                self.spring.s1_gravity_share
+            )));
+        }
         if !(1..=32).contains(&self.sensor.position_bits) {
             return Err(ConfigError::Value(format!(
                 "sensor.position_bits = {} must be 1..=32",

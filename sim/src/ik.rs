@@ -67,7 +67,7 @@ impl Default for IkOptions {
             restarts: 40,
             rest: None,
             rest_gain: 0.1,
-            restart_seed: 0x7ac7_05,
+            restart_seed: 0x007a_c705,
         }
     }
 }

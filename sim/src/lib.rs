@@ -4,6 +4,7 @@
 //! Pure computation: nothing here does I/O except reading a model or configuration file when
 //! asked to, so every piece is tested and benchmarked on its own.
 
+pub mod backend;
 pub mod config;
 pub mod dh;
 pub mod dynamics;
@@ -11,8 +12,11 @@ pub mod frame;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod sim;
 
+pub use backend::{ArmCommand, BackendError, RobotBackend, RobotCommand, RobotState};
 pub use config::RobotConfig;
 pub use frame::Frame;
 pub use kinematics::{Jacobian, Tool};
 pub use model::{ArmModel, BaxterModel};
+pub use sim::{NEUTRAL, SimBaxter, Wrench};
