@@ -13,6 +13,7 @@ pub mod ik;
 pub mod kinematics;
 pub mod model;
 pub mod sim;
+pub mod teacher;
 
 pub use backend::{ArmCommand, BackendError, RobotBackend, RobotCommand, RobotState};
 pub use config::RobotConfig;

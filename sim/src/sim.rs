@@ -60,6 +60,7 @@ struct ArmSim {
     mode: ArmMode,
     gripper_target: f64,
     wrench: Wrench,
+    joint_torque: [f64; ARM_JOINTS],
 }
 
 /// The simulated robot: both arms, their grippers, sensors and command timeout.
@@ -101,6 +102,7 @@ impl SimBaxter {
                 mode: ArmMode::Position,
                 gripper_target: 100.0,
                 wrench: Wrench::default(),
+                joint_torque: [0.0; ARM_JOINTS],
             }
         });
         let mut sim = SimBaxter {
@@ -151,6 +153,11 @@ impl SimBaxter {
     /// Applies a wrench at an arm's hand until changed (a person pushing the arm).
     pub fn set_external_wrench(&mut self, side: Side, wrench: Wrench) {
         self.arms[side.index()].wrench = wrench;
+    }
+
+    /// Applies external joint torques until changed (a person steadying the elbow).
+    pub fn set_external_joint_torque(&mut self, side: Side, torque: [f64; ARM_JOINTS]) {
+        self.arms[side.index()].joint_torque = torque;
     }
 
     /// Takes a command (see [`RobotBackend::send_command`]).
@@ -272,7 +279,7 @@ fn step_arm(model: &crate::model::ArmModel, config: &RobotConfig, state: &mut Ar
     let spring = config.spring.s1_gravity_share * gravity[1];
     gravity[1] -= spring;
     let m = mass_matrix(model, &x);
-    let mut external = Vec7::zeros();
+    let mut external = Vec7::from(state.joint_torque);
     let w = &state.wrench;
     if w.force.norm_squared() + w.moment.norm_squared() > 0.0 {
         let frames = model.joint_frames(&q);
@@ -281,7 +288,7 @@ fn step_arm(model: &crate::model::ArmModel, config: &RobotConfig, state: &mut Ar
         let wrench = SVector::<f64, 6>::new(
             w.force.x, w.force.y, w.force.z, w.moment.x, w.moment.y, w.moment.z,
         );
-        external = jac.transpose() * wrench;
+        external += jac.transpose() * wrench;
     }
     let kp = &config.controller.kp;
     let kd = &config.controller.kd;
