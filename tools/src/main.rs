@@ -1,1 +1,99 @@
-fn main() {}
+//! `tactus`: the one command-line program of the tactus control stack for Rethink Baxter.
+//! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
+
+mod demo;
+mod kin;
+mod model_cmd;
+mod teach_sim;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use tactus_sim::{BaxterModel, RobotConfig};
+
+/// Real-time, deterministic control of a dual-arm Baxter: a simulated robot, kinematics,
+/// demonstrations and (in later releases) dancing to live music.
+#[derive(Parser, Debug)]
+#[command(name = "tactus", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Where the robot model and its non-URDF constants come from.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// URDF to read instead of the built-in Baxter model.
+    #[arg(long, value_name = "FILE", global = true)]
+    urdf: Option<PathBuf>,
+    /// TOML overriding acceleration/jerk limits, controller gains, sensor and gripper models
+    /// (see `tactus model --print-config` for every field and its default).
+    #[arg(long, value_name = "FILE", global = true)]
+    config: Option<PathBuf>,
+}
+
+impl ModelArgs {
+    /// Loads the model named on the command line, or the built-in one.
+    pub fn model(&self) -> Result<BaxterModel> {
+        match &self.urdf {
+            Some(path) => BaxterModel::from_urdf_file(path)
+                .with_context(|| format!("loading robot model {}", path.display())),
+            None => Ok(BaxterModel::builtin()),
+        }
+    }
+
+    /// Loads the configuration named on the command line, or the defaults.
+    pub fn config(&self) -> Result<RobotConfig> {
+        match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                RobotConfig::from_toml(&text).with_context(|| format!("in {}", path.display()))
+            }
+            None => Ok(RobotConfig::default()),
+        }
+    }
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print Baxter's joint table: order, limits, damping, masses, tool frames.
+    Model(model_cmd::ModelCmd),
+    /// Forward kinematics of every row of a CSV of joint angles; prints a CSV of poses.
+    Fk(kin::FkCmd),
+    /// Inverse kinematics: joint angles that put one arm's hand at a pose.
+    Ik(kin::IkCmd),
+    /// The simulated Baxter.
+    Sim(demo::SimCmd),
+    /// Record demonstrations from the simulated kinesthetic teacher.
+    TeachSim(teach_sim::TeachSimCmd),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Model(cmd) => cmd.run(),
+        Command::Fk(cmd) => cmd.run(),
+        Command::Ik(cmd) => cmd.run(),
+        Command::Sim(cmd) => cmd.run(),
+        Command::TeachSim(cmd) => cmd.run(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("tactus: error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A reader that closed our stdout early (`tactus fk … | head`) is not an error.
+fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            || e.downcast_ref::<csv::Error>().is_some_and(|c| matches!(c.kind(), csv::ErrorKind::Io(io) if io.kind() == std::io::ErrorKind::BrokenPipe))
+    })
+}

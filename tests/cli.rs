@@ -1,0 +1,285 @@
+//! End-to-end tests of the `tactus` binary: every subcommand as a user runs it, including the
+//! errors a user gets for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn tactus(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args(args)
+        .output()
+        .expect("the tactus binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn shared_dir() -> PathBuf {
+    std::env::var_os("TACTUS_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
+}
+
+/// A fresh scratch folder for one test.
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tactus-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn every_subcommand_has_help() {
+    for args in [
+        vec!["--help"],
+        vec!["model", "--help"],
+        vec!["fk", "--help"],
+        vec!["ik", "--help"],
+        vec!["sim", "--help"],
+        vec!["sim", "demo", "--help"],
+        vec!["teach-sim", "--help"],
+    ] {
+        let o = tactus(&args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        assert!(stdout(&o).contains("Usage"), "{args:?}");
+    }
+}
+
+#[test]
+fn model_prints_all_fourteen_joints() {
+    let o = tactus(&["model"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for side in ["left", "right"] {
+        for j in ["s0", "s1", "e0", "e1", "w0", "w1", "w2"] {
+            assert!(
+                out.contains(&format!("{side}_{j}")),
+                "missing {side}_{j}\n{out}"
+            );
+        }
+    }
+    assert!(out.contains("-2.14700"), "s1 lower limit from the URDF");
+}
+
+#[test]
+fn config_round_trips_and_bad_config_is_named() {
+    let dir = scratch("config");
+    let o = tactus(&["model", "--print-config"]);
+    assert!(o.status.success());
+    let file = dir.join("robot.toml");
+    std::fs::write(&file, stdout(&o)).unwrap();
+    let o = tactus(&["model", "--config", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::write(&file, "[limits]\nacceleration = [1, 1, 1, 1, 1, 1, 0]\n").unwrap();
+    let o = tactus(&["model", "--config", file.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("limits.acceleration[6]"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn fk_of_the_reference_file_matches_its_poses() {
+    let input = shared_dir().join("baxter/fk_reference.csv");
+    let o = tactus(&["fk", "--csv", input.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut expected = csv::Reader::from_path(&input).unwrap();
+    let exp_headers = expected.headers().unwrap().clone();
+    let mut got = csv::Reader::from_reader(o.stdout.as_slice());
+    let got_headers = got.headers().unwrap().clone();
+    assert_eq!(got_headers.len(), 29, "id + 28 pose columns");
+    let mut rows = 0;
+    for (e, g) in expected.records().zip(got.records()) {
+        let (e, g) = (e.unwrap(), g.unwrap());
+        assert_eq!(&e[0], &g[0], "id carried over");
+        for (c, name) in got_headers.iter().enumerate().skip(1) {
+            let ec = exp_headers.iter().position(|h| h == name).unwrap();
+            let (ev, gv): (f64, f64) = (e[ec].parse().unwrap(), g[c].parse().unwrap());
+            // Quaternions may differ in sign only at w ≈ 0; the reference has none there.
+            assert!((ev - gv).abs() < 1e-9, "row {} {name}: {gv} vs {ev}", &e[0]);
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, 53);
+}
+
+#[test]
+fn fk_names_missing_columns_and_bad_values() {
+    let dir = scratch("fk");
+    let file = dir.join("bad.csv");
+    std::fs::write(&file, "left_s0,left_s1\n0,0\n").unwrap();
+    let o = tactus(&["fk", "--csv", file.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("right_w2"), "{}", stderr(&o));
+    let names: Vec<String> = ["left", "right"]
+        .iter()
+        .flat_map(|s| ["s0", "s1", "e0", "e1", "w0", "w1", "w2"].map(|j| format!("{s}_{j}")))
+        .collect();
+    let mut values = vec!["0"; 14];
+    values[3] = "abc";
+    std::fs::write(
+        &file,
+        format!(
+            "{}\n{}\n{}\n",
+            names.join(","),
+            vec!["0"; 14].join(","),
+            values.join(",")
+        ),
+    )
+    .unwrap();
+    let o = tactus(&["fk", "--csv", file.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(err.contains("line 3") && err.contains("left_e1"), "{err}");
+    let o = tactus(&["fk", "--csv", dir.join("absent.csv").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("absent.csv"));
+}
+
+#[test]
+fn ik_reaches_a_pose_that_fk_reproduces() {
+    let o = tactus(&[
+        "ik", "--arm", "left", "0.75", "0.3", "0.05", "0", "1", "0", "0", "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(
+        out.contains("\"left_s0\"") && out.contains("position_error_m"),
+        "{out}"
+    );
+    // Feed the joints back through FK.
+    let mut q = Vec::new();
+    for j in ["s0", "s1", "e0", "e1", "w0", "w1", "w2"] {
+        let key = format!("\"left_{j}\": ");
+        let start = out.find(&key).unwrap() + key.len();
+        let end = out[start..].find(',').unwrap() + start;
+        q.push(out[start..end].to_string());
+    }
+    let dir = scratch("ik");
+    let file = dir.join("q.csv");
+    let header = "left_s0,left_s1,left_e0,left_e1,left_w0,left_w1,left_w2,right_s0,right_s1,right_e0,right_e1,right_w0,right_w1,right_w2";
+    std::fs::write(&file, format!("{header}\n{},0,0,0,0,0,0,0\n", q.join(","))).unwrap();
+    let o = tactus(&["fk", "--csv", file.to_str().unwrap()]);
+    let mut r = csv::Reader::from_reader(o.stdout.as_slice());
+    let rec = r.records().next().unwrap().unwrap();
+    let v: Vec<f64> = rec.iter().take(7).map(|x| x.parse().unwrap()).collect();
+    assert!(
+        (v[0] - 0.75).abs() < 1e-6 && (v[1] - 0.3).abs() < 1e-6 && (v[2] - 0.05).abs() < 1e-6,
+        "{v:?}"
+    );
+    assert!(v[4].abs() > 1.0 - 1e-6, "qx ≈ ±1: {v:?}");
+}
+
+#[test]
+fn ik_out_of_reach_and_bad_quaternion_are_clear_errors() {
+    let o = tactus(&["ik", "--arm", "right", "2.5", "0", "0", "1", "0", "0", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("out of reach"), "{}", stderr(&o));
+    let o = tactus(&["ik", "--arm", "right", "0.5", "0", "0", "0", "0", "0", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("quaternion"), "{}", stderr(&o));
+    let o = tactus(&["ik", "--arm", "middle", "0.5", "0", "0", "1", "0", "0", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("middle"), "{}", stderr(&o));
+}
+
+#[test]
+fn sim_demo_moves_both_arms_through_every_pose() {
+    let o = tactus(&["sim", "demo"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for pose in ["arms up", "arms out", "hands forward", "wave", "neutral"] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(pose))
+            .unwrap_or_else(|| panic!("no row for {pose}\n{out}"));
+        assert!(!line.contains("never"), "{pose} was never reached: {line}");
+    }
+    assert!(out.contains("real time"));
+    // Lockstep: the same seed prints the same table (all but the wall-clock line).
+    let again = stdout(&tactus(&["sim", "demo"]));
+    let table = |s: &str| {
+        s.lines()
+            .filter(|l| !l.starts_with("simulated"))
+            .map(String::from)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(table(&out), table(&again));
+}
+
+fn count_lines(p: &Path) -> usize {
+    std::fs::read_to_string(p).unwrap().lines().count()
+}
+
+#[test]
+fn teach_sim_writes_complete_deterministic_demonstrations() {
+    let dir = scratch("teach");
+    let out = dir.join("a");
+    let o = tactus(&[
+        "teach-sim",
+        "--task",
+        "pick-and-place",
+        "--demos",
+        "2",
+        "--seed",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("[2/2]"),
+        "progress per demo: {}",
+        stderr(&o)
+    );
+    for name in [
+        "demo_01.csv",
+        "demo_02.csv",
+        "demo_01_intended.csv",
+        "intended_path.csv",
+    ] {
+        assert!(out.join(name).exists(), "{name}");
+    }
+    let rows = count_lines(&out.join("demo_01.csv")) - 1;
+    assert!((5000..=15000).contains(&rows), "{rows} samples");
+    assert_eq!(rows + 1, count_lines(&out.join("demo_01_intended.csv")));
+    let demo = std::fs::read_to_string(out.join("demo_01.csv")).unwrap();
+    assert!(
+        demo.contains(",grasp,") && demo.contains(",release,"),
+        "button presses recorded"
+    );
+    assert!(!out.join("demo_01.csv.partial").exists());
+    let again = dir.join("b");
+    let o = tactus(&[
+        "teach-sim",
+        "--task",
+        "pick-and-place",
+        "--demos",
+        "1",
+        "--seed",
+        "4",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        demo,
+        std::fs::read_to_string(again.join("demo_01.csv")).unwrap()
+    );
+    let o = tactus(&[
+        "teach-sim",
+        "--task",
+        "juggling",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("juggling"));
+}

@@ -1,0 +1,213 @@
+//! `tactus sim demo`: both arms move through a few poses in the lockstep simulator, and the
+//! program reports what happened — arrival times, tracking, torques, hand positions.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use tactus_ipc::{ARM_JOINTS, Side, TICK_S};
+use tactus_sim::{ArmCommand, BaxterModel, NEUTRAL, RobotCommand, RobotConfig, SimBaxter, Tool};
+
+use crate::ModelArgs;
+
+/// The simulated Baxter.
+#[derive(clap::Args, Debug)]
+pub struct SimCmd {
+    #[command(subcommand)]
+    action: SimAction,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum SimAction {
+    /// Move both arms through a few poses in the lockstep simulator and print what happened.
+    Demo(DemoArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct DemoArgs {
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds to hold each pose after arriving.
+    #[arg(long, default_value_t = 0.5)]
+    hold: f64,
+    /// Fraction of the velocity and acceleration limits the moves use (0 < f ≤ 1).
+    #[arg(long, default_value_t = 0.8)]
+    speed: f64,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+impl SimCmd {
+    pub fn run(&self) -> Result<()> {
+        match &self.action {
+            SimAction::Demo(args) => args.run(),
+        }
+    }
+}
+
+/// Left-arm poses of the demo (s0 s1 e0 e1 w0 w1 w2); the right arm mirrors them.
+const POSES: [(&str, [f64; ARM_JOINTS]); 5] = [
+    ("arms up", [0.2, -1.3, 0.0, 0.3, 0.0, 0.9, 0.0]),
+    ("arms out", [0.9, -0.2, 0.0, 0.2, 0.0, 0.0, 0.0]),
+    ("hands forward", [-0.3, -0.6, 0.0, 1.4, 0.0, 0.8, 0.0]),
+    ("wave", [0.4, -0.9, -0.8, 1.8, 1.2, 0.6, 1.0]),
+    ("neutral", NEUTRAL),
+];
+
+/// The right-arm mirror of a left-arm pose (reflection through the x–z plane of `base`).
+fn mirror(q: &[f64; ARM_JOINTS]) -> [f64; ARM_JOINTS] {
+    [-q[0], q[1], -q[2], q[3], -q[4], q[5], -q[6]]
+}
+
+/// Minimum-jerk move duration so that no joint exceeds `speed` × its velocity and
+/// acceleration limits (peak velocity 1.875·Δ/T, peak acceleration 5.774·Δ/T²).
+fn move_duration(
+    model: &BaxterModel,
+    config: &RobotConfig,
+    from: &[[f64; 7]; 2],
+    to: &[[f64; 7]; 2],
+    speed: f64,
+) -> f64 {
+    let mut t: f64 = 0.2;
+    for side in Side::BOTH {
+        let arm = model.arm(side);
+        for j in 0..ARM_JOINTS {
+            let d = (to[side.index()][j] - from[side.index()][j]).abs();
+            let v = arm.joints[j].velocity * speed;
+            let a = config.limits.acceleration[j] * speed;
+            t = t.max(1.875 * d / v).max((5.7735 * d / a).sqrt());
+        }
+    }
+    t
+}
+
+fn min_jerk(tau: f64) -> (f64, f64) {
+    let t = tau.clamp(0.0, 1.0);
+    let s = t * t * t * (10.0 - 15.0 * t + 6.0 * t * t);
+    let ds = 30.0 * t * t * (1.0 - t) * (1.0 - t);
+    (s, ds)
+}
+
+impl DemoArgs {
+    fn run(&self) -> Result<()> {
+        anyhow::ensure!(
+            self.speed > 0.0 && self.speed <= 1.0,
+            "--speed must be in (0, 1], got {}",
+            self.speed
+        );
+        anyhow::ensure!(
+            self.hold.is_finite() && self.hold >= 0.0,
+            "--hold must be ≥ 0 s, got {}",
+            self.hold
+        );
+        let model = self.model.model()?;
+        let config = self.model.config()?;
+        let mut sim = SimBaxter::new(model.clone(), config.clone(), self.seed);
+        println!(
+            "tactus sim demo: lockstep simulated Baxter, 1 ms steps, seed {}",
+            self.seed
+        );
+        println!(
+            "{:<14} {:>8} {:>9} {:>9} {:>10} {:>9}  {:<24} {:<24}",
+            "pose",
+            "plan [s]",
+            "arrive[s]",
+            "settle[s]",
+            "track[rad]",
+            "torque[%]",
+            "left hand [m]",
+            "right hand [m]"
+        );
+        let wall = Instant::now();
+        let mut from = [NEUTRAL, NEUTRAL];
+        let mut worst_track: f64 = 0.0;
+        for (name, left) in POSES {
+            let to = [left, mirror(&left)];
+            for side in Side::BOTH {
+                if let Some(j) = model.arm(side).first_violation(&to[side.index()]) {
+                    anyhow::bail!(
+                        "demo pose {name:?}: {side} joint {} is outside its limits",
+                        model.arm(side).joints[j].name
+                    );
+                }
+            }
+            let duration = move_duration(&model, &config, &from, &to, self.speed);
+            let total_ticks = ((duration + self.hold) / TICK_S).round() as u64;
+            let start = sim.tick().0;
+            let (mut arrive, mut settle, mut track, mut torque): (
+                Option<f64>,
+                Option<f64>,
+                f64,
+                f64,
+            ) = (None, None, 0.0, 0.0);
+            for k in 0..total_ticks {
+                let t = k as f64 * TICK_S;
+                let (s, ds) = min_jerk(t / duration);
+                let cmd: [ArmCommand; 2] = std::array::from_fn(|a| ArmCommand {
+                    position: std::array::from_fn(|j| from[a][j] + (to[a][j] - from[a][j]) * s),
+                    velocity: std::array::from_fn(|j| (to[a][j] - from[a][j]) * ds / duration),
+                });
+                sim.command(&RobotCommand {
+                    arms: [Some(cmd[0]), Some(cmd[1])],
+                    grippers: [None, None],
+                })?;
+                sim.step();
+                let state = sim.sensed();
+                let mut err_goal: f64 = 0.0;
+                for side in Side::BOTH {
+                    let a = side.index();
+                    let q = state.arm_position(side);
+                    let arm = model.arm(side);
+                    for j in 0..ARM_JOINTS {
+                        track = track.max((q[j] - cmd[a].position[j]).abs());
+                        err_goal = err_goal.max((q[j] - to[a][j]).abs());
+                        torque = torque.max(
+                            state.effort[side.joint_offset() + j].abs() / arm.joints[j].effort,
+                        );
+                    }
+                }
+                let now = (sim.tick().0 - start) as f64 * TICK_S;
+                if arrive.is_none() && err_goal < 0.05 {
+                    arrive = Some(now);
+                }
+                if err_goal >= 0.01 {
+                    settle = None;
+                } else if settle.is_none() {
+                    settle = Some(now);
+                }
+            }
+            worst_track = worst_track.max(track);
+            let state = sim.sensed();
+            let hands: Vec<String> = Side::BOTH
+                .iter()
+                .map(|&side| {
+                    let p = model
+                        .arm(side)
+                        .fk(&state.arm_position(side), Tool::Hand)
+                        .pos;
+                    format!("({:+.3}, {:+.3}, {:+.3})", p.x, p.y, p.z)
+                })
+                .collect();
+            let show = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.3}"));
+            println!(
+                "{name:<14} {duration:>8.3} {:>9} {:>9} {track:>10.4} {:>9.1}  {:<24} {:<24}",
+                show(arrive),
+                show(settle),
+                torque * 100.0,
+                hands[0],
+                hands[1]
+            );
+            from = to;
+        }
+        let simulated = sim.tick().seconds();
+        let elapsed = wall.elapsed().as_secs_f64();
+        println!(
+            "simulated {simulated:.3} s in {elapsed:.3} s wall ({:.0}x real time); worst tracking error {worst_track:.4} rad",
+            simulated / elapsed.max(1e-9)
+        );
+        println!(
+            "arrive: every joint of both arms within 0.05 rad of the pose; settle: within 0.01 rad; torque: peak share of the effort limit"
+        );
+        Ok(())
+    }
+}
