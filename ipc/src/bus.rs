@@ -1,0 +1,341 @@
+//! The services of one tactus stack, named under one prefix, with typed publish/subscribe
+//! helpers over iceoryx2 shared memory.
+//!
+//! Each topic fixes its message type and its quality of service (history, buffer sizes,
+//! overflow), chosen for how it is used and documented beside it. Tests give every stack a
+//! unique prefix so stacks run side by side without interfering.
+
+use std::marker::PhantomData;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::messages::{
+    BeatEvent, ClockGrant, GoalStatus, JointCommand, JointSample, TrajectoryGoal,
+};
+
+/// The prefix used when none is given (`TACTUS_PREFIX` overrides it).
+pub const DEFAULT_PREFIX: &str = "tactus";
+
+/// An IPC failure, with the service it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// Node creation failed.
+    #[error("cannot create iceoryx2 node {name:?}: {detail}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A service could not be opened or created (e.g. another stack uses the name with a
+    /// different message type).
+    #[error("cannot open service {service:?}: {detail}")]
+    Service {
+        /// Full service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Sending or receiving failed.
+    #[error("{op} on {service:?} failed: {detail}")]
+    Transfer {
+        /// `send` or `receive`.
+        op: &'static str,
+        /// Full service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+/// Quality of service of a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    /// Samples a subscriber buffers before the oldest is overwritten.
+    pub buffer: usize,
+    /// Most publishers.
+    pub publishers: usize,
+    /// Most subscribers.
+    pub subscribers: usize,
+}
+
+/// A named stream of one message type.
+pub trait Topic {
+    /// The message type.
+    type Msg: std::fmt::Debug + Copy + ZeroCopySend + 'static;
+    /// Name below the prefix.
+    const LEAF: &'static str;
+    /// Its quality of service.
+    const QOS: Qos;
+}
+
+/// Robot state as the robot (simulator or hardware backend) publishes it each tick.
+/// History 1 so a starting sampler sees the current state at once; buffer 8: the sampler
+/// drains it every tick and keeps the newest, and in lockstep waits for each tick in turn.
+pub struct RobotStateTopic;
+impl Topic for RobotStateTopic {
+    type Msg = JointSample;
+    const LEAF: &'static str = "robot/state";
+    const QOS: Qos = Qos {
+        history: 1,
+        buffer: 8,
+        publishers: 1,
+        subscribers: 4,
+    };
+}
+
+/// Commands to the robot, one per tick from the interpolator. No history: a stale command
+/// must never reach a robot that connects late.
+pub struct RobotCommandTopic;
+impl Topic for RobotCommandTopic {
+    type Msg = JointCommand;
+    const LEAF: &'static str = "robot/command";
+    const QOS: Qos = Qos {
+        history: 0,
+        buffer: 8,
+        publishers: 2,
+        subscribers: 4,
+    };
+}
+
+/// The stack's 1 kHz samples from the sampler. Buffer 4096 (4 s) so a recorder on a non-RT
+/// thread can fall behind briefly and still lose none; RT readers drain to the newest.
+pub struct SampleTopic;
+impl Topic for SampleTopic {
+    type Msg = JointSample;
+    const LEAF: &'static str = "sampler/joints";
+    const QOS: Qos = Qos {
+        history: 1,
+        buffer: 4096,
+        publishers: 1,
+        subscribers: 8,
+    };
+}
+
+/// Trajectory goals to the interpolator. Buffer 64: goals are rare, none may be lost.
+pub struct GoalTopic;
+impl Topic for GoalTopic {
+    type Msg = TrajectoryGoal;
+    const LEAF: &'static str = "interp/goal";
+    const QOS: Qos = Qos {
+        history: 0,
+        buffer: 64,
+        publishers: 8,
+        subscribers: 2,
+    };
+}
+
+/// Goal statuses from the interpolator. Buffer 256 so a slow client misses none.
+pub struct StatusTopic;
+impl Topic for StatusTopic {
+    type Msg = GoalStatus;
+    const LEAF: &'static str = "interp/status";
+    const QOS: Qos = Qos {
+        history: 0,
+        buffer: 256,
+        publishers: 1,
+        subscribers: 8,
+    };
+}
+
+/// Predicted beats from the beat tracker; history 1: the newest prediction is what counts.
+pub struct BeatTopic;
+impl Topic for BeatTopic {
+    type Msg = BeatEvent;
+    const LEAF: &'static str = "beats/predicted";
+    const QOS: Qos = Qos {
+        history: 1,
+        buffer: 16,
+        publishers: 1,
+        subscribers: 8,
+    };
+}
+
+/// Lockstep clock grants to the simulator; history 1 so a late simulator sees the grant.
+pub struct ClockTopic;
+impl Topic for ClockTopic {
+    type Msg = ClockGrant;
+    const LEAF: &'static str = "lockstep/grant";
+    const QOS: Qos = Qos {
+        history: 1,
+        buffer: 16,
+        publishers: 2,
+        subscribers: 2,
+    };
+}
+
+/// One process's connection to a stack: an iceoryx2 node and the stack's prefix.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    prefix: String,
+}
+
+impl Bus {
+    /// Joins the stack named `prefix` as `node_name`, first removing what crashed processes
+    /// left behind (iceoryx2's dead-node cleanup).
+    pub fn new(prefix: &str, node_name: &str) -> Result<Bus, IpcError> {
+        let err = |detail: String| IpcError::Node {
+            name: node_name.to_string(),
+            detail,
+        };
+        let name = NodeName::new(node_name).map_err(|e| err(format!("{e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err(format!("{e:?}")))?;
+        node.try_cleanup_dead_nodes();
+        Ok(Bus {
+            node,
+            prefix: prefix.trim_end_matches('/').to_string(),
+        })
+    }
+
+    /// The stack's prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Full service name of a topic.
+    pub fn service_name<T: Topic>(&self) -> String {
+        format!("{}/{}", self.prefix, T::LEAF)
+    }
+
+    fn service<T: Topic>(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T::Msg, ()>,
+        IpcError,
+    > {
+        let full = self.service_name::<T>();
+        let err = |detail: String| IpcError::Service {
+            service: full.clone(),
+            detail,
+        };
+        let name = ServiceName::new(&full).map_err(|e| err(format!("{e:?}")))?;
+        let q = T::QOS;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<T::Msg>()
+            .history_size(q.history)
+            .subscriber_max_buffer_size(q.buffer)
+            .max_publishers(q.publishers)
+            .max_subscribers(q.subscribers)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// A publisher on topic `T`.
+    pub fn publisher<T: Topic>(&self) -> Result<Pub<T>, IpcError> {
+        let service = self.service::<T>()?;
+        let inner = service
+            .publisher_builder()
+            .create()
+            .map_err(|e| IpcError::Service {
+                service: self.service_name::<T>(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Pub {
+            inner,
+            name: self.service_name::<T>(),
+            _topic: PhantomData,
+        })
+    }
+
+    /// A subscriber on topic `T` with the topic's buffer size.
+    pub fn subscriber<T: Topic>(&self) -> Result<Sub<T>, IpcError> {
+        let service = self.service::<T>()?;
+        let inner = service
+            .subscriber_builder()
+            .buffer_size(T::QOS.buffer)
+            .create()
+            .map_err(|e| IpcError::Service {
+                service: self.service_name::<T>(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Sub {
+            inner,
+            name: self.service_name::<T>(),
+            _topic: PhantomData,
+        })
+    }
+
+    /// Number of subscribers currently connected to topic `T`.
+    pub fn subscriber_count<T: Topic>(&self) -> Result<usize, IpcError> {
+        Ok(self
+            .service::<T>()?
+            .dynamic_config()
+            .number_of_subscribers())
+    }
+
+    /// Number of publishers currently connected to topic `T`.
+    pub fn publisher_count<T: Topic>(&self) -> Result<usize, IpcError> {
+        Ok(self.service::<T>()?.dynamic_config().number_of_publishers())
+    }
+}
+
+/// A typed publisher. Sending loans a slot in shared memory, writes the message in place and
+/// hands it over without copying through the kernel.
+pub struct Pub<T: Topic> {
+    inner: Publisher<ipc::Service, T::Msg, ()>,
+    name: String,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Pub<T> {
+    /// Publishes one message. (iceoryx2 0.10's `loan_uninit` makes one small heap allocation
+    /// per call; see the RT notes in the README.)
+    pub fn send(&self, msg: &T::Msg) -> Result<(), IpcError> {
+        let sample = self
+            .inner
+            .loan_uninit()
+            .map_err(|e| self.fail(format!("{e:?}")))?;
+        let sample = sample.write_payload(*msg);
+        sample.send().map_err(|e| self.fail(format!("{e:?}")))?;
+        Ok(())
+    }
+
+    fn fail(&self, detail: String) -> IpcError {
+        IpcError::Transfer {
+            op: "send",
+            service: self.name.clone(),
+            detail,
+        }
+    }
+}
+
+/// A typed subscriber.
+pub struct Sub<T: Topic> {
+    inner: Subscriber<ipc::Service, T::Msg, ()>,
+    name: String,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Sub<T> {
+    /// The oldest unread message, if any. No system call.
+    pub fn next(&self) -> Result<Option<T::Msg>, IpcError> {
+        match self.inner.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(IpcError::Transfer {
+                op: "receive",
+                service: self.name.clone(),
+                detail: format!("{e:?}"),
+            }),
+        }
+    }
+
+    /// Drains the buffer and returns the newest message, if any arrived.
+    pub fn latest(&self) -> Result<Option<T::Msg>, IpcError> {
+        let mut newest = None;
+        while let Some(m) = self.next()? {
+            newest = Some(m);
+        }
+        Ok(newest)
+    }
+}

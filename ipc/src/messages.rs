@@ -1,0 +1,492 @@
+//! The messages tactus processes exchange over iceoryx2: `#[repr(C)]`, fixed-size, no pointers
+//! or heap, each with a format version, a tick number and a `CLOCK_MONOTONIC` timestamp.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::vocab::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side};
+
+/// Version of the message layouts below; bumped on any change so a bridge or recorder can tell.
+pub const MESSAGE_VERSION: u16 = 1;
+
+/// Most timed waypoints one [`TrajectoryGoal`] can carry.
+pub const MAX_WAYPOINTS: usize = 64;
+
+/// Most predicted beats one [`BeatEvent`] carries.
+pub const MAX_BEATS: usize = 8;
+
+/// Length of the human-readable text of a [`GoalStatus`].
+pub const STATUS_TEXT_LEN: usize = 120;
+
+/// When something happened: the control tick and the monotonic clock.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub struct Stamp {
+    /// Control tick (the robot's 1 ms step count; in lockstep the only clock).
+    pub tick: u64,
+    /// `CLOCK_MONOTONIC` [ns] when it was stamped (0 in lockstep runs).
+    pub monotonic_ns: u64,
+}
+
+/// Bits of [`JointSample::faults`].
+pub mod fault {
+    /// The arm is holding because its commands timed out.
+    pub const LEFT_HOLDING: u32 = 1 << 0;
+    /// The arm is holding because its commands timed out.
+    pub const RIGHT_HOLDING: u32 = 1 << 1;
+    /// The sampler saw the robot's state stop advancing.
+    pub const ROBOT_STALE: u32 = 1 << 2;
+}
+
+/// The robot's state at one tick. The robot (simulator or hardware backend) publishes it on the
+/// robot-state service; the sampler re-stamps it and publishes it as the stack's sample.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct JointSample {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// [`ArmMode`] of each arm as `u8`.
+    pub mode: [u8; 2],
+    /// Fault and status bits ([`fault`]).
+    pub faults: u32,
+    /// When the robot measured the state.
+    pub robot: Stamp,
+    /// When the sampler published it (equal to `robot` on the robot-state service).
+    pub sampled: Stamp,
+    /// Joint angles [rad], left s0..w2 then right.
+    pub position: [f64; NUM_JOINTS],
+    /// Joint velocities [rad/s].
+    pub velocity: [f64; NUM_JOINTS],
+    /// Joint efforts [N m].
+    pub effort: [f64; NUM_JOINTS],
+    /// Gripper openings [%], 0 closed … 100 open.
+    pub gripper: [f64; 2],
+}
+
+impl Default for JointSample {
+    fn default() -> Self {
+        JointSample {
+            version: MESSAGE_VERSION,
+            mode: [0; 2],
+            faults: 0,
+            robot: Stamp::default(),
+            sampled: Stamp::default(),
+            position: [0.0; NUM_JOINTS],
+            velocity: [0.0; NUM_JOINTS],
+            effort: [0.0; NUM_JOINTS],
+            gripper: [0.0; 2],
+        }
+    }
+}
+
+impl JointSample {
+    /// The seven angles of one arm.
+    pub fn arm_position(&self, side: Side) -> [f64; ARM_JOINTS] {
+        std::array::from_fn(|j| self.position[side.joint_offset() + j])
+    }
+
+    /// The mode of one arm.
+    pub fn arm_mode(&self, side: Side) -> ArmMode {
+        if self.mode[side.index()] == ArmMode::ZeroGravity as u8 {
+            ArmMode::ZeroGravity
+        } else {
+            ArmMode::Position
+        }
+    }
+}
+
+/// Bits of [`JointCommand::arms`] and [`TrajectoryGoal::arms`].
+pub mod arm_bits {
+    /// The left arm.
+    pub const LEFT: u8 = 1;
+    /// The right arm.
+    pub const RIGHT: u8 = 2;
+    /// Both arms.
+    pub const BOTH: u8 = 3;
+
+    /// The bit of one arm.
+    pub const fn of(side: crate::Side) -> u8 {
+        1 << side as u8
+    }
+}
+
+/// What the interpolator tells the robot to do this tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct JointCommand {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// Which arms this command drives ([`arm_bits`]).
+    pub arms: u8,
+    /// Which grippers it sets ([`arm_bits`]).
+    pub grippers: u8,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// When the interpolator produced it.
+    pub stamp: Stamp,
+    /// The sample the command was computed from (for latency: sampler → interpolator → robot).
+    pub sample: Stamp,
+    /// Target angles [rad].
+    pub position: [f64; NUM_JOINTS],
+    /// Target velocities [rad/s] (feed-forward).
+    pub velocity: [f64; NUM_JOINTS],
+    /// Target accelerations [rad/s²] (for logging; Baxter's position mode ignores them).
+    pub acceleration: [f64; NUM_JOINTS],
+    /// Gripper targets [%].
+    pub gripper: [f64; 2],
+}
+
+impl Default for JointCommand {
+    fn default() -> Self {
+        JointCommand {
+            version: MESSAGE_VERSION,
+            arms: 0,
+            grippers: 0,
+            reserved: 0,
+            stamp: Stamp::default(),
+            sample: Stamp::default(),
+            position: [0.0; NUM_JOINTS],
+            velocity: [0.0; NUM_JOINTS],
+            acceleration: [0.0; NUM_JOINTS],
+            gripper: [0.0; 2],
+        }
+    }
+}
+
+/// What a [`TrajectoryGoal`] asks for.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalKind {
+    /// One target per arm, each with an arrival tick.
+    Target = 0,
+    /// Timed waypoints, passed through in order.
+    Waypoints = 1,
+    /// Renews the lease of an active goal; carries no motion.
+    KeepAlive = 2,
+    /// Stops the goal: decelerate within limits and hold.
+    Cancel = 3,
+}
+
+impl GoalKind {
+    /// Decodes the `kind` byte.
+    pub fn from_u8(v: u8) -> Option<GoalKind> {
+        match v {
+            0 => Some(GoalKind::Target),
+            1 => Some(GoalKind::Waypoints),
+            2 => Some(GoalKind::KeepAlive),
+            3 => Some(GoalKind::Cancel),
+            _ => None,
+        }
+    }
+}
+
+/// One timed waypoint of both arms.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct GoalWaypoint {
+    /// Tick at which the arms should pass through it.
+    pub tick: u64,
+    /// Joint angles [rad] of both arms (arms the goal does not drive are ignored).
+    pub position: [f64; NUM_JOINTS],
+}
+
+/// A motion request to the interpolator.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct TrajectoryGoal {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// [`GoalKind`] as `u8`.
+    pub kind: u8,
+    /// Which arms the goal drives ([`arm_bits`]).
+    pub arms: u8,
+    /// With a lease, the sender must renew it (any message with this goal id) at least this
+    /// often [ticks], else the arm decelerates and holds; 0 = no lease.
+    pub lease_ticks: u32,
+    /// Chosen by the sender; statuses carry it back.
+    pub goal_id: u64,
+    /// When the sender sent it.
+    pub stamp: Stamp,
+    /// Tick from which the goal takes effect (0 = at once). Lockstep senders set it so that the
+    /// outcome does not depend on when the message happened to arrive.
+    pub apply_tick: u64,
+    /// [`GoalKind::Target`]: tick of arrival per arm.
+    pub arrival_tick: [u64; 2],
+    /// [`GoalKind::Target`]: target angles per arm [rad].
+    pub target: [[f64; ARM_JOINTS]; 2],
+    /// [`GoalKind::Waypoints`]: how many of `waypoints` are used.
+    pub waypoint_count: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// [`GoalKind::Waypoints`]: the waypoints, ticks strictly increasing.
+    pub waypoints: [GoalWaypoint; MAX_WAYPOINTS],
+}
+
+impl TrajectoryGoal {
+    /// A goal of `kind` with everything else zero.
+    pub fn empty(kind: GoalKind, goal_id: u64) -> TrajectoryGoal {
+        TrajectoryGoal {
+            version: MESSAGE_VERSION,
+            kind: kind as u8,
+            arms: 0,
+            lease_ticks: 0,
+            goal_id,
+            stamp: Stamp::default(),
+            apply_tick: 0,
+            arrival_tick: [0; 2],
+            target: [[0.0; ARM_JOINTS]; 2],
+            waypoint_count: 0,
+            reserved: 0,
+            waypoints: [GoalWaypoint {
+                tick: 0,
+                position: [0.0; NUM_JOINTS],
+            }; MAX_WAYPOINTS],
+        }
+    }
+
+    /// A goal moving `side` to `target`, arriving at `arrival_tick`.
+    pub fn target(
+        goal_id: u64,
+        side: Side,
+        target: [f64; ARM_JOINTS],
+        arrival_tick: u64,
+    ) -> TrajectoryGoal {
+        let mut g = TrajectoryGoal::empty(GoalKind::Target, goal_id);
+        g.add_target(side, target, arrival_tick);
+        g
+    }
+
+    /// Adds (or replaces) the target of one arm.
+    pub fn add_target(&mut self, side: Side, target: [f64; ARM_JOINTS], arrival_tick: u64) {
+        self.arms |= arm_bits::of(side);
+        self.target[side.index()] = target;
+        self.arrival_tick[side.index()] = arrival_tick;
+    }
+
+    /// The used waypoints.
+    pub fn used_waypoints(&self) -> &[GoalWaypoint] {
+        &self.waypoints[..(self.waypoint_count as usize).min(MAX_WAYPOINTS)]
+    }
+}
+
+/// Where a goal stands.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalState {
+    /// Valid and planned; motion starts at its apply tick.
+    Accepted = 0,
+    /// Refused: `reason` and `text` say why; the arms keep their last safe motion.
+    Rejected = 1,
+    /// Moving.
+    Active = 2,
+    /// Arrived on the requested tick.
+    Reached = 3,
+    /// Cannot arrive in time within the limits; arrives `late_ms` late, as early as possible.
+    Late = 4,
+    /// Stopped before arriving (replaced, cancelled, lease lost, or a fault).
+    Aborted = 5,
+}
+
+impl GoalState {
+    /// Decodes the `state` byte.
+    pub fn from_u8(v: u8) -> Option<GoalState> {
+        use GoalState::*;
+        [Accepted, Rejected, Active, Reached, Late, Aborted]
+            .into_iter()
+            .find(|s| *s as u8 == v)
+    }
+
+    /// Whether no further status follows for the goal.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            GoalState::Rejected | GoalState::Reached | GoalState::Aborted
+        )
+    }
+}
+
+/// Machine-readable reasons of [`GoalStatus`].
+#[repr(u16)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GoalReason {
+    /// Nothing to report.
+    None = 0,
+    /// A value is NaN or infinite.
+    NotFinite = 1,
+    /// A joint target is outside its position limits.
+    OutOfRange = 2,
+    /// The arrival or waypoint time has already passed.
+    InThePast = 3,
+    /// Waypoint times do not increase strictly.
+    NonMonotonic = 4,
+    /// The message itself is malformed (version, kind, arm bits, counts).
+    Malformed = 5,
+    /// Replaced by a newer goal.
+    Replaced = 6,
+    /// Cancelled by its sender.
+    Cancelled = 7,
+    /// The sender's lease ran out (it stopped renewing: likely dead).
+    LeaseExpired = 8,
+    /// Robot samples stopped; the interpolator stopped commanding.
+    SamplesStale = 9,
+    /// The trajectory generator found no solution.
+    Planner = 10,
+}
+
+impl GoalReason {
+    /// Decodes the `reason` field.
+    pub fn from_u16(v: u16) -> GoalReason {
+        use GoalReason::*;
+        [
+            NotFinite,
+            OutOfRange,
+            InThePast,
+            NonMonotonic,
+            Malformed,
+            Replaced,
+            Cancelled,
+            LeaseExpired,
+            SamplesStale,
+            Planner,
+        ]
+        .into_iter()
+        .find(|r| *r as u16 == v)
+        .unwrap_or(None)
+    }
+}
+
+/// The interpolator's answer about a goal.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct GoalStatus {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// [`GoalState`] as `u8`.
+    pub state: u8,
+    /// Reserved, zero.
+    pub reserved: u8,
+    /// [`GoalReason`] as `u16`.
+    pub reason: u16,
+    /// Used bytes of `text`.
+    pub text_len: u16,
+    /// The goal this is about.
+    pub goal_id: u64,
+    /// When the interpolator said it.
+    pub stamp: Stamp,
+    /// Planned arrival tick (for `Accepted`/`Late`), or the tick it arrived.
+    pub arrival_tick: u64,
+    /// How late the arrival is [ms] (for `Late`).
+    pub late_ms: f64,
+    /// UTF-8 explanation for people.
+    pub text: [u8; STATUS_TEXT_LEN],
+}
+
+impl GoalStatus {
+    /// A status with an explanation (truncated at a character boundary to fit).
+    pub fn new(
+        goal_id: u64,
+        state: GoalState,
+        reason: GoalReason,
+        stamp: Stamp,
+        text: &str,
+    ) -> GoalStatus {
+        let mut buf = [0u8; STATUS_TEXT_LEN];
+        let mut len = text.len().min(STATUS_TEXT_LEN);
+        while !text.is_char_boundary(len) {
+            len -= 1;
+        }
+        buf[..len].copy_from_slice(&text.as_bytes()[..len]);
+        GoalStatus {
+            version: MESSAGE_VERSION,
+            state: state as u8,
+            reserved: 0,
+            reason: reason as u16,
+            text_len: len as u16,
+            goal_id,
+            stamp,
+            arrival_tick: 0,
+            late_ms: 0.0,
+            text: buf,
+        }
+    }
+
+    /// The explanation.
+    pub fn text(&self) -> &str {
+        let len = (self.text_len as usize).min(STATUS_TEXT_LEN);
+        std::str::from_utf8(&self.text[..len]).unwrap_or("<invalid utf-8>")
+    }
+
+    /// The decoded state (`Aborted` for an unknown byte).
+    pub fn goal_state(&self) -> GoalState {
+        GoalState::from_u8(self.state).unwrap_or(GoalState::Aborted)
+    }
+}
+
+/// Predicted beats for the dance conductor.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct BeatEvent {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// Used entries of `beats_ns`.
+    pub count: u16,
+    /// Confidence 0 … 1.
+    pub confidence: f32,
+    /// When the tracker published it.
+    pub stamp: Stamp,
+    /// Beat period [ns].
+    pub period_ns: u64,
+    /// Predicted times of the next beats on `CLOCK_MONOTONIC` [ns].
+    pub beats_ns: [u64; MAX_BEATS],
+}
+
+/// Lockstep clock: the simulator may step up to and including this tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+pub struct ClockGrant {
+    /// [`MESSAGE_VERSION`].
+    pub version: u16,
+    /// Reserved, zero.
+    pub reserved: [u16; 3],
+    /// Last tick the simulator may produce; `u64::MAX` runs free.
+    pub run_until_tick: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_text_is_truncated_at_a_char_boundary() {
+        let long = "é".repeat(100);
+        let s = GoalStatus::new(
+            1,
+            GoalState::Rejected,
+            GoalReason::NotFinite,
+            Stamp::default(),
+            &long,
+        );
+        assert!(s.text().len() <= STATUS_TEXT_LEN);
+        assert!(s.text().chars().all(|c| c == 'é'));
+        assert_eq!(s.goal_state(), GoalState::Rejected);
+        assert_eq!(GoalReason::from_u16(s.reason), GoalReason::NotFinite);
+    }
+
+    #[test]
+    fn messages_are_plain_fixed_size() {
+        // Layout is part of the protocol: a change must bump MESSAGE_VERSION.
+        assert_eq!(std::mem::size_of::<Stamp>(), 16);
+        assert_eq!(std::mem::size_of::<JointSample>(), 8 + 32 + 3 * 14 * 8 + 16);
+        assert_eq!(std::mem::size_of::<GoalWaypoint>(), 8 + 14 * 8);
+        assert!(std::mem::size_of::<TrajectoryGoal>() < 8 * 1024);
+    }
+
+    #[test]
+    fn goal_builders_set_arm_bits() {
+        let mut g = TrajectoryGoal::target(7, Side::Right, [0.1; 7], 1500);
+        assert_eq!(g.arms, arm_bits::RIGHT);
+        g.add_target(Side::Left, [0.2; 7], 1400);
+        assert_eq!(g.arms, arm_bits::BOTH);
+        assert_eq!(GoalKind::from_u8(g.kind), Some(GoalKind::Target));
+        assert_eq!(g.arrival_tick, [1400, 1500]);
+    }
+}

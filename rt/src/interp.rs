@@ -1,0 +1,854 @@
+//! The trajectory interpolator's step function: goals in, one joint command per tick out, every
+//! command inside the position, velocity, acceleration and jerk limits.
+//!
+//! Trajectories come from Ruckig's algorithm (`rsruckig`): time-optimal under velocity,
+//! acceleration and jerk limits, stretched to arrive exactly on the requested tick when that is
+//! feasible, all joints of an arm (and both arms of one goal) synchronised. A new goal starts from
+//! the current commanded position, velocity and acceleration, so replacing a goal mid-motion is
+//! continuous. Waypoint lists are followed segment by segment through each point at its tick.
+//!
+//! Safety rules (DESIGN.md): a goal with NaN/inf, a joint outside its range, an arrival in the
+//! past or non-increasing waypoint times is rejected with the reason and the arm keeps its
+//! motion; a goal whose sender stops renewing its lease is stopped (decelerate within limits,
+//! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
+//! commanding and reports the fault. The step allocates nothing, takes no lock and makes no
+//! system call (tested with a counting allocator).
+
+use core::fmt::Write as _;
+
+use heapless::{Deque, String as FixedString, Vec as FixedVec};
+use rsruckig::prelude::*;
+use tactus_ipc::{
+    ARM_JOINTS, ArmMode, GoalKind, GoalReason, GoalState, GoalStatus, JOINT_SUFFIXES, JointCommand,
+    JointSample, MAX_WAYPOINTS, MESSAGE_VERSION, Side, Stamp, TICK_S, TrajectoryGoal, arm_bits,
+};
+
+/// Limits of one arm's seven joints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmLimits {
+    /// Lower position limits [rad].
+    pub lower: [f64; ARM_JOINTS],
+    /// Upper position limits [rad].
+    pub upper: [f64; ARM_JOINTS],
+    /// Velocity limits [rad/s].
+    pub velocity: [f64; ARM_JOINTS],
+    /// Acceleration limits [rad/s²].
+    pub acceleration: [f64; ARM_JOINTS],
+    /// Jerk limits [rad/s³].
+    pub jerk: [f64; ARM_JOINTS],
+}
+
+/// Settings of the interpolator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InterpConfig {
+    /// Limits per arm (left, right).
+    pub limits: [ArmLimits; 2],
+    /// Ticks without a new robot sample after which commanding stops.
+    pub sample_timeout_ticks: u64,
+}
+
+/// Statuses waiting to be published.
+const STATUS_QUEUE: usize = 64;
+/// Goals waiting for their apply tick.
+const PENDING_GOALS: usize = 8;
+
+type Text = FixedString<{ tactus_ipc::STATUS_TEXT_LEN }>;
+
+#[derive(Debug, Clone, Copy)]
+struct WaypointPlan {
+    next: usize,
+    count: usize,
+    ticks: [u64; MAX_WAYPOINTS],
+    position: [[f64; ARM_JOINTS]; MAX_WAYPOINTS],
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ActiveGoal {
+    id: u64,
+    lease_ticks: u64,
+    renewed: u64,
+    started: bool,
+    waypoints: Option<WaypointPlan>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Motion {
+    /// Standing at `p`.
+    Hold,
+    /// Following `traj` from tick `start`.
+    Moving { start: u64, end: u64 },
+}
+
+struct Arm {
+    side: Side,
+    limits: ArmLimits,
+    otg: Ruckig<ARM_JOINTS, ThrowErrorHandler>,
+    input: InputParameter<ARM_JOINTS>,
+    traj: Trajectory<ARM_JOINTS>,
+    /// For feasibility checks, so a rejected goal leaves the running trajectory untouched.
+    scratch: Trajectory<ARM_JOINTS>,
+    p: [f64; ARM_JOINTS],
+    v: [f64; ARM_JOINTS],
+    a: [f64; ARM_JOINTS],
+    motion: Motion,
+    goal: Option<ActiveGoal>,
+    commanded: bool,
+}
+
+impl Arm {
+    fn new(side: Side, limits: ArmLimits) -> Arm {
+        let mut input = InputParameter::new(None);
+        for j in 0..ARM_JOINTS {
+            input.max_velocity[j] = limits.velocity[j];
+            input.max_acceleration[j] = limits.acceleration[j];
+            input.max_jerk[j] = limits.jerk[j];
+        }
+        input.min_position = Some(DataArrayOrVec::Stack(limits.lower));
+        input.max_position = Some(DataArrayOrVec::Stack(limits.upper));
+        input.duration_discretization = DurationDiscretization::Discrete;
+        input.synchronization = Synchronization::Time;
+        Arm {
+            side,
+            limits,
+            otg: Ruckig::new(None, TICK_S),
+            input,
+            traj: Trajectory::new(None),
+            scratch: Trajectory::new(None),
+            p: [0.0; ARM_JOINTS],
+            v: [0.0; ARM_JOINTS],
+            a: [0.0; ARM_JOINTS],
+            motion: Motion::Hold,
+            goal: None,
+            commanded: true,
+        }
+    }
+
+    /// Plans from the current state to `target` (with `target_velocity`), lasting at least
+    /// `min_duration` [s], into the running trajectory (or, with `check_only`, into scratch).
+    /// Returns the duration [s].
+    fn plan(
+        &mut self,
+        target: &[f64; ARM_JOINTS],
+        target_velocity: &[f64; ARM_JOINTS],
+        min_duration: Option<f64>,
+        check_only: bool,
+    ) -> Result<f64, ()> {
+        self.input.control_interface = ControlInterface::Position;
+        for j in 0..ARM_JOINTS {
+            self.input.current_position[j] = self.p[j];
+            self.input.current_velocity[j] = self.v[j];
+            self.input.current_acceleration[j] = self.a[j];
+            self.input.target_position[j] = target[j];
+            self.input.target_velocity[j] = target_velocity[j];
+            self.input.target_acceleration[j] = 0.0;
+        }
+        self.input.minimum_duration = min_duration;
+        let traj = if check_only {
+            &mut self.scratch
+        } else {
+            &mut self.traj
+        };
+        match self.otg.calculate(&self.input, traj) {
+            Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => Ok(traj.get_duration()),
+            _ => Err(()),
+        }
+    }
+
+    /// Plans a stop: velocity and acceleration to zero within the limits.
+    fn plan_stop(&mut self, now: u64) {
+        if self.v.iter().chain(&self.a).all(|x| *x == 0.0) {
+            self.motion = Motion::Hold;
+            return;
+        }
+        self.input.control_interface = ControlInterface::Velocity;
+        for j in 0..ARM_JOINTS {
+            self.input.current_position[j] = self.p[j];
+            self.input.current_velocity[j] = self.v[j];
+            self.input.current_acceleration[j] = self.a[j];
+            self.input.target_velocity[j] = 0.0;
+            self.input.target_acceleration[j] = 0.0;
+        }
+        self.input.minimum_duration = None;
+        let ok = matches!(
+            self.otg.calculate(&self.input, &mut self.traj),
+            Ok(RuckigResult::Working | RuckigResult::Finished)
+        );
+        self.input.control_interface = ControlInterface::Position;
+        if ok {
+            self.start(now);
+        } else {
+            // No stop profile (should not happen within limits): hold where we are.
+            self.v = [0.0; ARM_JOINTS];
+            self.a = [0.0; ARM_JOINTS];
+            self.motion = Motion::Hold;
+        }
+    }
+
+    fn start(&mut self, now: u64) {
+        let ticks = (self.traj.get_duration() / TICK_S).round() as u64;
+        self.motion = Motion::Moving {
+            start: now,
+            end: now + ticks,
+        };
+    }
+
+    /// State at tick `tick` of the current trajectory.
+    fn sample_at(&mut self, start: u64, tick: u64) {
+        let t = (tick - start) as f64 * TICK_S;
+        let mut p = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut v = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut a = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut section = None;
+        self.traj.at_time(
+            t,
+            &mut Some(&mut p),
+            &mut Some(&mut v),
+            &mut Some(&mut a),
+            &mut None,
+            &mut section,
+        );
+        for j in 0..ARM_JOINTS {
+            self.p[j] = p[j].clamp(self.limits.lower[j], self.limits.upper[j]);
+            self.v[j] = v[j].clamp(-self.limits.velocity[j], self.limits.velocity[j]);
+            self.a[j] = a[j].clamp(-self.limits.acceleration[j], self.limits.acceleration[j]);
+        }
+    }
+}
+
+/// The interpolator: state between ticks.
+pub struct Interpolator {
+    config: InterpConfig,
+    arms: [Arm; 2],
+    initialized: bool,
+    faulted: bool,
+    now: u64,
+    ticks_without_sample: u64,
+    last_sample: Stamp,
+    pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
+    statuses: Deque<GoalStatus, STATUS_QUEUE>,
+    dropped_statuses: u64,
+}
+
+impl Interpolator {
+    /// A new interpolator; it commands nothing until the first robot sample arrives.
+    pub fn new(config: InterpConfig) -> Box<Interpolator> {
+        Box::new(Interpolator {
+            arms: [
+                Arm::new(Side::Left, config.limits[0]),
+                Arm::new(Side::Right, config.limits[1]),
+            ],
+            config,
+            initialized: false,
+            faulted: false,
+            now: 0,
+            ticks_without_sample: 0,
+            last_sample: Stamp::default(),
+            pending: FixedVec::new(),
+            statuses: Deque::new(),
+            dropped_statuses: 0,
+        })
+    }
+
+    /// The next status to publish, oldest first.
+    pub fn pop_status(&mut self) -> Option<GoalStatus> {
+        self.statuses.pop_front()
+    }
+
+    /// Statuses lost because nobody drained the queue.
+    pub fn dropped_statuses(&self) -> u64 {
+        self.dropped_statuses
+    }
+
+    /// Whether commanding stopped because robot samples stopped.
+    pub fn faulted(&self) -> bool {
+        self.faulted
+    }
+
+    /// The robot tick of the last step.
+    pub fn now(&self) -> u64 {
+        self.now
+    }
+
+    /// Whether an arm is following a trajectory.
+    pub fn is_moving(&self, side: Side) -> bool {
+        matches!(self.arms[side.index()].motion, Motion::Moving { .. })
+    }
+
+    fn push_status(&mut self, status: GoalStatus) {
+        if self.statuses.is_full() {
+            self.statuses.pop_front();
+            self.dropped_statuses += 1;
+        }
+        let _ = self.statuses.push_back(status);
+    }
+
+    fn say(
+        &mut self,
+        id: u64,
+        state: GoalState,
+        reason: GoalReason,
+        text: &str,
+        arrival: u64,
+        late_ms: f64,
+    ) {
+        let mut s = GoalStatus::new(
+            id,
+            state,
+            reason,
+            Stamp {
+                tick: self.now,
+                monotonic_ns: 0,
+            },
+            text,
+        );
+        s.arrival_tick = arrival;
+        s.late_ms = late_ms;
+        self.push_status(s);
+    }
+
+    /// One tick. `sample` is the robot sample that arrived this tick (if any), `goals` the goals
+    /// received since the last tick. Returns the command for the robot, or `None` while there is
+    /// nothing safe to command (before the first sample, or after samples stopped).
+    pub fn step(
+        &mut self,
+        sample: Option<&JointSample>,
+        goals: &[TrajectoryGoal],
+    ) -> Option<JointCommand> {
+        match sample {
+            Some(s) => {
+                self.now = s.robot.tick;
+                self.last_sample = s.sampled;
+                self.ticks_without_sample = 0;
+                if !self.initialized || self.faulted {
+                    for arm in &mut self.arms {
+                        arm.p = s.arm_position(arm.side);
+                        arm.v = [0.0; ARM_JOINTS];
+                        arm.a = [0.0; ARM_JOINTS];
+                        arm.motion = Motion::Hold;
+                    }
+                    self.initialized = true;
+                    self.faulted = false;
+                }
+                for a in 0..2 {
+                    let side = self.arms[a].side;
+                    let free = s.arm_mode(side) == ArmMode::ZeroGravity;
+                    if free {
+                        // Someone moves this arm by hand: follow it, command nothing.
+                        let id = self.arms[a].goal.map(|g| g.id);
+                        if let Some(id) = id {
+                            self.abort_goal(
+                                id,
+                                GoalReason::Cancelled,
+                                "arm switched to zero-gravity mode",
+                            );
+                        }
+                        let arm = &mut self.arms[a];
+                        arm.p = s.arm_position(side);
+                        arm.v = [0.0; ARM_JOINTS];
+                        arm.a = [0.0; ARM_JOINTS];
+                        arm.motion = Motion::Hold;
+                    }
+                    self.arms[a].commanded = !free;
+                }
+            }
+            None => {
+                if !self.initialized {
+                    return None;
+                }
+                self.now += 1;
+                self.ticks_without_sample += 1;
+                if self.ticks_without_sample > self.config.sample_timeout_ticks {
+                    if !self.faulted {
+                        self.faulted = true;
+                        for a in 0..2 {
+                            if let Some(id) = self.arms[a].goal.map(|g| g.id) {
+                                self.abort_goal(
+                                    id,
+                                    GoalReason::SamplesStale,
+                                    "robot samples stopped: commanding stopped",
+                                );
+                            }
+                        }
+                    }
+                    return None;
+                }
+            }
+        }
+        if !self.initialized {
+            return None;
+        }
+        for goal in goals {
+            if goal.apply_tick > self.now
+                && GoalKind::from_u8(goal.kind) != Some(GoalKind::KeepAlive)
+            {
+                if self.pending.push(*goal).is_err() {
+                    let now = self.now;
+                    self.say(
+                        goal.goal_id,
+                        GoalState::Rejected,
+                        GoalReason::Malformed,
+                        "too many goals waiting for their apply tick",
+                        now,
+                        0.0,
+                    );
+                }
+            } else {
+                self.handle_goal(goal);
+            }
+        }
+        let mut i = 0;
+        while i < self.pending.len() {
+            if self.pending[i].apply_tick <= self.now {
+                let goal = self.pending.remove(i);
+                self.handle_goal(&goal);
+            } else {
+                i += 1;
+            }
+        }
+        self.check_leases();
+        self.advance();
+        Some(self.command())
+    }
+
+    fn command(&self) -> JointCommand {
+        let mut cmd = JointCommand {
+            version: MESSAGE_VERSION,
+            stamp: Stamp {
+                tick: self.now,
+                monotonic_ns: 0,
+            },
+            sample: self.last_sample,
+            ..JointCommand::default()
+        };
+        for arm in &self.arms {
+            if !arm.commanded {
+                continue;
+            }
+            cmd.arms |= arm_bits::of(arm.side);
+            let o = arm.side.joint_offset();
+            cmd.position[o..o + ARM_JOINTS].copy_from_slice(&arm.p);
+            cmd.velocity[o..o + ARM_JOINTS].copy_from_slice(&arm.v);
+            cmd.acceleration[o..o + ARM_JOINTS].copy_from_slice(&arm.a);
+        }
+        cmd
+    }
+
+    /// Moves every arm one tick along its trajectory: the state for tick `now + 1`.
+    fn advance(&mut self) {
+        let next = self.now + 1;
+        for a in 0..2 {
+            let Motion::Moving { start, end } = self.arms[a].motion else {
+                continue;
+            };
+            if let Some(g) = self.arms[a].goal.as_mut()
+                && !g.started
+            {
+                g.started = true;
+                let id = g.id;
+                self.say(id, GoalState::Active, GoalReason::None, "moving", end, 0.0);
+            }
+            self.arms[a].sample_at(start, next.min(end));
+            if next < end {
+                continue;
+            }
+            let goal = self.arms[a].goal;
+            if let Some(mut plan) = goal.and_then(|g| g.waypoints)
+                && plan.next < plan.count
+            {
+                // The waypoint is passed at this tick; carry on from exactly this state.
+                self.start_waypoint_segment(a, &mut plan, next);
+                if let Some(g) = self.arms[a].goal.as_mut() {
+                    g.waypoints = Some(plan);
+                }
+                continue;
+            }
+            let arm = &mut self.arms[a];
+            arm.motion = Motion::Hold;
+            arm.v = [0.0; ARM_JOINTS];
+            arm.a = [0.0; ARM_JOINTS];
+            let Some(goal) = goal else { continue };
+            arm.goal = None;
+            let other_busy = self.arms[1 - a].goal.is_some_and(|g| g.id == goal.id);
+            if !other_busy {
+                self.say(
+                    goal.id,
+                    GoalState::Reached,
+                    GoalReason::None,
+                    "arrived",
+                    end,
+                    0.0,
+                );
+            }
+        }
+    }
+
+    fn check_leases(&mut self) {
+        for a in 0..2 {
+            let Some(g) = self.arms[a].goal else { continue };
+            if g.lease_ticks > 0 && self.now.saturating_sub(g.renewed) > g.lease_ticks {
+                self.abort_goal(
+                    g.id,
+                    GoalReason::LeaseExpired,
+                    "sender stopped renewing its lease: stopping and holding",
+                );
+            }
+        }
+    }
+
+    /// Stops every arm driven by goal `id` (decelerating within limits) and reports it.
+    fn abort_goal(&mut self, id: u64, reason: GoalReason, text: &str) {
+        let mut found = false;
+        for a in 0..2 {
+            if self.arms[a].goal.is_some_and(|g| g.id == id) {
+                found = true;
+                self.arms[a].goal = None;
+                let now = self.now;
+                self.arms[a].plan_stop(now);
+            }
+        }
+        if found {
+            let now = self.now;
+            self.say(id, GoalState::Aborted, reason, text, now, 0.0);
+        }
+    }
+
+    fn reject(&mut self, id: u64, reason: GoalReason, text: &str) {
+        let now = self.now;
+        self.say(id, GoalState::Rejected, reason, text, now, 0.0);
+    }
+
+    fn handle_goal(&mut self, goal: &TrajectoryGoal) {
+        let id = goal.goal_id;
+        let kind = GoalKind::from_u8(goal.kind);
+        if goal.version != MESSAGE_VERSION || kind.is_none() || (goal.arms & !arm_bits::BOTH) != 0 {
+            return self.reject(
+                id,
+                GoalReason::Malformed,
+                "unknown message version, goal kind or arm bits",
+            );
+        }
+        match kind {
+            Some(GoalKind::KeepAlive) => {
+                for arm in &mut self.arms {
+                    if let Some(g) = arm.goal.as_mut()
+                        && g.id == id
+                    {
+                        g.renewed = self.now;
+                    }
+                }
+            }
+            Some(GoalKind::Cancel) => {
+                self.abort_goal(id, GoalReason::Cancelled, "cancelled by its sender")
+            }
+            Some(GoalKind::Target) => self.accept_target(goal),
+            Some(GoalKind::Waypoints) => self.accept_waypoints(goal),
+            None => unreachable!("checked above"),
+        }
+    }
+
+    /// Checks one arm's target; on failure, writes the reason into `text`.
+    fn check_position(
+        &self,
+        side: Side,
+        q: &[f64; ARM_JOINTS],
+        text: &mut Text,
+    ) -> Result<(), GoalReason> {
+        let l = &self.arms[side.index()].limits;
+        for j in 0..ARM_JOINTS {
+            if !q[j].is_finite() {
+                let _ = write!(
+                    text,
+                    "{}_{} target is {}, not a finite number",
+                    side.name(),
+                    JOINT_SUFFIXES[j],
+                    q[j]
+                );
+                return Err(GoalReason::NotFinite);
+            }
+            if q[j] < l.lower[j] || q[j] > l.upper[j] {
+                let _ = write!(
+                    text,
+                    "{}_{} target {:.4} rad is outside its range [{:.4}, {:.4}]",
+                    side.name(),
+                    JOINT_SUFFIXES[j],
+                    q[j],
+                    l.lower[j],
+                    l.upper[j]
+                );
+                return Err(GoalReason::OutOfRange);
+            }
+        }
+        Ok(())
+    }
+
+    fn accept_target(&mut self, goal: &TrajectoryGoal) {
+        let id = goal.goal_id;
+        if goal.arms == 0 {
+            return self.reject(id, GoalReason::Malformed, "goal drives no arm");
+        }
+        let mut text = Text::new();
+        for side in Side::BOTH {
+            if goal.arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            if let Err(reason) = self.check_position(side, &goal.target[side.index()], &mut text) {
+                return self.reject(id, reason, &text);
+            }
+            let arrival = goal.arrival_tick[side.index()];
+            if arrival <= self.now {
+                let _ = write!(
+                    text,
+                    "{side} arrival tick {arrival} is in the past (now {})",
+                    self.now
+                );
+                return self.reject(id, GoalReason::InThePast, &text);
+            }
+        }
+        // Time-optimal durations first, to know whether the requested arrival is feasible.
+        let mut duration = [0.0f64; 2];
+        for side in Side::BOTH {
+            let a = side.index();
+            if goal.arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            let requested = (goal.arrival_tick[a] - self.now) as f64 * TICK_S;
+            let Ok(optimal) = self.arms[a].plan(&goal.target[a], &[0.0; ARM_JOINTS], None, true)
+            else {
+                let _ = write!(text, "no trajectory for the {side} arm within its limits");
+                return self.reject(id, GoalReason::Planner, &text);
+            };
+            duration[a] = requested.max(optimal);
+        }
+        // Arms asked to arrive together stay together, even when one of them must be late.
+        if goal.arms == arm_bits::BOTH && goal.arrival_tick[0] == goal.arrival_tick[1] {
+            let t = duration[0].max(duration[1]);
+            duration = [t, t];
+        }
+        self.replace_goals_of(goal.arms, id);
+        let mut late_ms: f64 = 0.0;
+        let mut arrival = 0;
+        for side in Side::BOTH {
+            let a = side.index();
+            if goal.arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            let target = goal.target[a];
+            if self.arms[a]
+                .plan(&target, &[0.0; ARM_JOINTS], Some(duration[a]), false)
+                .is_err()
+            {
+                let _ = write!(text, "no trajectory for the {side} arm within its limits");
+                self.arms[a].plan_stop(self.now);
+                return self.reject(id, GoalReason::Planner, &text);
+            }
+            let now = self.now;
+            self.arms[a].start(now);
+            if let Motion::Moving { end, .. } = self.arms[a].motion {
+                arrival = arrival.max(end);
+                late_ms = late_ms.max(end.saturating_sub(goal.arrival_tick[a]) as f64);
+            }
+            self.arms[a].goal = Some(ActiveGoal {
+                id,
+                lease_ticks: u64::from(goal.lease_ticks),
+                renewed: self.now,
+                started: false,
+                waypoints: None,
+            });
+        }
+        if late_ms > 0.0 {
+            let _ = write!(
+                text,
+                "arrives {late_ms:.0} ms late: the requested time is too short for the limits"
+            );
+            self.say(
+                id,
+                GoalState::Late,
+                GoalReason::None,
+                &text,
+                arrival,
+                late_ms,
+            );
+        } else {
+            self.say(
+                id,
+                GoalState::Accepted,
+                GoalReason::None,
+                "accepted",
+                arrival,
+                0.0,
+            );
+        }
+    }
+
+    fn accept_waypoints(&mut self, goal: &TrajectoryGoal) {
+        let id = goal.goal_id;
+        let count = goal.waypoint_count as usize;
+        if goal.arms == 0 || count == 0 || count > MAX_WAYPOINTS {
+            return self.reject(
+                id,
+                GoalReason::Malformed,
+                "waypoint goal needs arms and 1..=64 waypoints",
+            );
+        }
+        let mut text = Text::new();
+        let mut previous = self.now;
+        for (k, w) in goal.waypoints[..count].iter().enumerate() {
+            if w.tick <= previous {
+                let reason = if k == 0 {
+                    GoalReason::InThePast
+                } else {
+                    GoalReason::NonMonotonic
+                };
+                let _ = if k == 0 {
+                    write!(
+                        text,
+                        "first waypoint tick {} is in the past (now {})",
+                        w.tick, self.now
+                    )
+                } else {
+                    write!(
+                        text,
+                        "waypoint {k} tick {} does not come after tick {previous}",
+                        w.tick
+                    )
+                };
+                return self.reject(id, reason, &text);
+            }
+            previous = w.tick;
+            for side in Side::BOTH {
+                if goal.arms & arm_bits::of(side) == 0 {
+                    continue;
+                }
+                let o = side.joint_offset();
+                let q: [f64; ARM_JOINTS] = core::array::from_fn(|j| w.position[o + j]);
+                if let Err(reason) = self.check_position(side, &q, &mut text) {
+                    let _ = write!(text, " (waypoint {k})");
+                    return self.reject(id, reason, &text);
+                }
+            }
+        }
+        self.replace_goals_of(goal.arms, id);
+        for side in Side::BOTH {
+            if goal.arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            let a = side.index();
+            let o = side.joint_offset();
+            let mut plan = WaypointPlan {
+                next: 0,
+                count,
+                ticks: [0; MAX_WAYPOINTS],
+                position: [[0.0; ARM_JOINTS]; MAX_WAYPOINTS],
+            };
+            for (k, w) in goal.waypoints[..count].iter().enumerate() {
+                plan.ticks[k] = w.tick;
+                plan.position[k] = core::array::from_fn(|j| w.position[o + j]);
+            }
+            self.arms[a].goal = Some(ActiveGoal {
+                id,
+                lease_ticks: u64::from(goal.lease_ticks),
+                renewed: self.now,
+                started: false,
+                waypoints: None,
+            });
+            let now = self.now;
+            self.start_waypoint_segment(a, &mut plan, now);
+            if let Some(g) = self.arms[a].goal.as_mut() {
+                g.waypoints = Some(plan);
+            }
+        }
+        let last = goal.waypoints[count - 1].tick;
+        self.say(
+            id,
+            GoalState::Accepted,
+            GoalReason::None,
+            "accepted: waypoints",
+            last,
+            0.0,
+        );
+    }
+
+    /// Plans the segment to waypoint `plan.next`, starting at tick `from`, passing through it
+    /// at its tick (or as soon as the limits allow) with a velocity that carries on towards the
+    /// waypoint after it.
+    fn start_waypoint_segment(&mut self, a: usize, plan: &mut WaypointPlan, from: u64) {
+        let k = plan.next;
+        plan.next += 1;
+        let arm = &mut self.arms[a];
+        let target = plan.position[k];
+        let mut through = [0.0; ARM_JOINTS];
+        if k + 1 < plan.count {
+            let (p0, t0) = if k == 0 {
+                (arm.p, from)
+            } else {
+                (plan.position[k - 1], plan.ticks[k - 1])
+            };
+            let (p2, t2) = (plan.position[k + 1], plan.ticks[k + 1]);
+            let span = (t2 - t0.min(t2 - 1)) as f64 * TICK_S;
+            for j in 0..ARM_JOINTS {
+                let v = (p2[j] - p0[j]) / span;
+                // Keep headroom: a waypoint passed at full speed leaves no room to turn.
+                through[j] = v.clamp(-0.8 * arm.limits.velocity[j], 0.8 * arm.limits.velocity[j]);
+            }
+        }
+        let requested = plan.ticks[k].saturating_sub(from).max(1) as f64 * TICK_S;
+        // A pass-through velocity can make the point unreachable in time (a reversal needs room
+        // to brake); then try half of it, then stopping at the point, before arriving late.
+        let mut planned = Err(());
+        for scale in [1.0, 0.5, 0.0] {
+            let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * scale);
+            planned = arm.plan(&target, &v, Some(requested), false);
+            if planned.is_ok_and(|d| d <= requested + 0.5 * TICK_S) {
+                break;
+            }
+        }
+        if planned.is_ok() {
+            arm.start(from);
+        } else {
+            let id = arm.goal.map(|g| g.id).unwrap_or(0);
+            self.abort_goal(
+                id,
+                GoalReason::Planner,
+                "no trajectory through a waypoint within the limits",
+            );
+        }
+    }
+
+    /// Aborts (as replaced) goals on the arms in `arms`, except goal `new_id`; arms they drove
+    /// that the new goal does not drive stop within their limits.
+    fn replace_goals_of(&mut self, arms: u8, new_id: u64) {
+        for side in Side::BOTH {
+            if arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            let Some(old) = self.arms[side.index()].goal else {
+                continue;
+            };
+            if old.id == new_id {
+                continue;
+            }
+            for other in Side::BOTH {
+                let arm = &mut self.arms[other.index()];
+                if arm.goal.is_some_and(|g| g.id == old.id) {
+                    arm.goal = None;
+                    if arms & arm_bits::of(other) == 0 {
+                        let now = self.now;
+                        self.arms[other.index()].plan_stop(now);
+                    }
+                }
+            }
+            let now = self.now;
+            self.say(
+                old.id,
+                GoalState::Aborted,
+                GoalReason::Replaced,
+                "replaced by a newer goal",
+                now,
+                0.0,
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,405 @@
+use super::*;
+use proptest::prelude::*;
+use tactus_ipc::{GoalWaypoint, NUM_JOINTS};
+use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
+
+/// Baxter's limits: URDF positions and velocities, tactus's acceleration and jerk defaults.
+pub(crate) fn baxter_config() -> InterpConfig {
+    let model = BaxterModel::builtin();
+    let robot = RobotConfig::default();
+    let limits = |side: Side| {
+        let arm = model.arm(side);
+        ArmLimits {
+            lower: arm.lower(),
+            upper: arm.upper(),
+            velocity: std::array::from_fn(|j| arm.joints[j].velocity),
+            acceleration: robot.limits.acceleration,
+            jerk: robot.limits.jerk,
+        }
+    };
+    InterpConfig {
+        limits: [limits(Side::Left), limits(Side::Right)],
+        sample_timeout_ticks: 20,
+    }
+}
+
+fn sample(tick: u64, q: [f64; NUM_JOINTS]) -> JointSample {
+    JointSample {
+        robot: Stamp {
+            tick,
+            monotonic_ns: 0,
+        },
+        sampled: Stamp {
+            tick,
+            monotonic_ns: 0,
+        },
+        position: q,
+        ..JointSample::default()
+    }
+}
+
+fn neutral14() -> [f64; NUM_JOINTS] {
+    std::array::from_fn(|i| NEUTRAL[i % 7])
+}
+
+/// Runs the interpolator from tick 0 with goals delivered at given ticks; returns the commands
+/// (index = tick) and all statuses.
+fn run(ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> (Vec<JointCommand>, Vec<GoalStatus>) {
+    let mut interp = Interpolator::new(baxter_config());
+    let mut commands = Vec::new();
+    let mut statuses = Vec::new();
+    for t in 0..ticks {
+        let now: Vec<TrajectoryGoal> = goals
+            .iter()
+            .filter(|(at, _)| *at == t)
+            .map(|(_, g)| *g)
+            .collect();
+        let cmd = interp
+            .step(Some(&sample(t, neutral14())), &now)
+            .expect("commands while samples flow");
+        commands.push(cmd);
+        while let Some(s) = interp.pop_status() {
+            statuses.push(s);
+        }
+    }
+    (commands, statuses)
+}
+
+fn states_of(statuses: &[GoalStatus], id: u64) -> Vec<GoalState> {
+    statuses
+        .iter()
+        .filter(|s| s.goal_id == id)
+        .map(|s| s.goal_state())
+        .collect()
+}
+
+/// Every command within position, velocity, acceleration and jerk limits, and continuous.
+fn assert_within_limits(commands: &[JointCommand]) {
+    let cfg = baxter_config();
+    for w in commands.windows(2) {
+        let (c0, c1) = (&w[0], &w[1]);
+        for i in 0..NUM_JOINTS {
+            let l = &cfg.limits[i / 7];
+            let j = i % 7;
+            assert!(c1.position[i] >= l.lower[j] - 1e-12 && c1.position[i] <= l.upper[j] + 1e-12);
+            assert!(
+                c1.velocity[i].abs() <= l.velocity[j] * (1.0 + 1e-9),
+                "velocity {i}: {}",
+                c1.velocity[i]
+            );
+            assert!(
+                c1.acceleration[i].abs() <= l.acceleration[j] * (1.0 + 1e-6),
+                "acceleration {i}: {}",
+                c1.acceleration[i]
+            );
+            let dv = (c1.velocity[i] - c0.velocity[i]) / TICK_S;
+            assert!(
+                dv.abs() <= l.acceleration[j] * 1.02 + 1e-6,
+                "tick {}: joint {i} velocity jumps ({dv} rad/s²)",
+                c1.stamp.tick
+            );
+            let da = (c1.acceleration[i] - c0.acceleration[i]) / TICK_S;
+            assert!(
+                da.abs() <= l.jerk[j] * 1.02 + 1e-6,
+                "tick {}: joint {i} acceleration jumps ({da} rad/s³)",
+                c1.stamp.tick
+            );
+            let dp = (c1.position[i] - c0.position[i]) / TICK_S;
+            assert!(
+                dp.abs() <= l.velocity[j] * 1.02 + 1e-9,
+                "tick {}: joint {i} position jumps",
+                c1.stamp.tick
+            );
+        }
+    }
+}
+
+fn target(side: Side) -> [f64; 7] {
+    let mut q = NEUTRAL;
+    q[0] = if side == Side::Left { 0.6 } else { -0.6 };
+    q[1] = -0.9;
+    q[3] = 1.4;
+    q[5] = 0.5;
+    q
+}
+
+#[test]
+fn arrives_on_the_requested_tick() {
+    let goal = TrajectoryGoal::target(1, Side::Left, target(Side::Left), 2000);
+    let (cmds, statuses) = run(2500, &[(10, goal)]);
+    assert_eq!(
+        states_of(&statuses, 1),
+        [GoalState::Accepted, GoalState::Active, GoalState::Reached]
+    );
+    let reached = statuses
+        .iter()
+        .find(|s| s.goal_state() == GoalState::Reached)
+        .unwrap();
+    assert_eq!(reached.arrival_tick, 2000);
+    // The command for tick 2000 is produced at tick 1999.
+    let at = &cmds[1999];
+    for j in 0..7 {
+        assert!(
+            (at.position[j] - target(Side::Left)[j]).abs() < 1e-9,
+            "joint {j}"
+        );
+        assert!(at.velocity[j].abs() < 1e-9);
+    }
+    // Not there a tick early: the motion uses the whole time.
+    let before = &cmds[1900];
+    assert!((0..7).any(|j| (before.position[j] - target(Side::Left)[j]).abs() > 1e-4));
+    // Right arm untouched.
+    for j in 7..14 {
+        assert_eq!(cmds[1999].position[j], NEUTRAL[j - 7]);
+    }
+    assert_within_limits(&cmds);
+}
+
+#[test]
+fn too_soon_arrives_late_as_early_as_possible_and_says_so() {
+    let goal = TrajectoryGoal::target(2, Side::Right, target(Side::Right), 300);
+    let (cmds, statuses) = run(3000, &[(0, goal)]);
+    let first = statuses.iter().find(|s| s.goal_id == 2).unwrap();
+    assert_eq!(first.goal_state(), GoalState::Late);
+    assert!(first.late_ms > 100.0, "{}", first.late_ms);
+    assert!(first.text().contains("late"));
+    let reached = statuses
+        .iter()
+        .find(|s| s.goal_state() == GoalState::Reached)
+        .unwrap();
+    assert_eq!(reached.arrival_tick, first.arrival_tick);
+    assert_eq!(reached.arrival_tick, 300 + first.late_ms as u64);
+    assert_within_limits(&cmds);
+}
+
+#[test]
+fn both_arms_of_one_goal_arrive_together() {
+    let mut goal = TrajectoryGoal::target(3, Side::Left, target(Side::Left), 400);
+    // The right arm's move is far longer than the left's.
+    let mut far = target(Side::Right);
+    far[2] = 2.5;
+    goal.add_target(Side::Right, far, 400);
+    let (cmds, statuses) = run(4000, &[(0, goal)]);
+    let reached = statuses
+        .iter()
+        .find(|s| s.goal_id == 3 && s.goal_state() == GoalState::Reached)
+        .unwrap();
+    let end = reached.arrival_tick as usize;
+    for i in 0..14 {
+        let expected = if i < 7 {
+            target(Side::Left)[i]
+        } else {
+            far[i - 7]
+        };
+        assert!((cmds[end - 1].position[i] - expected).abs() < 1e-9);
+    }
+    // Neither arm was there before the shared arrival tick.
+    assert!((0..7).any(|j| (cmds[end - 50].position[j] - target(Side::Left)[j]).abs() > 1e-6));
+    assert_eq!(
+        statuses
+            .iter()
+            .filter(|s| s.goal_state() == GoalState::Reached)
+            .count(),
+        1
+    );
+}
+
+#[test]
+fn a_new_goal_replaces_the_active_one_continuously() {
+    let first = TrajectoryGoal::target(4, Side::Left, target(Side::Left), 2500);
+    let mut back = NEUTRAL;
+    back[0] = -0.5;
+    let second = TrajectoryGoal::target(5, Side::Left, back, 3500);
+    let (cmds, statuses) = run(4000, &[(0, first), (1200, second)]);
+    assert_eq!(
+        states_of(&statuses, 4),
+        [GoalState::Accepted, GoalState::Active, GoalState::Aborted]
+    );
+    let aborted = statuses
+        .iter()
+        .find(|s| s.goal_id == 4 && s.goal_state() == GoalState::Aborted)
+        .unwrap();
+    assert_eq!(GoalReason::from_u16(aborted.reason), GoalReason::Replaced);
+    assert!(cmds[1200].velocity[0].abs() > 0.01, "replaced while moving");
+    assert_eq!(*states_of(&statuses, 5).last().unwrap(), GoalState::Reached);
+    assert!((cmds[3499].position[0] + 0.5).abs() < 1e-9);
+    assert_within_limits(&cmds);
+}
+
+#[test]
+fn waypoints_are_passed_at_their_ticks() {
+    let mut goal = TrajectoryGoal::empty(GoalKind::Waypoints, 6);
+    goal.arms = arm_bits::BOTH;
+    let points = [(800u64, 0.25), (1600, 0.55), (2400, 0.7)];
+    for (k, (tick, s0)) in points.iter().enumerate() {
+        let mut q = neutral14();
+        q[0] = *s0;
+        q[7] = -*s0;
+        q[3] = 0.75 + 0.2 * k as f64;
+        q[10] = q[3];
+        goal.waypoints[k] = GoalWaypoint {
+            tick: *tick,
+            position: q,
+        };
+    }
+    goal.waypoint_count = 3;
+    let (cmds, statuses) = run(3000, &[(0, goal)]);
+    assert_eq!(*states_of(&statuses, 6).last().unwrap(), GoalState::Reached);
+    for (k, (tick, s0)) in points.iter().enumerate() {
+        let c = &cmds[*tick as usize - 1];
+        assert!(
+            (c.position[0] - s0).abs() < 1e-6,
+            "waypoint {k}: {} vs {s0}",
+            c.position[0]
+        );
+        assert!((c.position[7] + s0).abs() < 1e-6);
+        if k + 1 < points.len() {
+            assert!(
+                c.velocity.iter().any(|v| v.abs() > 1e-3),
+                "passes through waypoint {k} without stopping"
+            );
+        }
+    }
+    assert_within_limits(&cmds);
+}
+
+fn rejected_reason(statuses: &[GoalStatus], id: u64) -> (GoalReason, String) {
+    let s = statuses.iter().find(|s| s.goal_id == id).unwrap();
+    assert_eq!(s.goal_state(), GoalState::Rejected, "{}", s.text());
+    (GoalReason::from_u16(s.reason), s.text().to_string())
+}
+
+#[test]
+fn bad_goals_are_rejected_and_the_motion_goes_on() {
+    let good = TrajectoryGoal::target(10, Side::Left, target(Side::Left), 2000);
+    let mut nan = target(Side::Left);
+    nan[2] = f64::NAN;
+    let mut far = target(Side::Left);
+    far[3] = 3.0;
+    let mut waypoints = TrajectoryGoal::empty(GoalKind::Waypoints, 14);
+    waypoints.arms = arm_bits::LEFT;
+    waypoints.waypoint_count = 2;
+    waypoints.waypoints[0] = GoalWaypoint {
+        tick: 900,
+        position: neutral14(),
+    };
+    waypoints.waypoints[1] = GoalWaypoint {
+        tick: 900,
+        position: neutral14(),
+    };
+    let bad = [
+        (11, TrajectoryGoal::target(11, Side::Left, nan, 1500)),
+        (12, TrajectoryGoal::target(12, Side::Left, far, 1500)),
+        (
+            13,
+            TrajectoryGoal::target(13, Side::Left, target(Side::Left), 200),
+        ),
+        (14, waypoints),
+    ];
+    let mut goals = vec![(0, good)];
+    goals.extend(bad.iter().map(|(_, g)| (500u64, *g)));
+    let (with_bad, statuses) = run(2500, &goals);
+    let (clean, _) = run(2500, &[(0, good)]);
+    assert_eq!(with_bad, clean, "rejected goals leave the motion untouched");
+    let (r, text) = rejected_reason(&statuses, 11);
+    assert_eq!(r, GoalReason::NotFinite);
+    assert!(text.contains("left_e0"), "{text}");
+    let (r, text) = rejected_reason(&statuses, 12);
+    assert_eq!(r, GoalReason::OutOfRange);
+    assert!(text.contains("left_e1") && text.contains("2.618"), "{text}");
+    let (r, text) = rejected_reason(&statuses, 13);
+    assert_eq!(r, GoalReason::InThePast);
+    assert!(text.contains("past"), "{text}");
+    let (r, _) = rejected_reason(&statuses, 14);
+    assert_eq!(r, GoalReason::NonMonotonic);
+}
+
+#[test]
+fn lost_lease_decelerates_within_limits_and_holds() {
+    let mut goal = TrajectoryGoal::target(20, Side::Left, target(Side::Left), 2500);
+    goal.lease_ticks = 100;
+    let mut keep = TrajectoryGoal::empty(GoalKind::KeepAlive, 20);
+    keep.arms = arm_bits::LEFT;
+    // Renewed at 90 and 180, then the sender goes silent: the lease runs out after tick 280.
+    let (cmds, statuses) = run(2500, &[(0, goal), (90, keep), (180, keep)]);
+    let aborted = statuses
+        .iter()
+        .find(|s| s.goal_state() == GoalState::Aborted)
+        .unwrap();
+    assert_eq!(
+        GoalReason::from_u16(aborted.reason),
+        GoalReason::LeaseExpired
+    );
+    assert_eq!(aborted.stamp.tick, 281);
+    let last = cmds.last().unwrap();
+    assert!(last.velocity.iter().all(|v| *v == 0.0), "holding");
+    assert!(
+        (last.position[0] - target(Side::Left)[0]).abs() > 0.1,
+        "stopped short of the target"
+    );
+    assert_eq!(cmds[2400].position, last.position);
+    assert_within_limits(&cmds);
+}
+
+#[test]
+fn stopped_samples_stop_the_commands_and_report_a_fault() {
+    let mut interp = Interpolator::new(baxter_config());
+    let goal = TrajectoryGoal::target(30, Side::Left, target(Side::Left), 2000);
+    assert!(
+        interp.step(None, &[]).is_none(),
+        "nothing before the first sample"
+    );
+    interp.step(Some(&sample(0, neutral14())), &[goal]).unwrap();
+    for t in 1..100 {
+        interp.step(Some(&sample(t, neutral14())), &[]).unwrap();
+    }
+    for _ in 0..20 {
+        assert!(
+            interp.step(None, &[]).is_some(),
+            "rides through a short gap"
+        );
+    }
+    assert!(interp.step(None, &[]).is_none());
+    assert!(interp.faulted());
+    let mut statuses = Vec::new();
+    while let Some(s) = interp.pop_status() {
+        statuses.push(s);
+    }
+    let last = statuses.last().unwrap();
+    assert_eq!(last.goal_state(), GoalState::Aborted);
+    assert_eq!(GoalReason::from_u16(last.reason), GoalReason::SamplesStale);
+    // Samples come back: it starts over, holding where the robot is.
+    let cmd = interp.step(Some(&sample(200, neutral14())), &[]).unwrap();
+    assert!(!interp.faulted());
+    assert_eq!(cmd.position, neutral14());
+}
+
+#[test]
+fn goals_wait_for_their_apply_tick() {
+    let mut goal = TrajectoryGoal::target(40, Side::Right, target(Side::Right), 1800);
+    goal.apply_tick = 600;
+    let (cmds, statuses) = run(2000, &[(0, goal)]);
+    assert_eq!(
+        cmds[599].position, cmds[0].position,
+        "nothing moves before the apply tick"
+    );
+    assert_eq!(statuses[0].stamp.tick, 600);
+    assert_eq!(
+        *states_of(&statuses, 40).last().unwrap(),
+        GoalState::Reached
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn random_goals_stay_within_limits(u in prop::array::uniform7(0.0f64..1.0), arrive in 50u64..3000, replace_at in 10u64..1500) {
+        let cfg = baxter_config();
+        let l = &cfg.limits[0];
+        let q: [f64; 7] = std::array::from_fn(|j| l.lower[j] + u[j] * (l.upper[j] - l.lower[j]));
+        let g1 = TrajectoryGoal::target(1, Side::Left, q, arrive);
+        let g2 = TrajectoryGoal::target(2, Side::Left, NEUTRAL, replace_at + 800);
+        let (cmds, _) = run(4000, &[(0, g1), (replace_at, g2)]);
+        assert_within_limits(&cmds);
+    }
+}

@@ -1,0 +1,86 @@
+//! The sampler's step function: each tick it takes the robot's newest state, stamps it with the
+//! tick and the monotonic clock, and hands it on as the stack's sample. It counts robot ticks
+//! that never reached it, so a recording can prove it lost none.
+
+use tactus_ipc::{JointSample, Stamp};
+
+/// Sampler state between ticks.
+#[derive(Debug, Clone, Default)]
+pub struct Sampler {
+    last_robot_tick: Option<u64>,
+    /// Robot ticks skipped between two states the sampler saw.
+    pub skipped: u64,
+    /// Ticks on which no new robot state had arrived.
+    pub idle_ticks: u64,
+    /// Samples produced.
+    pub produced: u64,
+}
+
+impl Sampler {
+    /// A sampler that has seen nothing yet.
+    pub fn new() -> Sampler {
+        Sampler::default()
+    }
+
+    /// One tick: `robot` is the newest robot state received this tick (if any), `now_ns` the
+    /// monotonic time of this tick (0 in lockstep). Returns the sample to publish.
+    #[inline]
+    pub fn step(&mut self, robot: Option<&JointSample>, now_ns: u64) -> Option<JointSample> {
+        let Some(state) = robot else {
+            self.idle_ticks += 1;
+            return None;
+        };
+        let tick = state.robot.tick;
+        if let Some(last) = self.last_robot_tick {
+            if tick <= last {
+                // An old or repeated state: nothing new to sample.
+                self.idle_ticks += 1;
+                return None;
+            }
+            self.skipped += tick - last - 1;
+        }
+        self.last_robot_tick = Some(tick);
+        self.produced += 1;
+        let mut sample = *state;
+        sample.sampled = Stamp {
+            tick,
+            monotonic_ns: now_ns,
+        };
+        Some(sample)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(tick: u64) -> JointSample {
+        JointSample {
+            robot: Stamp {
+                tick,
+                monotonic_ns: 5,
+            },
+            ..JointSample::default()
+        }
+    }
+
+    #[test]
+    fn stamps_and_counts_gaps() {
+        let mut s = Sampler::new();
+        let out = s.step(Some(&state(1)), 100).unwrap();
+        assert_eq!(
+            out.sampled,
+            Stamp {
+                tick: 1,
+                monotonic_ns: 100
+            }
+        );
+        assert_eq!(out.robot.monotonic_ns, 5);
+        assert!(s.step(Some(&state(1)), 200).is_none(), "repeated state");
+        assert!(s.step(None, 300).is_none());
+        s.step(Some(&state(4)), 400).unwrap();
+        assert_eq!(s.skipped, 2);
+        assert_eq!(s.idle_ticks, 2);
+        assert_eq!(s.produced, 2);
+    }
+}

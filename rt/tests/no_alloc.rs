@@ -1,0 +1,152 @@
+//! Proof that the 1 kHz step functions allocate nothing: a counting global allocator around
+//! every step of a run that exercises goals, replacement, waypoints, rejections, leases, stops
+//! and a sample drop-out. (Locks and system calls: the step code calls neither — no `std::sync`,
+//! no I/O, no clock — which the allocator cannot see but `grep` can.)
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use tactus_ipc::{
+    GoalKind, GoalWaypoint, JointSample, NUM_JOINTS, Side, Stamp, TrajectoryGoal, arm_bits,
+};
+use tactus_rt::{ArmLimits, InterpConfig, Interpolator, Sampler};
+use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
+
+struct Counting;
+
+thread_local! {
+    static ACTIVE: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only counts on the side.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ACTIVE.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if ACTIVE.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` on this thread.
+fn allocations<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    COUNT.with(|c| c.set(0));
+    ACTIVE.with(|a| a.set(true));
+    let r = f();
+    ACTIVE.with(|a| a.set(false));
+    (r, COUNT.with(Cell::get))
+}
+
+fn config() -> InterpConfig {
+    let model = BaxterModel::builtin();
+    let robot = RobotConfig::default();
+    let limits = |side: Side| {
+        let arm = model.arm(side);
+        ArmLimits {
+            lower: arm.lower(),
+            upper: arm.upper(),
+            velocity: std::array::from_fn(|j| arm.joints[j].velocity),
+            acceleration: robot.limits.acceleration,
+            jerk: robot.limits.jerk,
+        }
+    };
+    InterpConfig {
+        limits: [limits(Side::Left), limits(Side::Right)],
+        sample_timeout_ticks: 20,
+    }
+}
+
+fn sample(tick: u64) -> JointSample {
+    JointSample {
+        robot: Stamp {
+            tick,
+            monotonic_ns: 0,
+        },
+        position: std::array::from_fn(|i| NEUTRAL[i % 7]),
+        ..JointSample::default()
+    }
+}
+
+#[test]
+fn the_counter_sees_allocations() {
+    let (v, n) = allocations(|| vec![1u8; 10]);
+    assert_eq!(v.len(), 10);
+    assert!(n >= 1);
+}
+
+#[test]
+fn interpolator_and_sampler_steps_allocate_nothing() {
+    let mut interp = Interpolator::new(config());
+    let mut sampler = Sampler::new();
+    let mut up = NEUTRAL;
+    up[1] = -1.0;
+    up[3] = 1.5;
+    let mut bad = up;
+    bad[2] = f64::NAN;
+    let mut waypoints = TrajectoryGoal::empty(GoalKind::Waypoints, 4);
+    waypoints.arms = arm_bits::BOTH;
+    waypoints.waypoint_count = 3;
+    for k in 0..3 {
+        let mut q: [f64; NUM_JOINTS] = std::array::from_fn(|i| NEUTRAL[i % 7]);
+        q[0] = 0.1 * (k + 1) as f64;
+        q[7] = -0.1 * (k + 1) as f64;
+        waypoints.waypoints[k] = GoalWaypoint {
+            tick: 3000 + 500 * k as u64,
+            position: q,
+        };
+    }
+    let mut leased = TrajectoryGoal::target(5, Side::Right, up, 5200);
+    leased.lease_ticks = 50;
+    let schedule: Vec<(u64, TrajectoryGoal)> = vec![
+        (10, TrajectoryGoal::target(1, Side::Left, up, 1500)),
+        (700, TrajectoryGoal::target(2, Side::Left, NEUTRAL, 2200)),
+        (800, TrajectoryGoal::target(3, Side::Right, bad, 1800)),
+        (900, TrajectoryGoal::target(6, Side::Right, up, 100)),
+        (2500, waypoints),
+        (4500, leased),
+    ];
+    // Warm up once (first trajectory computations may size internal buffers), then measure a
+    // second interpolator through the whole schedule.
+    for t in 0..20 {
+        let goals: Vec<TrajectoryGoal> = schedule
+            .iter()
+            .filter(|(at, _)| *at == t)
+            .map(|(_, g)| *g)
+            .collect();
+        interp.step(Some(&sample(t)), &goals);
+    }
+    let mut interp = Interpolator::new(config());
+    let mut total = 0;
+    let mut commands = 0;
+    for t in 0..6000u64 {
+        let goals: Vec<TrajectoryGoal> = schedule
+            .iter()
+            .filter(|(at, _)| *at == t)
+            .map(|(_, g)| *g)
+            .collect();
+        let robot = (!(5600..5650).contains(&t)).then(|| sample(t));
+        let ((), n) = allocations(|| {
+            let s = sampler.step(robot.as_ref(), t);
+            if interp.step(s.as_ref(), &goals).is_some() {
+                commands += 1;
+            }
+            while interp.pop_status().is_some() {}
+        });
+        total += n;
+    }
+    assert!(interp.faulted() || commands > 5900, "the schedule ran");
+    assert_eq!(total, 0, "step functions allocated {total} times");
+}
