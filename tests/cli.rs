@@ -195,7 +195,7 @@ fn sim_demo_moves_both_arms_through_every_pose() {
     let o = tactus(&["sim", "demo"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    for pose in ["arms up", "arms out", "hands forward", "wave", "neutral"] {
+    for pose in ["arms-up", "arms-out", "hands-forward", "wave", "neutral"] {
         let line = out
             .lines()
             .find(|l| l.starts_with(pose))

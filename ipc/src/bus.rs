@@ -182,6 +182,9 @@ impl Bus {
             name: node_name.to_string(),
             detail,
         };
+        // iceoryx2 warns about a missing config file on every start; keep only real errors
+        // unless IOX2_LOG_LEVEL asks for more.
+        set_log_level_from_env_or(LogLevel::Error);
         let name = NodeName::new(node_name).map_err(|e| err(format!("{e:?}")))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -260,9 +263,15 @@ impl Bus {
             })?;
         Ok(Sub {
             inner,
+            service,
             name: self.service_name::<T>(),
             _topic: PhantomData,
         })
+    }
+
+    /// Removes what crashed processes left (their nodes, ports and shared memory).
+    pub fn cleanup_dead_nodes(&self) {
+        self.node.try_cleanup_dead_nodes();
     }
 
     /// Number of subscribers currently connected to topic `T`.
@@ -312,6 +321,7 @@ impl<T: Topic> Pub<T> {
 /// A typed subscriber.
 pub struct Sub<T: Topic> {
     inner: Subscriber<ipc::Service, T::Msg, ()>,
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T::Msg, ()>,
     name: String,
     _topic: PhantomData<T>,
 }
@@ -328,6 +338,12 @@ impl<T: Topic> Sub<T> {
                 detail: format!("{e:?}"),
             }),
         }
+    }
+
+    /// Publishers connected to this topic now (read from shared memory, no system call).
+    /// A crashed publisher counts until some process runs the dead-node cleanup.
+    pub fn publishers(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
     }
 
     /// Drains the buffer and returns the newest message, if any arrived.

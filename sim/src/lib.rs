@@ -12,6 +12,7 @@ pub mod frame;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod poses;
 pub mod sim;
 pub mod teacher;
 

@@ -5,15 +5,20 @@ use std::time::Instant;
 
 use anyhow::Result;
 use tactus_ipc::{ARM_JOINTS, Side, TICK_S};
+use tactus_sim::poses::{NAMED_POSES, mirror};
 use tactus_sim::{ArmCommand, BaxterModel, NEUTRAL, RobotCommand, RobotConfig, SimBaxter, Tool};
 
 use crate::ModelArgs;
 
-/// The simulated Baxter.
+/// The simulated Baxter: `tactus sim --lockstep|--realtime` runs it as the stack's robot
+/// process (publishes robot state, takes commands); `tactus sim demo` runs a self-contained demo.
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct SimCmd {
     #[command(subcommand)]
-    action: SimAction,
+    action: Option<SimAction>,
+    #[command(flatten)]
+    process: crate::stack::SimProcessArgs,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -40,23 +45,10 @@ struct DemoArgs {
 impl SimCmd {
     pub fn run(&self) -> Result<()> {
         match &self.action {
-            SimAction::Demo(args) => args.run(),
+            Some(SimAction::Demo(args)) => args.run(),
+            None => crate::stack::run_sim(&self.process),
         }
     }
-}
-
-/// Left-arm poses of the demo (s0 s1 e0 e1 w0 w1 w2); the right arm mirrors them.
-const POSES: [(&str, [f64; ARM_JOINTS]); 5] = [
-    ("arms up", [0.2, -1.3, 0.0, 0.3, 0.0, 0.9, 0.0]),
-    ("arms out", [0.9, -0.2, 0.0, 0.2, 0.0, 0.0, 0.0]),
-    ("hands forward", [-0.3, -0.6, 0.0, 1.4, 0.0, 0.8, 0.0]),
-    ("wave", [0.4, -0.9, -0.8, 1.8, 1.2, 0.6, 1.0]),
-    ("neutral", NEUTRAL),
-];
-
-/// The right-arm mirror of a left-arm pose (reflection through the x–z plane of `base`).
-fn mirror(q: &[f64; ARM_JOINTS]) -> [f64; ARM_JOINTS] {
-    [-q[0], q[1], -q[2], q[3], -q[4], q[5], -q[6]]
 }
 
 /// Minimum-jerk move duration so that no joint exceeds `speed` × its velocity and
@@ -121,7 +113,9 @@ impl DemoArgs {
         let wall = Instant::now();
         let mut from = [NEUTRAL, NEUTRAL];
         let mut worst_track: f64 = 0.0;
-        for (name, left) in POSES {
+        // Through every named pose, ending where it started.
+        for (name, left) in NAMED_POSES.iter().skip(1).chain(NAMED_POSES.iter().take(1)) {
+            let (name, left) = (*name, *left);
             let to = [left, mirror(&left)];
             for side in Side::BOTH {
                 if let Some(j) = model.arm(side).first_violation(&to[side.index()]) {

@@ -169,7 +169,7 @@ pub struct IkCmd {
     model: ModelArgs,
 }
 
-fn parse_side(s: &str) -> Result<Side, String> {
+pub fn parse_side(s: &str) -> Result<Side, String> {
     s.parse::<Side>().map_err(|e| e.to_string())
 }
 

@@ -4,6 +4,7 @@
 mod demo;
 mod kin;
 mod model_cmd;
+mod stack;
 mod teach_sim;
 
 use std::path::PathBuf;
@@ -27,11 +28,11 @@ struct Cli {
 pub struct ModelArgs {
     /// URDF to read instead of the built-in Baxter model.
     #[arg(long, value_name = "FILE", global = true)]
-    urdf: Option<PathBuf>,
+    pub urdf: Option<PathBuf>,
     /// TOML overriding acceleration/jerk limits, controller gains, sensor and gripper models
     /// (see `tactus model --print-config` for every field and its default).
     #[arg(long, value_name = "FILE", global = true)]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
 }
 
 impl ModelArgs {
@@ -69,9 +70,20 @@ enum Command {
     Sim(demo::SimCmd),
     /// Record demonstrations from the simulated kinesthetic teacher.
     TeachSim(teach_sim::TeachSimCmd),
+    /// The 1 kHz sampler process: stamps the robot's state and publishes it as samples.
+    Sampler(stack::SamplerArgs),
+    /// The 1 kHz trajectory interpolator process: goals in, limited joint commands out.
+    Interp(stack::InterpArgs),
+    /// Start sim, sampler and interpolator as separate processes and supervise them.
+    Up(stack::UpArgs),
+    /// Send a trajectory goal to a running stack and print its status until it ends.
+    Goal(stack::GoalArgs),
 }
 
 fn main() -> ExitCode {
+    // Like any Unix filter: a reader that closes early (`tactus fk … | head`) ends us quietly.
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Model(cmd) => cmd.run(),
@@ -79,10 +91,13 @@ fn main() -> ExitCode {
         Command::Ik(cmd) => cmd.run(),
         Command::Sim(cmd) => cmd.run(),
         Command::TeachSim(cmd) => cmd.run(),
+        Command::Sampler(args) => stack::run_sampler(&args),
+        Command::Interp(args) => stack::run_interp(&args),
+        Command::Up(args) => stack::run_up(&args),
+        Command::Goal(args) => stack::run_goal(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(err) if is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("tactus: error: {err:#}");
             ExitCode::FAILURE
@@ -90,10 +105,3 @@ fn main() -> ExitCode {
     }
 }
 
-/// A reader that closed our stdout early (`tactus fk … | head`) is not an error.
-fn is_broken_pipe(err: &anyhow::Error) -> bool {
-    err.chain().any(|e| {
-        e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
-            || e.downcast_ref::<csv::Error>().is_some_and(|c| matches!(c.kind(), csv::ErrorKind::Io(io) if io.kind() == std::io::ErrorKind::BrokenPipe))
-    })
-}

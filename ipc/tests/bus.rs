@@ -1,0 +1,39 @@
+//! Two endpoints of a stack exchange messages through iceoryx2 shared memory.
+
+use tactus_ipc::bus::{GoalTopic, SampleTopic};
+use tactus_ipc::{Bus, JointSample, Side, Stamp, TrajectoryGoal};
+
+fn prefix(name: &str) -> String {
+    format!("tactus-test-{}-{name}", std::process::id())
+}
+
+#[test]
+fn samples_travel_and_latest_keeps_the_newest() {
+    let p = prefix("samples");
+    let a = Bus::new(&p, "pub").unwrap();
+    let b = Bus::new(&p, "sub").unwrap();
+    let publisher = a.publisher::<SampleTopic>().unwrap();
+    let subscriber = b.subscriber::<SampleTopic>().unwrap();
+    assert_eq!(subscriber.publishers(), 1);
+    for tick in 1..=5 {
+        let s = JointSample {
+            robot: Stamp { tick, monotonic_ns: 0 },
+            ..JointSample::default()
+        };
+        publisher.send(&s).unwrap();
+    }
+    assert_eq!(subscriber.next().unwrap().unwrap().robot.tick, 1);
+    assert_eq!(subscriber.latest().unwrap().unwrap().robot.tick, 5);
+    assert!(subscriber.next().unwrap().is_none());
+    assert_eq!(a.service_name::<SampleTopic>(), format!("{p}/sampler/joints"));
+}
+
+#[test]
+fn prefixes_keep_stacks_apart() {
+    let a = Bus::new(&prefix("one"), "a").unwrap();
+    let b = Bus::new(&prefix("two"), "b").unwrap();
+    let publisher = a.publisher::<GoalTopic>().unwrap();
+    let other = b.subscriber::<GoalTopic>().unwrap();
+    publisher.send(&TrajectoryGoal::target(1, Side::Left, [0.0; 7], 10)).unwrap();
+    assert!(other.next().unwrap().is_none());
+}
