@@ -74,15 +74,16 @@ pub trait Topic {
 }
 
 /// Robot state as the robot (simulator or hardware backend) publishes it each tick.
-/// History 1 so a starting sampler sees the current state at once; buffer 8: the sampler
-/// drains it every tick and keeps the newest, and in lockstep waits for each tick in turn.
+/// History 1 so a starting sampler sees the current state at once. Buffer 4096 (4 s): in real
+/// time the sampler drains it every tick and keeps the newest; in lockstep it takes every tick
+/// in turn, and a robot running on without an interpolator may get seconds ahead of it.
 pub struct RobotStateTopic;
 impl Topic for RobotStateTopic {
     type Msg = JointSample;
     const LEAF: &'static str = "robot/state";
     const QOS: Qos = Qos {
         history: 1,
-        buffer: 8,
+        buffer: 4096,
         publishers: 1,
         subscribers: 4,
     };
@@ -175,8 +176,8 @@ pub struct Bus {
 }
 
 impl Bus {
-    /// Joins the stack named `prefix` as `node_name`, first removing what crashed processes
-    /// left behind (iceoryx2's dead-node cleanup).
+    /// Joins the stack named `prefix` as `node_name`. iceoryx2 removes what crashed processes
+    /// left behind (dead-node cleanup) whenever a node is created and a service opened.
     pub fn new(prefix: &str, node_name: &str) -> Result<Bus, IpcError> {
         let err = |detail: String| IpcError::Node {
             name: node_name.to_string(),
@@ -191,7 +192,6 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| err(format!("{e:?}")))?;
-        node.try_cleanup_dead_nodes();
         Ok(Bus {
             node,
             prefix: prefix.trim_end_matches('/').to_string(),
@@ -309,6 +309,16 @@ impl<T: Topic> Pub<T> {
         Ok(())
     }
 
+    /// Connects subscribers that joined since the last send and hands them the history. A
+    /// publisher that goes quiet while it waits (lockstep) must call this, or a late subscriber
+    /// would never see the message it waits for.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.inner
+            .update_connections()
+            .map_err(|e| self.fail(format!("{e:?}")))
+    }
+
     fn fail(&self, detail: String) -> IpcError {
         IpcError::Transfer {
             op: "send",
@@ -321,7 +331,8 @@ impl<T: Topic> Pub<T> {
 /// A typed subscriber.
 pub struct Sub<T: Topic> {
     inner: Subscriber<ipc::Service, T::Msg, ()>,
-    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T::Msg, ()>,
+    service:
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T::Msg, ()>,
     name: String,
     _topic: PhantomData<T>,
 }
@@ -344,6 +355,11 @@ impl<T: Topic> Sub<T> {
     /// A crashed publisher counts until some process runs the dead-node cleanup.
     pub fn publishers(&self) -> usize {
         self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// How many unread messages this subscriber holds before the oldest is overwritten.
+    pub fn buffer_size(&self) -> usize {
+        self.inner.buffer_size()
     }
 
     /// Drains the buffer and returns the newest message, if any arrived.

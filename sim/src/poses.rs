@@ -41,7 +41,10 @@ mod tests {
         for (name, _) in NAMED_POSES {
             for side in Side::BOTH {
                 let q = named_pose(name, side).unwrap();
-                assert!(model.arm(side).first_violation(&q).is_none(), "{name} {side}");
+                assert!(
+                    model.arm(side).first_violation(&q).is_none(),
+                    "{name} {side}"
+                );
             }
         }
         assert!(named_pose("moonwalk", Side::Left).is_none());

@@ -104,4 +104,3 @@ fn main() -> ExitCode {
         }
     }
 }
-

@@ -11,14 +11,18 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use tactus_ipc::bus::{ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic};
+use tactus_ipc::bus::{
+    ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic,
+};
 use tactus_ipc::{
-    ARM_JOINTS, ArmMode, Bus, GoalKind, GoalReason, GoalState, JointCommand, JointSample, MESSAGE_VERSION, Side, Stamp,
-    TrajectoryGoal, arm_bits, fault,
+    ARM_JOINTS, ArmMode, Bus, GoalKind, GoalReason, GoalState, JointCommand, JointSample,
+    MESSAGE_VERSION, Side, Stamp, TrajectoryGoal, arm_bits, fault,
 };
 use tactus_rt::driver::{WaitError, prepare_thread, run_realtime, wait_for};
 use tactus_rt::histogram::Summary;
-use tactus_rt::{ArmLimits, Flow, Histogram, InterpConfig, Interpolator, RtOptions, RtStats, Sampler, os};
+use tactus_rt::{
+    ArmLimits, Flow, Histogram, InterpConfig, Interpolator, RtOptions, RtStats, Sampler, os,
+};
 use tactus_sim::{ArmCommand, BaxterModel, RobotCommand, RobotConfig, RobotState, SimBaxter};
 
 use crate::ModelArgs;
@@ -72,7 +76,11 @@ impl StackArgs {
     /// Arguments that reproduce these options for a child process.
     fn child_args(&self) -> Vec<String> {
         let mut v = vec!["--prefix".to_string(), self.prefix.clone()];
-        v.push(if self.realtime { "--realtime".into() } else { "--lockstep".into() });
+        v.push(if self.realtime {
+            "--realtime".into()
+        } else {
+            "--lockstep".into()
+        });
         if let Some(p) = self.fifo {
             v.extend(["--fifo".into(), p.to_string()]);
         }
@@ -101,7 +109,8 @@ fn summary_json(s: &Summary) -> serde_json::Value {
 fn write_stats(path: &Option<PathBuf>, value: serde_json::Value) -> Result<()> {
     if let Some(path) = path {
         let tmp = path.with_extension("partial");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&value)?).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::write(&tmp, serde_json::to_string_pretty(&value)?)
+            .with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
     }
     Ok(())
@@ -124,7 +133,10 @@ fn warn_all(who: &str, warnings: Vec<String>) {
 
 /// The robot state of the simulator as a message.
 fn state_message(state: &RobotState, now_ns: u64) -> JointSample {
-    let stamp = Stamp { tick: state.tick.0, monotonic_ns: now_ns };
+    let stamp = Stamp {
+        tick: state.tick.0,
+        monotonic_ns: now_ns,
+    };
     let mut faults = 0;
     if state.holding[0] {
         faults |= fault::LEFT_HOLDING;
@@ -246,7 +258,11 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
                 return Flow::Stop;
             }
             let _ = cycle;
-            if sim.tick().0 >= limit { Flow::Stop } else { Flow::Continue }
+            if sim.tick().0 >= limit {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
         });
         if let Some(e) = error {
             return Err(e.into());
@@ -269,31 +285,39 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
         let n = sim.tick().0;
         if granted <= n {
             granted = wait_for(watchdog.max(Duration::from_secs(3600)), || {
-                grants.latest().map(|g| g.map(|g| g.run_until_tick).filter(|&t| t > n))
+                states.update_connections()?;
+                grants
+                    .latest()
+                    .map(|g| g.map(|g| g.run_until_tick).filter(|&t| t > n))
             })
             .map_err(stalled("clock grant"))?;
         }
         // Wait for the interpolator's command for tick n, unless no interpolator is there
         // (then the robot runs on and holds after its command timeout, as the real one would).
         let grace_until = startup_grace.take();
-        let command = wait_for(watchdog, || -> Result<Option<Option<JointCommand>>, tactus_ipc::IpcError> {
-            while let Some(cmd) = commands.next()? {
-                if cmd.stamp.tick == n {
-                    return Ok(Some(Some(cmd)));
+        let command = wait_for(
+            watchdog,
+            || -> Result<Option<Option<JointCommand>>, tactus_ipc::IpcError> {
+                while let Some(cmd) = commands.next()? {
+                    if cmd.stamp.tick == n {
+                        return Ok(Some(Some(cmd)));
+                    }
                 }
-            }
-            if commands.publishers() > 0 {
-                saw_interp = true;
-                polls += 1;
-                if polls.is_multiple_of(5000) {
-                    // A crashed interpolator stays listed until its node is cleaned up.
-                    bus.cleanup_dead_nodes();
+                states.update_connections()?;
+                if commands.publishers() > 0 {
+                    saw_interp = true;
+                    polls += 1;
+                    if polls.is_multiple_of(5000) {
+                        // A crashed interpolator stays listed until its node is cleaned up.
+                        bus.cleanup_dead_nodes();
+                    }
+                    return Ok(None);
                 }
-                return Ok(None);
-            }
-            let waiting_for_start = !saw_interp && grace_until.is_some_and(|t| os::monotonic_ns() < t);
-            Ok(if waiting_for_start { None } else { Some(None) })
-        })
+                let waiting_for_start =
+                    !saw_interp && grace_until.is_some_and(|t| os::monotonic_ns() < t);
+                Ok(if waiting_for_start { None } else { Some(None) })
+            },
+        )
         .map_err(stalled("command"))?;
         if let Some(cmd) = command {
             let _ = sim.command(&robot_command(&cmd));
@@ -304,7 +328,9 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
     Ok(())
 }
 
-fn stalled<E: std::error::Error + Send + Sync + 'static>(what: &'static str) -> impl FnOnce(WaitError<E>) -> anyhow::Error {
+fn stalled<E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+) -> impl FnOnce(WaitError<E>) -> anyhow::Error {
     move |e| anyhow::Error::new(e).context(format!("waiting for the {what}"))
 }
 
@@ -331,9 +357,11 @@ pub fn run_sampler(args: &SamplerArgs) -> Result<()> {
         let mut stats = RtStats::default();
         let mut error = None;
         run_realtime(&opts, grid_start(), &mut stats, |_, _| {
-            let result = robot.latest().and_then(|state| match sampler.step(state.as_ref(), os::monotonic_ns()) {
-                Some(s) => samples.send(&s),
-                None => Ok(()),
+            let result = robot.latest().and_then(|state| {
+                match sampler.step(state.as_ref(), os::monotonic_ns()) {
+                    Some(s) => samples.send(&s),
+                    None => Ok(()),
+                }
             });
             match result {
                 Ok(()) => Flow::Continue,
@@ -353,7 +381,10 @@ pub fn run_sampler(args: &SamplerArgs) -> Result<()> {
     }
     let watchdog = args.stack.watchdog();
     while !os::termination_requested() {
-        let state = match wait_for(watchdog, || robot.next()) {
+        let state = match wait_for(watchdog, || {
+            samples.update_connections()?;
+            robot.next()
+        }) {
             Ok(s) => s,
             Err(WaitError::Terminated) => break,
             Err(WaitError::Timeout(_)) => {
@@ -367,7 +398,10 @@ pub fn run_sampler(args: &SamplerArgs) -> Result<()> {
         }
     }
     if sampler.skipped > 0 {
-        eprintln!("tactus sampler: {} robot ticks never reached the sampler", sampler.skipped);
+        eprintln!(
+            "tactus sampler: {} robot ticks never reached the sampler",
+            sampler.skipped
+        );
     }
     Ok(())
 }
@@ -407,7 +441,10 @@ mod heapless_batch {
             }
         }
 
-        pub fn fill(&mut self, sub: &tactus_ipc::Sub<tactus_ipc::bus::GoalTopic>) -> Result<(), tactus_ipc::IpcError> {
+        pub fn fill(
+            &mut self,
+            sub: &tactus_ipc::Sub<tactus_ipc::bus::GoalTopic>,
+        ) -> Result<(), tactus_ipc::IpcError> {
             self.len = 0;
             while self.len < self.goals.len() {
                 match sub.next()? {
@@ -442,7 +479,10 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let statuses = bus.publisher::<StatusTopic>()?;
     let mut batch = Box::new(GoalBatch::new());
     let mut latency = Histogram::new();
-    let publish = |interp: &mut Interpolator, cmd: Option<JointCommand>, now_ns: u64| -> Result<(), tactus_ipc::IpcError> {
+    let publish = |interp: &mut Interpolator,
+                   cmd: Option<JointCommand>,
+                   now_ns: u64|
+     -> Result<(), tactus_ipc::IpcError> {
         if let Some(mut c) = cmd {
             c.stamp.monotonic_ns = now_ns;
             commands.send(&c)?;
@@ -546,7 +586,12 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
     let stats = |name: &str| -> Vec<String> {
         args.stats_dir
             .as_ref()
-            .map(|d| vec!["--stats".to_string(), d.join(format!("{name}.json")).display().to_string()])
+            .map(|d| {
+                vec![
+                    "--stats".to_string(),
+                    d.join(format!("{name}.json")).display().to_string(),
+                ]
+            })
             .unwrap_or_default()
     };
     let mut sim_args = vec!["sim".to_string()];
@@ -569,7 +614,11 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
     interp_args.extend(stats("interp"));
     let mut children: Vec<(&str, std::process::Child)> = Vec::new();
     // Consumers first, so no tick is produced before its reader exists.
-    for (name, a) in [("interp", &interp_args), ("sampler", &sampler_args), ("sim", &sim_args)] {
+    for (name, a) in [
+        ("interp", &interp_args),
+        ("sampler", &sampler_args),
+        ("sim", &sim_args),
+    ] {
         let child = std::process::Command::new(&exe)
             .args(a)
             .spawn()
@@ -577,8 +626,15 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
         eprintln!("tactus up: started {name} (pid {})", child.id());
         children.push((name, child));
     }
-    let mode = if args.stack.realtime { "real time" } else { "lockstep" };
-    eprintln!("tactus up: stack {:?} running in {mode}; Ctrl-C stops it", args.stack.prefix);
+    let mode = if args.stack.realtime {
+        "real time"
+    } else {
+        "lockstep"
+    };
+    eprintln!(
+        "tactus up: stack {:?} running in {mode}; Ctrl-C stops it",
+        args.stack.prefix
+    );
     let mut failed = false;
     loop {
         if os::termination_requested() {
@@ -590,7 +646,9 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
                 if *name == "sim" && status.success() {
                     sim_done = true;
                 } else if !status.success() || *name != "sim" {
-                    eprintln!("tactus up: {name} exited ({status}); the others keep running safely (the robot holds after its command timeout)");
+                    eprintln!(
+                        "tactus up: {name} exited ({status}); the others keep running safely (the robot holds after its command timeout)"
+                    );
                     failed |= !status.success();
                 }
             }
@@ -659,7 +717,9 @@ fn parse_offset(s: &str) -> Result<f64, String> {
     } else {
         (t, 1.0)
     };
-    let v: f64 = num.parse().map_err(|_| format!("{s:?} is not a time such as +1.5s or 800ms"))?;
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{s:?} is not a time such as +1.5s or 800ms"))?;
     if !(v.is_finite() && v >= 0.0) {
         return Err(format!("{s:?} must be a time from now, not negative"));
     }
@@ -671,7 +731,10 @@ pub fn run_goal(args: &GoalArgs) -> Result<()> {
     os::install_termination_handler();
     let target: [f64; ARM_JOINTS] = match (&args.pose, &args.joints) {
         (Some(name), _) => tactus_sim::poses::named_pose(name, args.arm).with_context(|| {
-            format!("unknown pose {name:?}; known poses: {}", tactus_sim::poses::pose_names().join(", "))
+            format!(
+                "unknown pose {name:?}; known poses: {}",
+                tactus_sim::poses::pose_names().join(", ")
+            )
         })?,
         (None, Some(j)) => std::array::from_fn(|k| j[k]),
         (None, None) => bail!("give --pose NAME or --joints s0,s1,e0,e1,w0,w1,w2"),
@@ -682,19 +745,30 @@ pub fn run_goal(args: &GoalArgs) -> Result<()> {
     let goals = bus.publisher::<GoalTopic>()?;
     let timeout = Duration::from_secs_f64(args.timeout.max(0.1));
     let latest = wait_for(timeout, || samples.latest()).map_err(|e| {
-        anyhow::Error::new(e).context(format!("no samples from stack {:?}: is `tactus up` running?", args.prefix))
+        anyhow::Error::new(e).context(format!(
+            "no samples from stack {:?}: is `tactus up` running?",
+            args.prefix
+        ))
     })?;
     if latest.arm_mode(args.arm) == ArmMode::ZeroGravity {
         bail!("the {} arm is in zero-gravity mode", args.arm);
     }
     let now = latest.robot.tick;
     let arrival = now + (args.at * 1000.0).round() as u64;
-    let id = args.id.unwrap_or_else(|| os::monotonic_ns() ^ u64::from(std::process::id()));
+    let id = args
+        .id
+        .unwrap_or_else(|| os::monotonic_ns() ^ u64::from(std::process::id()));
     let mut goal = TrajectoryGoal::target(id, args.arm, target, arrival);
     goal.lease_ticks = args.lease_ms;
-    goal.stamp = Stamp { tick: now, monotonic_ns: os::monotonic_ns() };
+    goal.stamp = Stamp {
+        tick: now,
+        monotonic_ns: os::monotonic_ns(),
+    };
     goals.send(&goal)?;
-    println!("goal {id}: {} arm to {:?} at tick {arrival} ({:+.3} s from tick {now})", args.arm, target, args.at);
+    println!(
+        "goal {id}: {} arm to {:?} at tick {arrival} ({:+.3} s from tick {now})",
+        args.arm, target, args.at
+    );
     let mut keep = TrajectoryGoal::empty(GoalKind::KeepAlive, id);
     keep.arms = arm_bits::of(args.arm);
     let started = os::monotonic_ns();
@@ -706,13 +780,34 @@ pub fn run_goal(args: &GoalArgs) -> Result<()> {
             }
             let state = s.goal_state();
             match state {
-                GoalState::Late => println!("goal {id}: late by {:.0} ms, arrives at tick {}: {}", s.late_ms, s.arrival_tick, s.text()),
+                GoalState::Late => println!(
+                    "goal {id}: late by {:.0} ms, arrives at tick {}: {}",
+                    s.late_ms,
+                    s.arrival_tick,
+                    s.text()
+                ),
                 GoalState::Rejected | GoalState::Aborted => {
-                    println!("goal {id}: {state:?} ({:?}): {}", GoalReason::from_u16(s.reason), s.text());
-                    bail!("goal {id} {}: {}", if state == GoalState::Rejected { "rejected" } else { "aborted" }, s.text());
+                    println!(
+                        "goal {id}: {state:?} ({:?}): {}",
+                        GoalReason::from_u16(s.reason),
+                        s.text()
+                    );
+                    bail!(
+                        "goal {id} {}: {}",
+                        if state == GoalState::Rejected {
+                            "rejected"
+                        } else {
+                            "aborted"
+                        },
+                        s.text()
+                    );
                 }
                 GoalState::Reached => println!("goal {id}: Reached at tick {}", s.arrival_tick),
-                _ => println!("goal {id}: {state:?} at tick {} ({})", s.stamp.tick, s.text()),
+                _ => println!(
+                    "goal {id}: {state:?} at tick {} ({})",
+                    s.stamp.tick,
+                    s.text()
+                ),
             }
             if state == GoalState::Reached {
                 return Ok(());
@@ -731,7 +826,10 @@ pub fn run_goal(args: &GoalArgs) -> Result<()> {
             last_keep = t;
         }
         if t - started > timeout.as_nanos() as u64 + (args.at * 1e9) as u64 {
-            bail!("no final status for goal {id} within {:?} after its arrival time", timeout);
+            bail!(
+                "no final status for goal {id} within {:?} after its arrival time",
+                timeout
+            );
         }
         std::thread::sleep(Duration::from_millis(2));
     }

@@ -1,0 +1,393 @@
+//! Multi-process tests of the real-time stack in lockstep: real `tactus` processes (sim,
+//! sampler, interpolator) talking over iceoryx2, driven tick by tick from the test through
+//! clock grants, so every run is deterministic.
+
+use std::collections::hash_map::DefaultHasher;
+use std::hash::{Hash, Hasher};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use tactus_ipc::bus::{ClockTopic, GoalTopic, RobotCommandTopic, SampleTopic, StatusTopic};
+use tactus_ipc::{
+    Bus, ClockGrant, GoalReason, GoalState, GoalStatus, JointCommand, JointSample, MESSAGE_VERSION,
+    Side, TrajectoryGoal, fault,
+};
+use tactus_sim::poses::named_pose;
+
+fn unique_prefix(name: &str) -> String {
+    format!("tactus-it-{}-{name}", std::process::id())
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    Proc(Some(
+        Command::new(env!("CARGO_BIN_EXE_tactus"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("tactus starts"),
+    ))
+}
+
+/// A child process that is stopped (SIGTERM, then waited for) when dropped, so a failing
+/// test leaves no process behind.
+struct Proc(Option<Child>);
+
+impl Proc {
+    fn kill_now(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            c.kill().unwrap();
+            c.wait().unwrap();
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc_kill(child.id() as i32, 15) };
+            let _ = child.wait();
+        }
+    }
+}
+
+fn stop(child: Proc) {
+    drop(child);
+}
+
+unsafe extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
+
+/// What a lockstep run produced.
+struct Run {
+    commands: Vec<JointCommand>,
+    samples: Vec<JointSample>,
+    statuses: Vec<GoalStatus>,
+}
+
+/// The test's side of a paused lockstep stack: it injects goals and grants ticks.
+struct Driver {
+    bus: Bus,
+    grants: tactus_ipc::Pub<ClockTopic>,
+    goals: tactus_ipc::Pub<GoalTopic>,
+    commands: tactus_ipc::Sub<RobotCommandTopic>,
+    samples: tactus_ipc::Sub<SampleTopic>,
+    statuses: tactus_ipc::Sub<StatusTopic>,
+    run: Run,
+}
+
+impl Driver {
+    fn new(prefix: &str) -> Driver {
+        let bus = Bus::new(prefix, "test-driver").unwrap();
+        Driver {
+            grants: bus.publisher::<ClockTopic>().unwrap(),
+            goals: bus.publisher::<GoalTopic>().unwrap(),
+            commands: bus.subscriber::<RobotCommandTopic>().unwrap(),
+            samples: bus.subscriber::<SampleTopic>().unwrap(),
+            statuses: bus.subscriber::<StatusTopic>().unwrap(),
+            bus,
+            run: Run {
+                commands: Vec::new(),
+                samples: Vec::new(),
+                statuses: Vec::new(),
+            },
+        }
+    }
+
+    fn drain(&mut self) {
+        while let Some(c) = self.commands.next().unwrap() {
+            self.run.commands.push(c);
+        }
+        while let Some(s) = self.samples.next().unwrap() {
+            self.run.samples.push(s);
+        }
+        while let Some(s) = self.statuses.next().unwrap() {
+            self.run.statuses.push(s);
+        }
+    }
+
+    /// Waits until the interpolator's command for tick `tick` has arrived.
+    fn wait_command(&mut self, tick: u64) {
+        let start = Instant::now();
+        loop {
+            self.drain();
+            if self
+                .run
+                .commands
+                .last()
+                .is_some_and(|c| c.stamp.tick >= tick)
+            {
+                return;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "no command for tick {tick}"
+            );
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+
+    /// Lets the robot step to tick `until`, `chunk` ticks at a time (the command topic keeps
+    /// only a few messages), sending each goal when the stack stands at its tick.
+    fn advance(&mut self, until: u64, goals: &mut Vec<(u64, TrajectoryGoal)>) {
+        let chunk = 4;
+        let mut at = self.run.commands.last().map_or(0, |c| c.stamp.tick);
+        while at < until {
+            let next = (at + chunk).min(until);
+            for (_, g) in goals.extract_if(.., |(t, _)| *t <= at) {
+                let mut g = g;
+                // The stack stands at tick `at`; applying at `at + 1` makes the outcome
+                // independent of whether the interpolator has already taken tick `at`.
+                g.apply_tick = at + 1;
+                self.goals.send(&g).unwrap();
+            }
+            self.grants
+                .send(&ClockGrant {
+                    version: MESSAGE_VERSION,
+                    reserved: [0; 3],
+                    run_until_tick: next,
+                })
+                .unwrap();
+            self.wait_command(next);
+            at = next;
+        }
+    }
+}
+
+/// Runs a paused lockstep stack (`tactus up`) for `ticks` with goals sent at given ticks.
+fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run {
+    let prefix = unique_prefix(name);
+    let mut driver = Driver::new(&prefix);
+    let up = spawn(&[
+        "up",
+        "--lockstep",
+        "--paused",
+        "--prefix",
+        &prefix,
+        "--ticks",
+        &ticks.to_string(),
+    ]);
+    driver.wait_command(0);
+    let mut pending = goals.to_vec();
+    driver.advance(ticks - 1, &mut pending);
+    driver.drain();
+    stop(up);
+    let _ = &driver.bus;
+    driver.run
+}
+
+fn hash_commands(cmds: &[JointCommand]) -> u64 {
+    let mut h = DefaultHasher::new();
+    for c in cmds {
+        c.stamp.tick.hash(&mut h);
+        for v in c.position.iter().chain(&c.velocity).chain(&c.acceleration) {
+            v.to_bits().hash(&mut h);
+        }
+    }
+    h.finish()
+}
+
+fn arms_up() -> [f64; 7] {
+    named_pose("arms-up", Side::Left).unwrap()
+}
+
+#[test]
+fn goal_brings_the_simulated_arm_there_on_time_and_runs_are_identical() {
+    let goal = TrajectoryGoal::target(1, Side::Left, arms_up(), 1500);
+    let first = lockstep_run("goal-a", 2200, &[(5, goal)]);
+    let reached = first
+        .statuses
+        .iter()
+        .find(|s| s.goal_id == 1 && s.goal_state() == GoalState::Reached)
+        .expect("goal reached");
+    assert_eq!(reached.arrival_tick, 1500);
+    // The robot itself (sampled joint angles) is at the pose shortly after the arrival tick.
+    let at = |tick: u64| {
+        first
+            .samples
+            .iter()
+            .find(|s| s.robot.tick == tick)
+            .expect("sample")
+    };
+    let arrived = at(1500);
+    let settled = at(1700);
+    for j in 0..7 {
+        assert!(
+            (arrived.position[j] - arms_up()[j]).abs() < 0.05,
+            "joint {j} at arrival: {}",
+            arrived.position[j]
+        );
+        assert!(
+            (settled.position[j] - arms_up()[j]).abs() < 0.01,
+            "joint {j} settled: {}",
+            settled.position[j]
+        );
+    }
+    // Every sample arrived, in order, none lost.
+    for (i, s) in first.samples.iter().enumerate() {
+        assert_eq!(s.robot.tick, i as u64);
+    }
+    let second = lockstep_run("goal-b", 2200, &[(5, goal)]);
+    assert_eq!(first.commands.len(), second.commands.len());
+    assert_eq!(
+        hash_commands(&first.commands),
+        hash_commands(&second.commands),
+        "lockstep runs are bit-identical"
+    );
+    assert_eq!(first.samples, second.samples);
+}
+
+#[test]
+fn bad_goals_are_rejected_through_the_stack() {
+    let mut nan = arms_up();
+    nan[1] = f64::NAN;
+    let goals = [
+        (5, TrajectoryGoal::target(7, Side::Right, nan, 900)),
+        (5, TrajectoryGoal::target(8, Side::Right, arms_up(), 3)),
+    ];
+    let run = lockstep_run("reject", 200, &goals);
+    let rejected = |id: u64| {
+        run.statuses
+            .iter()
+            .find(|s| s.goal_id == id)
+            .expect("a status")
+    };
+    assert_eq!(rejected(7).goal_state(), GoalState::Rejected);
+    assert_eq!(
+        GoalReason::from_u16(rejected(7).reason),
+        GoalReason::NotFinite
+    );
+    assert!(
+        rejected(7).text().contains("right_s1"),
+        "{}",
+        rejected(7).text()
+    );
+    assert_eq!(
+        GoalReason::from_u16(rejected(8).reason),
+        GoalReason::InThePast
+    );
+    assert!(
+        run.commands
+            .windows(2)
+            .all(|w| w[0].position == w[1].position),
+        "nothing moved"
+    );
+}
+
+#[test]
+fn a_sender_that_stops_renewing_its_lease_stops_the_arm() {
+    let mut goal = TrajectoryGoal::target(9, Side::Left, arms_up(), 2500);
+    goal.lease_ticks = 200;
+    let run = lockstep_run("lease", 2000, &[(5, goal)]);
+    let aborted = run
+        .statuses
+        .iter()
+        .find(|s| s.goal_state() == GoalState::Aborted)
+        .expect("aborted");
+    assert_eq!(
+        GoalReason::from_u16(aborted.reason),
+        GoalReason::LeaseExpired
+    );
+    let last = run.commands.last().unwrap();
+    assert!(
+        last.velocity.iter().all(|v| *v == 0.0),
+        "the arm decelerated and holds"
+    );
+    assert!(
+        (last.position[1] - arms_up()[1]).abs() > 0.1,
+        "stopped on the way"
+    );
+}
+
+#[test]
+fn a_dead_interpolator_leaves_the_robot_holding_without_a_jump() {
+    let prefix = unique_prefix("interp-dies");
+    let mut driver = Driver::new(&prefix);
+    let common = [
+        "--lockstep",
+        "--prefix",
+        prefix.as_str(),
+        "--watchdog",
+        "20",
+    ];
+    let interp = spawn(&[&["interp"][..], &common[..]].concat());
+    let sampler = spawn(&[&["sampler"][..], &common[..]].concat());
+    let sim = spawn(&[&["sim", "--paused", "--ticks", "3000"][..], &common[..]].concat());
+    driver.wait_command(0);
+    let mut goals = vec![(5, TrajectoryGoal::target(11, Side::Left, arms_up(), 1500))];
+    driver.advance(700, &mut goals);
+    let mut interp = interp;
+    interp.kill_now();
+    let killed_at = driver.run.commands.last().unwrap().stamp.tick;
+    // The robot goes on without commands; grant the rest and collect its samples.
+    driver
+        .grants
+        .send(&ClockGrant {
+            version: MESSAGE_VERSION,
+            reserved: [0; 3],
+            run_until_tick: 3000,
+        })
+        .unwrap();
+    let start = Instant::now();
+    while driver
+        .run
+        .samples
+        .last()
+        .is_none_or(|s| s.robot.tick < 2999)
+    {
+        driver.drain();
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the robot stopped stepping after the interpolator died"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let after: Vec<&JointSample> = driver
+        .run
+        .samples
+        .iter()
+        .filter(|s| s.robot.tick > killed_at)
+        .collect();
+    assert!(
+        after
+            .windows(2)
+            .all(|w| w[1].robot.tick == w[0].robot.tick + 1),
+        "every robot tick sampled"
+    );
+    assert_eq!(after[0].robot.tick, killed_at + 1);
+    let holding = after
+        .iter()
+        .find(|s| s.faults & fault::LEFT_HOLDING != 0)
+        .expect("the arm holds");
+    let waited = holding.robot.tick - killed_at;
+    assert!(
+        (195..=215).contains(&waited),
+        "holds after the 0.2 s command timeout, not {waited} ticks"
+    );
+    let before_speed = driver
+        .run
+        .samples
+        .iter()
+        .filter(|s| s.robot.tick <= killed_at)
+        .map(|s| s.velocity[1].abs())
+        .fold(0.0, f64::max);
+    let after_speed = after
+        .iter()
+        .map(|s| s.velocity[1].abs())
+        .fold(0.0, f64::max);
+    assert!(
+        after_speed <= before_speed + 0.05,
+        "no jump: {after_speed} vs {before_speed} rad/s"
+    );
+    let end = after.last().unwrap();
+    assert!(
+        end.velocity[..7].iter().all(|v| v.abs() < 0.02),
+        "at rest: {:?}",
+        &end.velocity[..7]
+    );
+    stop(sim);
+    stop(sampler);
+}
