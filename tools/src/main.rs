@@ -2,8 +2,10 @@
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
 mod demo;
+mod jitter;
 mod kin;
 mod model_cmd;
+mod plot;
 mod stack;
 mod teach_sim;
 
@@ -78,6 +80,8 @@ enum Command {
     Up(stack::UpArgs),
     /// Send a trajectory goal to a running stack and print its status until it ends.
     Goal(stack::GoalArgs),
+    /// Measure wake-up jitter and IPC latency of 1 kHz loops (like cyclictest, for this stack).
+    Jitter(jitter::JitterCmd),
 }
 
 fn main() -> ExitCode {
@@ -95,6 +99,7 @@ fn main() -> ExitCode {
         Command::Interp(args) => stack::run_interp(&args),
         Command::Up(args) => stack::run_up(&args),
         Command::Goal(args) => stack::run_goal(&args),
+        Command::Jitter(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

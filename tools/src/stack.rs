@@ -122,6 +122,7 @@ fn rt_json(stats: &RtStats) -> serde_json::Value {
         "overruns": stats.overruns,
         "lateness": summary_json(&stats.lateness.summary()),
         "step": summary_json(&stats.duration.summary()),
+        "lateness_buckets": stats.lateness.buckets().collect::<Vec<_>>(),
     })
 }
 
