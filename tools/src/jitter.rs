@@ -165,6 +165,15 @@ fn parse_cyclictest(text: &str) -> Result<Cyclictest> {
     })
 }
 
+/// What one measurement produced: lateness, its histogram buckets, overruns, and (with `--ipc`)
+/// the latencies sampler → interpolator and sampler → robot.
+struct Measured {
+    lateness: Summary,
+    buckets: Vec<(f64, u64)>,
+    overruns: u64,
+    ipc: Option<(Summary, Summary)>,
+}
+
 fn row(name: &str, s: &Summary) -> String {
     format!(
         "{name:<28} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>10.1}",
@@ -213,7 +222,12 @@ impl JitterCmd {
             self.duration,
             self.rate
         );
-        let (lateness, buckets, overruns, ipc) = if self.ipc {
+        let Measured {
+            lateness,
+            buckets,
+            overruns,
+            ipc,
+        } = if self.ipc {
             self.run_stack()?
         } else {
             self.run_loop()
@@ -312,7 +326,7 @@ impl JitterCmd {
         Ok(())
     }
 
-    fn run_loop(&self) -> (Summary, Vec<(f64, u64)>, u64, Option<(Summary, Summary)>) {
+    fn run_loop(&self) -> Measured {
         let opts = RtOptions {
             period_ns: (1e9 / f64::from(self.rate)).round() as u64,
             phase_ns: 0,
@@ -340,10 +354,15 @@ impl JitterCmd {
             .buckets()
             .map(|(b, c)| (b as f64, c))
             .collect();
-        (stats.lateness.summary(), buckets, stats.overruns, None)
+        Measured {
+            lateness: stats.lateness.summary(),
+            buckets,
+            overruns: stats.overruns,
+            ipc: None,
+        }
     }
 
-    fn run_stack(&self) -> Result<(Summary, Vec<(f64, u64)>, u64, Option<(Summary, Summary)>)> {
+    fn run_stack(&self) -> Result<Measured> {
         let dir = std::env::temp_dir().join(format!("tactus-jitter-{}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
         let prefix = self
@@ -396,7 +415,12 @@ impl JitterCmd {
             .filter_map(|b| Some((b.get(0)?.as_f64()?, b.get(1)?.as_u64()?)))
             .collect();
         let _ = std::fs::remove_dir_all(&dir);
-        Ok((lateness, buckets, overruns, Some((to_interp, to_robot))))
+        Ok(Measured {
+            lateness,
+            buckets,
+            overruns,
+            ipc: Some((to_interp, to_robot)),
+        })
     }
 }
 
