@@ -309,6 +309,26 @@ impl<T: Topic> Pub<T> {
         Ok(())
     }
 
+    /// Publishes a message written directly into the loaned shared-memory slot: nothing is
+    /// copied, whatever the message size.
+    ///
+    /// # Safety
+    /// `write` must initialise every byte of the message.
+    pub unsafe fn send_in_place(
+        &self,
+        write: impl FnOnce(&mut std::mem::MaybeUninit<T::Msg>),
+    ) -> Result<(), IpcError> {
+        let mut sample = self
+            .inner
+            .loan_uninit()
+            .map_err(|e| self.fail(format!("{e:?}")))?;
+        write(sample.payload_mut());
+        // SAFETY: the caller initialised the whole payload.
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| self.fail(format!("{e:?}")))?;
+        Ok(())
+    }
+
     /// Connects subscribers that joined since the last send and hands them the history. A
     /// publisher that goes quiet while it waits (lockstep) must call this, or a late subscriber
     /// would never see the message it waits for.
@@ -342,6 +362,19 @@ impl<T: Topic> Sub<T> {
     pub fn next(&self) -> Result<Option<T::Msg>, IpcError> {
         match self.inner.receive() {
             Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(IpcError::Transfer {
+                op: "receive",
+                service: self.name.clone(),
+                detail: format!("{e:?}"),
+            }),
+        }
+    }
+
+    /// Reads the oldest unread message in place (no copy out of shared memory) through `read`.
+    pub fn receive_with<R>(&self, read: impl FnOnce(&T::Msg) -> R) -> Result<Option<R>, IpcError> {
+        match self.inner.receive() {
+            Ok(Some(sample)) => Ok(Some(read(sample.payload()))),
             Ok(None) => Ok(None),
             Err(e) => Err(IpcError::Transfer {
                 op: "receive",

@@ -1,6 +1,7 @@
 //! `tactus`: the one command-line program of the tactus control stack for Rethink Baxter.
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
+mod bench;
 mod demo;
 mod jitter;
 mod kin;
@@ -82,6 +83,8 @@ enum Command {
     Goal(stack::GoalArgs),
     /// Measure wake-up jitter and IPC latency of 1 kHz loops (like cyclictest, for this stack).
     Jitter(jitter::JitterCmd),
+    /// Benchmarks that take too long for the test suite.
+    Bench(bench::BenchCmd),
 }
 
 fn main() -> ExitCode {
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Command::Up(args) => stack::run_up(&args),
         Command::Goal(args) => stack::run_goal(&args),
         Command::Jitter(cmd) => cmd.run(),
+        Command::Bench(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
