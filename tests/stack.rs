@@ -391,3 +391,86 @@ fn a_dead_interpolator_leaves_the_robot_holding_without_a_jump() {
     stop(sim);
     stop(sampler);
 }
+
+#[test]
+fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
+    let prefix = unique_prefix("rt-stale");
+    let bus = Bus::new(&prefix, "test-rt").unwrap();
+    let goals = bus.publisher::<GoalTopic>().unwrap();
+    let statuses = bus.subscriber::<StatusTopic>().unwrap();
+    let samples = bus.subscriber::<SampleTopic>().unwrap();
+    let commands = bus.subscriber::<RobotCommandTopic>().unwrap();
+    let common = ["--realtime", "--prefix", prefix.as_str()];
+    let _interp = spawn(&[&["interp"][..], &common[..]].concat());
+    let mut sampler = spawn(&[&["sampler"][..], &common[..]].concat());
+    let _sim = spawn(&[&["sim"][..], &common[..]].concat());
+    // Real time: wait (bounded) for the stack to run, then send a goal due in 5 s.
+    let wait_until = |what: &str, limit: Duration, mut done: Box<dyn FnMut() -> bool + '_>| {
+        let start = Instant::now();
+        while !done() {
+            assert!(start.elapsed() < limit, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    };
+    // The interpolator commands only once it listens for goals too.
+    wait_until(
+        "the interpolator's commands",
+        Duration::from_secs(20),
+        Box::new(|| commands.latest().unwrap().is_some()),
+    );
+    let mut tick = 0;
+    wait_until(
+        "samples",
+        Duration::from_secs(20),
+        Box::new(|| {
+            if let Some(s) = samples.latest().unwrap() {
+                tick = s.robot.tick;
+            }
+            tick > 0
+        }),
+    );
+    goals
+        .send(&TrajectoryGoal::target(
+            21,
+            Side::Left,
+            arms_up(),
+            tick + 5000,
+        ))
+        .unwrap();
+    let mut accepted = false;
+    wait_until(
+        "the goal to be accepted",
+        Duration::from_secs(20),
+        Box::new(|| {
+            while let Some(s) = statuses.next().unwrap() {
+                accepted |= s.goal_id == 21 && s.goal_state() == GoalState::Accepted;
+            }
+            accepted
+        }),
+    );
+    sampler.kill_now();
+    let mut aborted = None;
+    wait_until(
+        "the stale-samples fault",
+        Duration::from_secs(20),
+        Box::new(|| {
+            while let Some(s) = statuses.next().unwrap() {
+                if s.goal_id == 21 && s.goal_state() == GoalState::Aborted {
+                    aborted = Some(s);
+                }
+            }
+            aborted.is_some()
+        }),
+    );
+    assert_eq!(
+        GoalReason::from_u16(aborted.unwrap().reason),
+        GoalReason::SamplesStale
+    );
+    // And commanding stopped: after draining, no new command arrives for a while.
+    while commands.next().unwrap().is_some() {}
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(
+        commands.next().unwrap().is_none(),
+        "the interpolator still commands without samples"
+    );
+}

@@ -499,7 +499,17 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         warn_all("interp", prepare_thread(&opts));
         let mut stats = RtStats::default();
         let mut error = None;
+        let mut was_faulted = false;
         run_realtime(&opts, grid_start(), &mut stats, |_, _| {
+            if interp.faulted() != was_faulted {
+                // Rare (a transition), so reporting from the loop costs nothing in steady state.
+                was_faulted = interp.faulted();
+                if was_faulted {
+                    eprintln!("tactus interp: fault: robot samples stopped; commanding stopped");
+                } else {
+                    eprintln!("tactus interp: samples are back; holding where the robot is");
+                }
+            }
             let result = (|| {
                 let sample = samples.latest()?;
                 batch.fill(&goals)?;
@@ -750,6 +760,13 @@ pub fn run_goal(args: &GoalArgs) -> Result<()> {
             "no samples from stack {:?}: is `tactus up` running?",
             args.prefix
         ))
+    })?;
+    wait_for(timeout, || {
+        bus.subscriber_count::<GoalTopic>()
+            .map(|n| (n > 0).then_some(()))
+    })
+    .map_err(|e| {
+        anyhow::Error::new(e).context("no interpolator listens for goals: is `tactus up` running?")
     })?;
     if latest.arm_mode(args.arm) == ArmMode::ZeroGravity {
         bail!("the {} arm is in zero-gravity mode", args.arm);
