@@ -4,6 +4,10 @@
 //! Step functions are pure: no I/O, no allocation, no locks, no system calls; the processes in
 //! the `tactus` binary wire them to iceoryx2 and to a driver.
 
+// Lets test helpers shared with the integration tests name this crate the same way.
+#[cfg(test)]
+extern crate self as tactus_rt;
+
 pub mod driver;
 pub mod histogram;
 pub mod interp;

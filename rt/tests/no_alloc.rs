@@ -9,8 +9,11 @@ use std::cell::Cell;
 use tactus_ipc::{
     GoalKind, GoalWaypoint, JointSample, NUM_JOINTS, Side, Stamp, TrajectoryGoal, arm_bits,
 };
-use tactus_rt::{ArmLimits, InterpConfig, Interpolator, Sampler};
-use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
+use tactus_rt::{Interpolator, Sampler};
+
+mod common;
+use common::baxter::baxter_config as config;
+use tactus_sim::NEUTRAL;
 
 struct Counting;
 
@@ -48,25 +51,6 @@ fn allocations<R>(f: impl FnOnce() -> R) -> (R, u64) {
     let r = f();
     ACTIVE.with(|a| a.set(false));
     (r, COUNT.with(Cell::get))
-}
-
-fn config() -> InterpConfig {
-    let model = BaxterModel::builtin();
-    let robot = RobotConfig::default();
-    let limits = |side: Side| {
-        let arm = model.arm(side);
-        ArmLimits {
-            lower: arm.lower(),
-            upper: arm.upper(),
-            velocity: std::array::from_fn(|j| arm.joints[j].velocity),
-            acceleration: robot.limits.acceleration,
-            jerk: robot.limits.jerk,
-        }
-    };
-    InterpConfig {
-        limits: [limits(Side::Left), limits(Side::Right)],
-        sample_timeout_ticks: 20,
-    }
 }
 
 fn sample(tick: u64) -> JointSample {

@@ -126,6 +126,27 @@ fn rt_json(stats: &RtStats) -> serde_json::Value {
     })
 }
 
+/// Runs `body` on the real-time grid from `start_ns` until it says stop, SIGINT/SIGTERM
+/// arrives, or it fails; returns the loop's timing statistics or the failure.
+fn run_until_error(
+    opts: &RtOptions,
+    start_ns: u64,
+    mut body: impl FnMut(u64, u64) -> Result<Flow, tactus_ipc::IpcError>,
+) -> Result<RtStats> {
+    let mut stats = RtStats::default();
+    let mut error = None;
+    run_realtime(opts, start_ns, &mut stats, |cycle, deadline| {
+        body(cycle, deadline).unwrap_or_else(|e| {
+            error = Some(e);
+            Flow::Stop
+        })
+    });
+    match error {
+        Some(e) => Err(e.into()),
+        None => Ok(stats),
+    }
+}
+
 fn warn_all(who: &str, warnings: Vec<String>) {
     for w in warnings {
         eprintln!("tactus {who}: warning: {w}");
@@ -230,44 +251,28 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
     if args.stack.realtime {
         let opts = args.stack.rt_options(0);
         warn_all("sim", prepare_thread(&opts));
-        let mut stats = RtStats::default();
         let start = grid_start();
-        let mut error = None;
-        run_realtime(&opts, start, &mut stats, |cycle, deadline| {
+        let stats = run_until_error(&opts, start, |_, deadline| {
             let now = os::monotonic_ns();
-            match commands.latest() {
-                Ok(Some(cmd)) => {
-                    if cmd.sample.monotonic_ns > 0 {
-                        latency.record(now.saturating_sub(cmd.sample.monotonic_ns));
-                    }
-                    // Commands are validated by the interpolator; the robot refuses NaN itself.
-                    let _ = sim.command(&robot_command(&cmd));
+            if let Some(cmd) = commands.latest()? {
+                if cmd.sample.monotonic_ns > 0 {
+                    latency.record(now.saturating_sub(cmd.sample.monotonic_ns));
                 }
-                Ok(None) => {}
-                Err(e) => {
-                    error = Some(e);
-                    return Flow::Stop;
-                }
+                // Commands are validated by the interpolator; the robot refuses NaN itself.
+                let _ = sim.command(&robot_command(&cmd));
             }
             // Robot time follows the wall clock: after an overrun, catch up the lost steps.
             let target_tick = (deadline - start) / 1_000_000 + 1;
             while sim.tick().0 < target_tick.min(limit) {
                 sim.step();
             }
-            if let Err(e) = states.send(&state_message(sim.sensed(), os::monotonic_ns())) {
-                error = Some(e);
-                return Flow::Stop;
-            }
-            let _ = cycle;
-            if sim.tick().0 >= limit {
+            states.send(&state_message(sim.sensed(), os::monotonic_ns()))?;
+            Ok(if sim.tick().0 >= limit {
                 Flow::Stop
             } else {
                 Flow::Continue
-            }
-        });
-        if let Some(e) = error {
-            return Err(e.into());
-        }
+            })
+        })?;
         write_stats(
             &args.stack.stats,
             serde_json::json!({"process": "sim", "rt": rt_json(&stats), "sampler_to_robot": summary_json(&latency.summary()), "latency_samples": latency.count()}),
@@ -355,26 +360,12 @@ pub fn run_sampler(args: &SamplerArgs) -> Result<()> {
     if args.stack.realtime {
         let opts = args.stack.rt_options(200);
         warn_all("sampler", prepare_thread(&opts));
-        let mut stats = RtStats::default();
-        let mut error = None;
-        run_realtime(&opts, grid_start(), &mut stats, |_, _| {
-            let result = robot.latest().and_then(|state| {
-                match sampler.step(state.as_ref(), os::monotonic_ns()) {
-                    Some(s) => samples.send(&s),
-                    None => Ok(()),
-                }
-            });
-            match result {
-                Ok(()) => Flow::Continue,
-                Err(e) => {
-                    error = Some(e);
-                    Flow::Stop
-                }
+        let stats = run_until_error(&opts, grid_start(), |_, _| {
+            if let Some(s) = sampler.step(robot.latest()?.as_ref(), os::monotonic_ns()) {
+                samples.send(&s)?;
             }
-        });
-        if let Some(e) = error {
-            return Err(e.into());
-        }
+            Ok(Flow::Continue)
+        })?;
         return write_stats(
             &args.stack.stats,
             serde_json::json!({"process": "sampler", "rt": rt_json(&stats), "produced": sampler.produced, "skipped_robot_ticks": sampler.skipped}),
@@ -497,10 +488,8 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     if args.stack.realtime {
         let opts = args.stack.rt_options(400);
         warn_all("interp", prepare_thread(&opts));
-        let mut stats = RtStats::default();
-        let mut error = None;
         let mut was_faulted = false;
-        run_realtime(&opts, grid_start(), &mut stats, |_, _| {
+        let stats = run_until_error(&opts, grid_start(), |_, _| {
             if interp.faulted() != was_faulted {
                 // Rare (a transition), so reporting from the loop costs nothing in steady state.
                 was_faulted = interp.faulted();
@@ -510,29 +499,18 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
                     eprintln!("tactus interp: samples are back; holding where the robot is");
                 }
             }
-            let result = (|| {
-                let sample = samples.latest()?;
-                batch.fill(&goals)?;
-                let now = os::monotonic_ns();
-                if let Some(s) = &sample
-                    && s.sampled.monotonic_ns > 0
-                {
-                    latency.record(now.saturating_sub(s.sampled.monotonic_ns));
-                }
-                let cmd = interp.step(sample.as_ref(), batch.as_slice());
-                publish(&mut interp, cmd, now)
-            })();
-            match result {
-                Ok(()) => Flow::Continue,
-                Err(e) => {
-                    error = Some(e);
-                    Flow::Stop
-                }
+            let sample = samples.latest()?;
+            batch.fill(&goals)?;
+            let now = os::monotonic_ns();
+            if let Some(s) = &sample
+                && s.sampled.monotonic_ns > 0
+            {
+                latency.record(now.saturating_sub(s.sampled.monotonic_ns));
             }
-        });
-        if let Some(e) = error {
-            return Err(e.into());
-        }
+            let cmd = interp.step(sample.as_ref(), batch.as_slice());
+            publish(&mut interp, cmd, now)?;
+            Ok(Flow::Continue)
+        })?;
         return write_stats(
             &args.stack.stats,
             serde_json::json!({"process": "interp", "rt": rt_json(&stats), "sampler_to_interp": summary_json(&latency.summary()), "latency_samples": latency.count()}),

@@ -1,27 +1,12 @@
 use super::*;
 use proptest::prelude::*;
 use tactus_ipc::{GoalWaypoint, NUM_JOINTS};
-use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
+use tactus_sim::NEUTRAL;
 
-/// Baxter's limits: URDF positions and velocities, tactus's acceleration and jerk defaults.
-pub(crate) fn baxter_config() -> InterpConfig {
-    let model = BaxterModel::builtin();
-    let robot = RobotConfig::default();
-    let limits = |side: Side| {
-        let arm = model.arm(side);
-        ArmLimits {
-            lower: arm.lower(),
-            upper: arm.upper(),
-            velocity: std::array::from_fn(|j| arm.joints[j].velocity),
-            acceleration: robot.limits.acceleration,
-            jerk: robot.limits.jerk,
-        }
-    };
-    InterpConfig {
-        limits: [limits(Side::Left), limits(Side::Right)],
-        sample_timeout_ticks: 20,
-    }
-}
+// The integration tests' helper, compiled here against this crate's own paths.
+#[path = "../../tests/common/baxter.rs"]
+mod baxter;
+use baxter::baxter_config;
 
 fn sample(tick: u64, q: [f64; NUM_JOINTS]) -> JointSample {
     JointSample {

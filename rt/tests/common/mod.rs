@@ -1,0 +1,2 @@
+//! Helpers shared by this crate's tests.
+pub mod baxter;
