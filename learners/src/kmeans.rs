@@ -1,0 +1,223 @@
+//! k-means (Lloyd's algorithm) with k-means++ seeding: the vector quantiser of the
+//! learning-from-demonstration pipeline (key-points → discrete symbols).
+
+use rand::{RngExt, SeedableRng};
+
+/// Why clustering could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KMeansError {
+    /// No points, k = 0, or more clusters than points.
+    #[error("k-means needs 1 ≤ k ≤ number of points (k = {k}, {n} points)")]
+    BadK {
+        /// Requested clusters.
+        k: usize,
+        /// Points given.
+        n: usize,
+    },
+    /// Rows of different lengths, or a non-finite coordinate.
+    #[error("point {index}: {problem}")]
+    BadPoint {
+        /// Row index.
+        index: usize,
+        /// What is wrong.
+        problem: &'static str,
+    },
+}
+
+/// The result of clustering.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KMeans {
+    /// Cluster centres, `k` rows of the points' dimension.
+    pub centroids: Vec<Vec<f64>>,
+    /// Cluster of each point (nearest centroid; ties to the lower index).
+    pub labels: Vec<usize>,
+    /// Sum of squared distances of the points to their centroids.
+    pub inertia: f64,
+    /// Centroid updates made.
+    pub iterations: usize,
+}
+
+fn squared_distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+fn check(points: &[Vec<f64>]) -> Result<usize, KMeansError> {
+    let d = points.first().map_or(0, Vec::len);
+    for (index, p) in points.iter().enumerate() {
+        if p.len() != d {
+            return Err(KMeansError::BadPoint {
+                index,
+                problem: "has a different dimension from the first point",
+            });
+        }
+        if !p.iter().all(|v| v.is_finite()) {
+            return Err(KMeansError::BadPoint {
+                index,
+                problem: "has a NaN or infinite coordinate",
+            });
+        }
+    }
+    Ok(d)
+}
+
+fn assign(points: &[Vec<f64>], centroids: &[Vec<f64>], labels: &mut [usize]) -> f64 {
+    let mut inertia = 0.0;
+    for (p, label) in points.iter().zip(labels.iter_mut()) {
+        let (mut best, mut best_d) = (0, f64::INFINITY);
+        for (c, centre) in centroids.iter().enumerate() {
+            let d = squared_distance(p, centre);
+            if d < best_d {
+                best = c;
+                best_d = d;
+            }
+        }
+        *label = best;
+        inertia += best_d;
+    }
+    inertia
+}
+
+/// Lloyd iterations from `init` until the assignment stops changing or `max_iter` centroid
+/// updates; then the points are assigned to the final centroids (as scikit-learn does with
+/// `tol = 0`). A cluster that loses all its points keeps its previous centre.
+pub fn lloyd(
+    points: &[Vec<f64>],
+    init: &[Vec<f64>],
+    max_iter: usize,
+) -> Result<KMeans, KMeansError> {
+    let n = points.len();
+    let k = init.len();
+    if k == 0 || k > n {
+        return Err(KMeansError::BadK { k, n });
+    }
+    let d = check(points)?;
+    if init.iter().any(|c| c.len() != d) {
+        return Err(KMeansError::BadPoint {
+            index: 0,
+            problem: "initial centroids differ in dimension from the points",
+        });
+    }
+    let mut centroids = init.to_vec();
+    let mut labels = vec![0usize; n];
+    let mut previous: Option<Vec<usize>> = None;
+    let mut iterations = 0;
+    let mut sums = vec![vec![0.0; d]; k];
+    let mut counts = vec![0usize; k];
+    while iterations < max_iter {
+        assign(points, &centroids, &mut labels);
+        for s in &mut sums {
+            s.iter_mut().for_each(|v| *v = 0.0);
+        }
+        counts.iter_mut().for_each(|c| *c = 0);
+        for (p, &l) in points.iter().zip(&labels) {
+            counts[l] += 1;
+            for (s, v) in sums[l].iter_mut().zip(p) {
+                *s += v;
+            }
+        }
+        for c in 0..k {
+            if counts[c] > 0 {
+                for j in 0..d {
+                    centroids[c][j] = sums[c][j] / counts[c] as f64;
+                }
+            }
+        }
+        iterations += 1;
+        if previous.as_ref() == Some(&labels) {
+            break;
+        }
+        previous = Some(labels.clone());
+    }
+    let inertia = assign(points, &centroids, &mut labels);
+    Ok(KMeans {
+        centroids,
+        labels,
+        inertia,
+        iterations,
+    })
+}
+
+/// k-means++ seeding (Arthur & Vassilvitskii 2007), deterministic for a given `seed`.
+pub fn kmeans_plus_plus(
+    points: &[Vec<f64>],
+    k: usize,
+    seed: u64,
+) -> Result<Vec<Vec<f64>>, KMeansError> {
+    let n = points.len();
+    if k == 0 || k > n {
+        return Err(KMeansError::BadK { k, n });
+    }
+    check(points)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut centres = vec![points[rng.random_range(0..n)].clone()];
+    let mut nearest: Vec<f64> = points
+        .iter()
+        .map(|p| squared_distance(p, &centres[0]))
+        .collect();
+    while centres.len() < k {
+        let total: f64 = nearest.iter().sum();
+        let pick = if total > 0.0 {
+            let mut r = rng.random_range(0.0..total);
+            nearest
+                .iter()
+                .position(|&w| {
+                    r -= w;
+                    r < 0.0
+                })
+                .unwrap_or(n - 1)
+        } else {
+            // All remaining points coincide with a centre: any of them will do.
+            rng.random_range(0..n)
+        };
+        centres.push(points[pick].clone());
+        let c = centres.last().expect("just pushed");
+        for (d, p) in nearest.iter_mut().zip(points) {
+            *d = d.min(squared_distance(p, c));
+        }
+    }
+    Ok(centres)
+}
+
+/// k-means with k-means++ seeding.
+pub fn kmeans(
+    points: &[Vec<f64>],
+    k: usize,
+    seed: u64,
+    max_iter: usize,
+) -> Result<KMeans, KMeansError> {
+    let init = kmeans_plus_plus(points, k, seed)?;
+    lloyd(points, &init, max_iter)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn separates_obvious_blobs() {
+        let mut points = Vec::new();
+        for i in 0..30 {
+            let t = i as f64 * 0.01;
+            points.push(vec![t, t]);
+            points.push(vec![10.0 + t, 10.0 - t]);
+            points.push(vec![-10.0 - t, 5.0 + t]);
+        }
+        let r = kmeans(&points, 3, 7, 100).unwrap();
+        for c in 0..3 {
+            let members: Vec<usize> = (0..points.len()).filter(|&i| r.labels[i] == c).collect();
+            assert_eq!(members.len(), 30);
+            assert!(members.iter().all(|&i| i % 3 == members[0] % 3));
+        }
+        assert!(r.inertia < 2.0, "{}", r.inertia);
+    }
+
+    #[test]
+    fn bad_input_is_named() {
+        assert_eq!(
+            kmeans(&[vec![1.0]], 2, 0, 10).unwrap_err(),
+            KMeansError::BadK { k: 2, n: 1 }
+        );
+        let err = kmeans(&[vec![1.0], vec![f64::NAN]], 1, 0, 10).unwrap_err();
+        assert!(err.to_string().contains("point 1"));
+    }
+}
