@@ -81,52 +81,67 @@ pub fn dtw(a: &[Vec<f64>], b: &[Vec<f64>], cost: DtwCost) -> Result<Alignment, D
     } else {
         1.0
     };
-    // acc[i*m + j]: cheapest cost of a path from (0,0) to (i,j).
-    let mut acc = vec![0.0f64; n * m];
+    // Contiguous copies so the inner loop streams through memory.
+    let fa: Vec<f64> = a.concat();
+    let fb: Vec<f64> = b.concat();
+    let local_at = |i: usize, j: usize| -> f64 {
+        let (x, y) = (&fa[i * d..(i + 1) * d], &fb[j * d..(j + 1) * d]);
+        let sq: f64 = x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum();
+        if cost == DtwCost::SquaredEuclideanSqrt {
+            sq
+        } else {
+            sq.sqrt()
+        }
+    };
+    // Two rows of accumulated cost, and one byte per cell saying where the best path came
+    // from (0 diagonal, 1 from i−1, 2 from j−1): n·m bytes instead of n·m floats.
+    const DIAG: u8 = 0;
+    const UP: u8 = 1;
+    const LEFT: u8 = 2;
+    let mut from = vec![DIAG; n * m];
+    let mut prev = vec![f64::INFINITY; m];
+    let mut row = vec![f64::INFINITY; m];
     for i in 0..n {
         for j in 0..m {
-            let c = local(&a[i], &b[j], cost);
-            acc[i * m + j] = if i == 0 && j == 0 {
-                c
-            } else {
-                let mut best = f64::INFINITY;
-                if i > 0 && j > 0 {
-                    best = acc[(i - 1) * m + j - 1] + diag * c;
-                }
-                if i > 0 {
-                    best = best.min(acc[(i - 1) * m + j] + c);
-                }
-                if j > 0 {
-                    best = best.min(acc[i * m + j - 1] + c);
-                }
-                best
-            };
+            let c = local_at(i, j);
+            if i == 0 && j == 0 {
+                row[0] = c;
+                continue;
+            }
+            // Ties prefer the diagonal, then a step in a, then in b.
+            let (mut best, mut dir) = (f64::INFINITY, DIAG);
+            if i > 0 && j > 0 {
+                best = prev[j - 1] + diag * c;
+            }
+            if i > 0 && prev[j] + c < best {
+                best = prev[j] + c;
+                dir = UP;
+            }
+            if j > 0 && row[j - 1] + c < best {
+                best = row[j - 1] + c;
+                dir = LEFT;
+            }
+            row[j] = best;
+            from[i * m + j] = dir;
         }
+        std::mem::swap(&mut prev, &mut row);
     }
-    // Back from the end, preferring the diagonal, then a step in a, then in b.
-    let mut path = vec![(n - 1, m - 1)];
+    let total = prev[m - 1];
+    let mut path = Vec::with_capacity(n + m);
     let (mut i, mut j) = (n - 1, m - 1);
+    path.push((i, j));
     while i > 0 || j > 0 {
-        let c = local(&a[i], &b[j], cost);
-        let here = acc[i * m + j];
-        let close = |v: f64| (v - here).abs() <= 1e-12 * here.abs().max(1.0);
-        (i, j) = if i > 0 && j > 0 && close(acc[(i - 1) * m + j - 1] + diag * c) {
-            (i - 1, j - 1)
-        } else if i > 0 && close(acc[(i - 1) * m + j] + c) {
-            (i - 1, j)
-        } else if j > 0 && close(acc[i * m + j - 1] + c) {
-            (i, j - 1)
-        } else if i > 0 && j > 0 {
-            (i - 1, j - 1)
-        } else if i > 0 {
-            (i - 1, j)
-        } else {
-            (i, j - 1)
-        };
+        match from[i * m + j] {
+            UP => i -= 1,
+            LEFT => j -= 1,
+            _ => {
+                i -= 1;
+                j -= 1;
+            }
+        }
         path.push((i, j));
     }
     path.reverse();
-    let total = acc[n * m - 1];
     Ok(Alignment {
         distance: if cost == DtwCost::SquaredEuclideanSqrt {
             total.sqrt()
