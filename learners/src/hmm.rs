@@ -129,23 +129,44 @@ impl DiscreteHmm {
         Ok(DiscreteHmm { start, trans, emit })
     }
 
-    /// Scaled forward pass: per-step scaled α (T × N) and scale factors (T).
-    fn forward(&self, seq: &[usize]) -> (Vec<Vec<f64>>, Vec<f64>) {
+    /// The transition matrix column-major (`[j * n + i]` = a_ij), so the forward sum over `i`
+    /// reads contiguous memory.
+    fn trans_by_column(&self) -> Vec<f64> {
         let n = self.states();
-        let mut alpha = vec![vec![0.0; n]; seq.len()];
+        let mut t = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                t[j * n + i] = self.trans[i][j];
+            }
+        }
+        t
+    }
+
+    /// Scaled forward pass: scaled α (T × N, flat, row = time) and scale factors (T).
+    fn forward(&self, seq: &[usize], by_column: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let n = self.states();
+        let mut alpha = vec![0.0; seq.len() * n];
         let mut scale = vec![0.0; seq.len()];
         for (t, &o) in seq.iter().enumerate() {
+            let (done, rest) = alpha.split_at_mut(t * n);
+            let now = &mut rest[..n];
             for j in 0..n {
                 let prior = if t == 0 {
                     self.start[j]
                 } else {
-                    (0..n).map(|i| alpha[t - 1][i] * self.trans[i][j]).sum()
+                    let before = &done[(t - 1) * n..];
+                    by_column[j * n..(j + 1) * n]
+                        .iter()
+                        .zip(before)
+                        .map(|(a, p)| a * p)
+                        .sum()
                 };
-                alpha[t][j] = prior * self.emit[j][o];
+                now[j] = prior * self.emit[j][o];
             }
-            scale[t] = alpha[t].iter().sum();
+            scale[t] = now.iter().sum();
             if scale[t] > 0.0 {
-                alpha[t].iter_mut().for_each(|a| *a /= scale[t]);
+                let inv = 1.0 / scale[t];
+                now.iter_mut().for_each(|a| *a *= inv);
             }
         }
         (alpha, scale)
@@ -154,7 +175,7 @@ impl DiscreteHmm {
     /// log P(sequence | model); −∞ when the model cannot produce it.
     pub fn log_likelihood(&self, seq: &[usize]) -> Result<f64, HmmError> {
         check_sequences(std::slice::from_ref(&seq.to_vec()), self.symbols())?;
-        let (_, scale) = self.forward(seq);
+        let (_, scale) = self.forward(seq, &self.trans_by_column());
         Ok(scale.iter().map(|c| ln(*c)).sum())
     }
 
@@ -207,48 +228,55 @@ impl DiscreteHmm {
     pub fn baum_welch_step(&mut self, sequences: &[Vec<usize>]) -> Result<f64, HmmError> {
         check_sequences(sequences, self.symbols())?;
         let (n, m) = (self.states(), self.symbols());
+        let by_column = self.trans_by_column();
+        let flat_trans: Vec<f64> = self.trans.concat();
         let mut start = vec![0.0; n];
-        let mut trans = vec![vec![0.0; n]; n];
+        let mut trans_acc = vec![0.0; n * n];
         let mut emit = vec![vec![0.0; m]; n];
         let mut total = 0.0;
+        let mut weighted = vec![0.0; n];
         for seq in sequences {
-            let (alpha, scale) = self.forward(seq);
+            let (alpha, scale) = self.forward(seq, &by_column);
             total += scale.iter().map(|c| ln(*c)).sum::<f64>();
             let len = seq.len();
-            let mut beta = vec![vec![1.0; n]; len];
+            let mut beta = vec![1.0; len * n];
             for t in (0..len - 1).rev() {
                 let o = seq[t + 1];
+                // b_j(o_{t+1}) β_{t+1}(j) / c_{t+1}, shared by the backward pass and ξ.
+                let inv = if scale[t + 1] > 0.0 {
+                    1.0 / scale[t + 1]
+                } else {
+                    0.0
+                };
+                for j in 0..n {
+                    weighted[j] = self.emit[j][o] * beta[(t + 1) * n + j] * inv;
+                }
                 for i in 0..n {
-                    let s: f64 = (0..n)
-                        .map(|j| self.trans[i][j] * self.emit[j][o] * beta[t + 1][j])
-                        .sum();
-                    beta[t][i] = if scale[t + 1] > 0.0 {
-                        s / scale[t + 1]
-                    } else {
-                        0.0
-                    };
+                    let row = &flat_trans[i * n..(i + 1) * n];
+                    beta[t * n + i] = row.iter().zip(&weighted).map(|(a, w)| a * w).sum();
+                    let ai = alpha[t * n + i];
+                    if ai != 0.0 {
+                        for ((acc, a), w) in trans_acc[i * n..(i + 1) * n]
+                            .iter_mut()
+                            .zip(row)
+                            .zip(&weighted)
+                        {
+                            *acc += ai * a * w;
+                        }
+                    }
                 }
             }
             for t in 0..len {
                 for i in 0..n {
-                    let g = alpha[t][i] * beta[t][i];
+                    let g = alpha[t * n + i] * beta[t * n + i];
                     if t == 0 {
                         start[i] += g;
                     }
                     emit[i][seq[t]] += g;
                 }
-                if t + 1 < len && scale[t + 1] > 0.0 {
-                    let o = seq[t + 1];
-                    for i in 0..n {
-                        for j in 0..n {
-                            trans[i][j] +=
-                                alpha[t][i] * self.trans[i][j] * self.emit[j][o] * beta[t + 1][j]
-                                    / scale[t + 1];
-                        }
-                    }
-                }
             }
         }
+        let mut trans: Vec<Vec<f64>> = trans_acc.chunks(n).map(<[f64]>::to_vec).collect();
         normalize(&mut start);
         trans.iter_mut().for_each(|r| normalize(r));
         emit.iter_mut().for_each(|r| normalize(r));
