@@ -56,14 +56,14 @@ fn benches(c: &mut Criterion) {
     let ys = walk(1000, 8, 6);
     let queries: Vec<f64> = (0..10_000).map(|i| i as f64 * 9.99 / 10_000.0).collect();
     group.bench_function("spline_1000x8_10k_queries", |bench| {
+        let mut out = Vec::with_capacity(queries.len());
         bench.iter(|| {
             let mut sum = 0.0;
             for k in 0..8 {
                 let col: Vec<f64> = ys.iter().map(|r| r[k]).collect();
                 let s = SmoothingSpline::fit(&x, &col, None, 1e-3).unwrap();
-                for &t in &queries {
-                    sum += s.eval(t).0;
-                }
+                s.eval_sorted(&queries, &mut out);
+                sum += out.iter().sum::<f64>();
             }
             black_box(sum)
         })

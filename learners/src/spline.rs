@@ -59,13 +59,14 @@ impl SmoothingSpline {
         let m = n - 2;
         // Q (n × m): column k (interior knot k+1) has 1/h_k, −1/h_k − 1/h_{k+1}, 1/h_{k+1}
         // in rows k, k+1, k+2. R (m × m) tridiagonal: (h_k + h_{k+1})/3 and h_{k+1}/6.
+        let inv_h: Vec<f64> = h.iter().map(|v| 1.0 / v).collect();
         let q = |row: usize, col: usize| -> f64 {
             if row == col {
-                1.0 / h[col]
+                inv_h[col]
             } else if row == col + 1 {
-                -1.0 / h[col] - 1.0 / h[col + 1]
+                -inv_h[col] - inv_h[col + 1]
             } else if row == col + 2 {
-                1.0 / h[col + 1]
+                inv_h[col + 1]
             } else {
                 0.0
             }
@@ -129,7 +130,7 @@ impl SmoothingSpline {
             }
             v
         };
-        for _ in 0..3 {
+        for _ in 0..2 {
             let e1: Vec<f64> = (0..n)
                 .map(|r| weight(r) * (y[r] - value[r]) - lambda * q_times(&second, r))
                 .collect();
@@ -166,6 +167,38 @@ impl SmoothingSpline {
     /// The fitted values at the knots.
     pub fn fitted(&self) -> &[f64] {
         &self.value
+    }
+
+    /// Values at increasing `ts` (a control-period time line), written into `out`: one forward
+    /// scan over the knots instead of a search per query. Falls back to [`Self::eval`] for any
+    /// query out of order or outside the knots.
+    pub fn eval_sorted(&self, ts: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.reserve(ts.len());
+        let n = self.x.len();
+        let mut i = 0;
+        let mut last = f64::NEG_INFINITY;
+        for &t in ts {
+            if t < last || t < self.x[0] || t > self.x[n - 1] {
+                out.push(self.eval(t).0);
+                last = t;
+                continue;
+            }
+            last = t;
+            while i + 2 < n && self.x[i + 1] <= t {
+                i += 1;
+            }
+            let h = self.x[i + 1] - self.x[i];
+            let (g0, g1, c0, c1) = (
+                self.value[i],
+                self.value[i + 1],
+                self.second[i],
+                self.second[i + 1],
+            );
+            let b = (g1 - g0) / h - h * (2.0 * c0 + c1) / 6.0;
+            let u = t - self.x[i];
+            out.push(g0 + u * (b + u * (c0 / 2.0 + u * (c1 - c0) / (6.0 * h))));
+        }
     }
 
     /// Value, first and second derivative at `t` (extrapolated linearly outside the knots,
@@ -274,6 +307,19 @@ mod tests {
             "a line is never penalised"
         );
         assert!(s.eval(3.3).2.abs() < 1e-9);
+    }
+
+    #[test]
+    fn sorted_evaluation_matches_pointwise() {
+        let x: Vec<f64> = (0..30).map(|i| (i as f64).powf(1.3)).collect();
+        let y: Vec<f64> = x.iter().map(|v| (v * 0.3).cos()).collect();
+        let s = SmoothingSpline::fit(&x, &y, None, 0.5).unwrap();
+        let ts: Vec<f64> = (0..500).map(|i| -1.0 + i as f64 * 0.2).collect();
+        let mut out = Vec::new();
+        s.eval_sorted(&ts, &mut out);
+        for (t, v) in ts.iter().zip(&out) {
+            assert!((s.eval(*t).0 - v).abs() < 1e-12, "{t}");
+        }
     }
 
     #[test]
