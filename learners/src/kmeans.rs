@@ -60,15 +60,17 @@ fn check(points: &[Vec<f64>]) -> Result<usize, KMeansError> {
     Ok(d)
 }
 
-fn assign(points: &[Vec<f64>], centroids: &[Vec<f64>], labels: &mut [usize]) -> f64 {
+/// Assigns each point (rows of `flat`, dimension `d`) to its nearest centroid (rows of
+/// `centres`); returns the inertia.
+fn assign_flat(flat: &[f64], centres: &[f64], d: usize, labels: &mut [usize]) -> f64 {
     let mut inertia = 0.0;
-    for (p, label) in points.iter().zip(labels.iter_mut()) {
+    for (p, label) in flat.chunks_exact(d).zip(labels.iter_mut()) {
         let (mut best, mut best_d) = (0, f64::INFINITY);
-        for (c, centre) in centroids.iter().enumerate() {
-            let d = squared_distance(p, centre);
-            if d < best_d {
+        for (c, centre) in centres.chunks_exact(d).enumerate() {
+            let dist: f64 = p.iter().zip(centre).map(|(x, y)| (x - y) * (x - y)).sum();
+            if dist < best_d {
                 best = c;
-                best_d = d;
+                best_d = dist;
             }
         }
         *label = best;
@@ -97,40 +99,39 @@ pub fn lloyd(
             problem: "initial centroids differ in dimension from the points",
         });
     }
-    let mut centroids = init.to_vec();
+    let flat: Vec<f64> = points.concat();
+    let mut centres: Vec<f64> = init.concat();
     let mut labels = vec![0usize; n];
-    let mut previous: Option<Vec<usize>> = None;
+    let mut previous = vec![usize::MAX; n];
     let mut iterations = 0;
-    let mut sums = vec![vec![0.0; d]; k];
+    let mut sums = vec![0.0; k * d];
     let mut counts = vec![0usize; k];
     while iterations < max_iter {
-        assign(points, &centroids, &mut labels);
-        for s in &mut sums {
-            s.iter_mut().for_each(|v| *v = 0.0);
-        }
+        assign_flat(&flat, &centres, d, &mut labels);
+        sums.iter_mut().for_each(|v| *v = 0.0);
         counts.iter_mut().for_each(|c| *c = 0);
-        for (p, &l) in points.iter().zip(&labels) {
+        for (p, &l) in flat.chunks_exact(d).zip(&labels) {
             counts[l] += 1;
-            for (s, v) in sums[l].iter_mut().zip(p) {
+            for (s, v) in sums[l * d..(l + 1) * d].iter_mut().zip(p) {
                 *s += v;
             }
         }
         for c in 0..k {
             if counts[c] > 0 {
                 for j in 0..d {
-                    centroids[c][j] = sums[c][j] / counts[c] as f64;
+                    centres[c * d + j] = sums[c * d + j] / counts[c] as f64;
                 }
             }
         }
         iterations += 1;
-        if previous.as_ref() == Some(&labels) {
+        if previous == labels {
             break;
         }
-        previous = Some(labels.clone());
+        previous.copy_from_slice(&labels);
     }
-    let inertia = assign(points, &centroids, &mut labels);
+    let inertia = assign_flat(&flat, &centres, d, &mut labels);
     Ok(KMeans {
-        centroids,
+        centroids: centres.chunks_exact(d).map(<[f64]>::to_vec).collect(),
         labels,
         inertia,
         iterations,
