@@ -188,28 +188,14 @@ impl SmoothingSpline {
             while i + 2 < n && self.x[i + 1] <= t {
                 i += 1;
             }
-            let h = self.x[i + 1] - self.x[i];
-            let (g0, g1, c0, c1) = (
-                self.value[i],
-                self.value[i + 1],
-                self.second[i],
-                self.second[i + 1],
-            );
-            let b = (g1 - g0) / h - h * (2.0 * c0 + c1) / 6.0;
-            let u = t - self.x[i];
-            out.push(g0 + u * (b + u * (c0 / 2.0 + u * (c1 - c0) / (6.0 * h))));
+            out.push(self.segment(i, t).0);
         }
     }
 
-    /// Value, first and second derivative at `t` (extrapolated linearly outside the knots,
-    /// as a natural spline is).
-    pub fn eval(&self, t: f64) -> (f64, f64, f64) {
-        let n = self.x.len();
-        let i = match self.x.partition_point(|&v| v <= t) {
-            0 => 0,
-            p if p >= n => n - 2,
-            p => p - 1,
-        };
+    /// The cubic of knot interval `i` at `t`: value, first and second derivative. In powers of
+    /// u = t − xᵢ: gᵢ + b·u + (γᵢ/2)·u² + ((γᵢ₊₁ − γᵢ)/6h)·u³.
+    #[inline]
+    fn segment(&self, i: usize, t: f64) -> (f64, f64, f64) {
         let h = self.x[i + 1] - self.x[i];
         let (g0, g1, c0, c1) = (
             self.value[i],
@@ -218,24 +204,30 @@ impl SmoothingSpline {
             self.second[i + 1],
         );
         let b = (g1 - g0) / h - h * (2.0 * c0 + c1) / 6.0;
+        let (c, d) = (c0 / 2.0, (c1 - c0) / (6.0 * h));
         let u = t - self.x[i];
-        if t < self.x[0] || t > self.x[n - 1] {
-            // Natural ends: zero curvature, straight continuation.
-            let (x0, g, slope) = if t < self.x[0] {
-                (self.x[0], self.value[0], b)
-            } else {
-                let bl = b + c0 * h + (c1 - c0) / (6.0 * h) * 3.0 * h * h;
-                (self.x[n - 1], self.value[n - 1], bl)
-            };
-            return (g + slope * (t - x0), slope, 0.0);
-        }
-        let c = c0 / 2.0;
-        let d = (c1 - c0) / (6.0 * h);
         (
             g0 + u * (b + u * (c + u * d)),
             b + u * (2.0 * c + 3.0 * d * u),
             2.0 * c + 6.0 * d * u,
         )
+    }
+
+    /// Value, first and second derivative at `t` (extrapolated linearly outside the knots,
+    /// as a natural spline is).
+    pub fn eval(&self, t: f64) -> (f64, f64, f64) {
+        let n = self.x.len();
+        if t < self.x[0] {
+            // Natural ends: zero curvature, straight continuation.
+            let slope = self.segment(0, self.x[0]).1;
+            return (self.value[0] + slope * (t - self.x[0]), slope, 0.0);
+        }
+        if t > self.x[n - 1] {
+            let slope = self.segment(n - 2, self.x[n - 1]).1;
+            return (self.value[n - 1] + slope * (t - self.x[n - 1]), slope, 0.0);
+        }
+        let i = self.x.partition_point(|&v| v <= t).clamp(1, n - 1) - 1;
+        self.segment(i, t)
     }
 }
 

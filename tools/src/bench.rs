@@ -381,83 +381,44 @@ impl IpcArgs {
                 }
             }};
         }
-        if raw {
-            let node = raw_node()?;
-            let name = raw_service_name(prefix, size);
-            if size <= 256 {
-                let service = raw_service!(node, name, Small);
-                let publisher = service
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                run!(
-                    service.dynamic_config().number_of_subscribers() > 0,
-                    |seq| -> Result<()> {
-                        let mut s = publisher
-                            .loan_uninit()
-                            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                        // SAFETY: the slot holds one Small; fill initialises every byte.
-                        let s = unsafe {
-                            fill(s.payload_mut().as_mut_ptr(), seq);
-                            s.assume_init()
-                        };
-                        s.send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                        Ok(())
-                    }
-                );
-            } else {
-                let service = raw_service!(node, name, Large);
-                let publisher = service
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                run!(
-                    service.dynamic_config().number_of_subscribers() > 0,
-                    |seq| -> Result<()> {
-                        let mut s = publisher
-                            .loan_uninit()
-                            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                        // SAFETY: the slot holds one Large; fill initialises every byte.
-                        let s = unsafe {
-                            fill(s.payload_mut().as_mut_ptr(), seq);
-                            s.assume_init()
-                        };
-                        s.send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                        Ok(())
-                    }
-                );
-            }
-        } else {
-            let bus = Bus::new(prefix, "bench-pub")?;
-            if size <= 256 {
-                let publisher = bus.publisher::<SmallTopic>()?;
-                run!(
-                    bus.subscriber_count::<SmallTopic>()? > 0,
-                    |seq| -> Result<()> {
-                        // SAFETY: fill initialises every byte of the Small slot.
-                        unsafe {
-                            publisher.send_in_place(|m: &mut MaybeUninit<Small>| {
-                                fill(m.as_mut_ptr(), seq)
-                            })?
-                        };
-                        Ok(())
-                    }
-                );
-            } else {
-                let publisher = bus.publisher::<LargeTopic>()?;
-                run!(
-                    bus.subscriber_count::<LargeTopic>()? > 0,
-                    |seq| -> Result<()> {
-                        // SAFETY: fill initialises every byte of the Large slot.
-                        unsafe {
-                            publisher.send_in_place(|m: &mut MaybeUninit<Large>| {
-                                fill(m.as_mut_ptr(), seq)
-                            })?
-                        };
-                        Ok(())
-                    }
-                );
-            }
+        // Same steps for both payload types: loan, fill in place (stamp last), send.
+        macro_rules! raw_publish {
+            ($ty:ty) => {{
+                let node = raw_node()?;
+                let name = raw_service_name(prefix, size);
+                let service = raw_service!(node, name, $ty);
+                let publisher = service.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                run!(service.dynamic_config().number_of_subscribers() > 0, |seq| -> Result<()> {
+                    let mut s = publisher.loan_uninit().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                    // SAFETY: the slot holds one message of this layout; fill initialises all of it.
+                    let s = unsafe {
+                        fill(s.payload_mut().as_mut_ptr(), seq);
+                        s.assume_init()
+                    };
+                    s.send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                    Ok(())
+                });
+            }};
+        }
+        macro_rules! bus_publish {
+            ($topic:ty, $ty:ty) => {{
+                let bus = Bus::new(prefix, "bench-pub")?;
+                let publisher = bus.publisher::<$topic>()?;
+                run!(bus.subscriber_count::<$topic>()? > 0, |seq| -> Result<()> {
+                    // SAFETY: fill initialises every byte of the slot.
+                    unsafe {
+                        publisher
+                            .send_in_place(|m: &mut MaybeUninit<$ty>| fill(m.as_mut_ptr(), seq))?
+                    };
+                    Ok(())
+                });
+            }};
+        }
+        match (raw, size <= 256) {
+            (true, true) => raw_publish!(Small),
+            (true, false) => raw_publish!(Large),
+            (false, true) => bus_publish!(SmallTopic, Small),
+            (false, false) => bus_publish!(LargeTopic, Large),
         }
         Ok(())
     }
