@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
-use tactus_ipc::{ARM_JOINTS, JOINT_SUFFIXES, Side};
+use tactus_ipc::{ARM_JOINTS, Side};
 
 use crate::frame::Frame;
 
@@ -444,11 +444,6 @@ fn joint_spec(joint: &urdf_rs::Joint, origin: Frame) -> Result<JointSpec, ModelE
         friction,
         origin,
     })
-}
-
-/// Joint suffix (`s0` … `w2`) of joint `j` (0..7).
-pub fn joint_suffix(j: usize) -> &'static str {
-    JOINT_SUFFIXES[j]
 }
 
 #[cfg(test)]

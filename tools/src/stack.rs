@@ -414,9 +414,7 @@ pub struct InterpArgs {
 }
 
 /// Goals received this tick, in a fixed buffer (no allocation on the loop).
-type GoalBatch = heapless_batch::Batch;
-
-mod heapless_batch {
+mod goal_batch {
     use tactus_ipc::TrajectoryGoal;
 
     /// Up to 16 goals per tick; more wait for the next tick in the subscriber's buffer.
@@ -469,7 +467,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
     let goals = bus.subscriber::<GoalTopic>()?;
     let commands = bus.publisher::<RobotCommandTopic>()?;
     let statuses = bus.publisher::<StatusTopic>()?;
-    let mut batch = Box::new(GoalBatch::new());
+    let mut batch = Box::new(goal_batch::Batch::new());
     let mut latency = Histogram::new();
     let publish = |interp: &mut Interpolator,
                    cmd: Option<JointCommand>,
