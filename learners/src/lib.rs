@@ -5,5 +5,6 @@
 
 pub mod dtw;
 pub mod hmm;
+pub mod keypoints;
 pub mod kmeans;
 pub mod spline;
