@@ -71,6 +71,19 @@ struct ActiveGoal {
     waypoints: Option<WaypointPlan>,
 }
 
+impl ActiveGoal {
+    /// A goal accepted at tick `now`, not yet moving, its lease counted from `now`.
+    fn new(goal: &TrajectoryGoal, now: u64) -> ActiveGoal {
+        ActiveGoal {
+            id: goal.goal_id,
+            lease_ticks: u64::from(goal.lease_ticks),
+            renewed: now,
+            started: false,
+            waypoints: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Motion {
     /// Standing at `p`.
@@ -262,16 +275,6 @@ impl Interpolator {
     /// Whether commanding stopped because robot samples stopped.
     pub fn faulted(&self) -> bool {
         self.faulted
-    }
-
-    /// The robot tick of the last step.
-    pub fn now(&self) -> u64 {
-        self.now
-    }
-
-    /// Whether an arm is following a trajectory.
-    pub fn is_moving(&self, side: Side) -> bool {
-        matches!(self.arms[side.index()].motion, Motion::Moving { .. })
     }
 
     fn push_status(&mut self, status: GoalStatus) {
@@ -647,13 +650,7 @@ impl Interpolator {
                 arrival = arrival.max(end);
                 late_ms = late_ms.max(end.saturating_sub(goal.arrival_tick[a]) as f64);
             }
-            self.arms[a].goal = Some(ActiveGoal {
-                id,
-                lease_ticks: u64::from(goal.lease_ticks),
-                renewed: self.now,
-                started: false,
-                waypoints: None,
-            });
+            self.arms[a].goal = Some(ActiveGoal::new(goal, self.now));
         }
         if late_ms > 0.0 {
             let _ = write!(
@@ -744,13 +741,7 @@ impl Interpolator {
                 plan.ticks[k] = w.tick;
                 plan.position[k] = core::array::from_fn(|j| w.position[o + j]);
             }
-            self.arms[a].goal = Some(ActiveGoal {
-                id,
-                lease_ticks: u64::from(goal.lease_ticks),
-                renewed: self.now,
-                started: false,
-                waypoints: None,
-            });
+            self.arms[a].goal = Some(ActiveGoal::new(goal, self.now));
             let now = self.now;
             self.start_waypoint_segment(a, &mut plan, now);
             if let Some(g) = self.arms[a].goal.as_mut() {

@@ -329,10 +329,13 @@ fn plan(path: &TaskPath, rng: &mut ChaCha8Rng, cfg: &TeacherConfig) -> Plan {
     }
 }
 
-/// Minimum-jerk progress 0 → 1 over τ ∈ [0, 1].
-fn min_jerk(tau: f64) -> f64 {
+/// Minimum-jerk progress over τ ∈ [0, 1] (clamped): the share of the move done, and its rate
+/// d/dτ (multiply by 1/duration for a velocity).
+pub fn min_jerk(tau: f64) -> (f64, f64) {
     let t = tau.clamp(0.0, 1.0);
-    t * t * t * (10.0 - 15.0 * t + 6.0 * t * t)
+    let s = t * t * t * (10.0 - 15.0 * t + 6.0 * t * t);
+    let ds = 30.0 * t * t * (1.0 - t) * (1.0 - t);
+    (s, ds)
 }
 
 /// Smooth seeded wobble: three sinusoids per axis between 0.15 and 0.9 Hz.
@@ -378,7 +381,7 @@ fn intended_at(path: &TaskPath, plan: &Plan, side: Side, t: f64) -> (Frame, usiz
             continue;
         }
         let (a, b) = (&w[seg.to - 1], &w[seg.to]);
-        let s = min_jerk((t - plan.start[i]) / plan.duration[i]);
+        let (s, _) = min_jerk((t - plan.start[i]) / plan.duration[i]);
         pose = (
             a.position.lerp(&b.position, s),
             a.orientation.slerp(&b.orientation, s),

@@ -196,11 +196,11 @@ impl SubArgs {
                 }
             }};
         }
-        if self.raw {
-            let node = raw_node()?;
-            let name = raw_service_name(&self.prefix, self.size);
-            if self.size <= 256 {
-                let service = raw_service!(node, name, Small);
+        macro_rules! raw_receive {
+            ($ty:ty) => {{
+                let node = raw_node()?;
+                let name = raw_service_name(&self.prefix, self.size);
+                let service = raw_service!(node, name, $ty);
                 let sub = service
                     .subscriber_builder()
                     .create()
@@ -211,28 +211,20 @@ impl SubArgs {
                         .flatten()
                         .map(|s| (s.payload().stamp_ns, s.payload().seq))
                 );
-            } else {
-                let service = raw_service!(node, name, Large);
-                let sub = service
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                poll_loop!(
-                    sub.receive()
-                        .ok()
-                        .flatten()
-                        .map(|s| (s.payload().stamp_ns, s.payload().seq))
-                );
-            }
-        } else {
-            let bus = Bus::new(&self.prefix, "bench-sub")?;
-            if self.size <= 256 {
-                let sub = bus.subscriber::<SmallTopic>()?;
+            }};
+        }
+        macro_rules! bus_receive {
+            ($topic:ty) => {{
+                let bus = Bus::new(&self.prefix, "bench-sub")?;
+                let sub = bus.subscriber::<$topic>()?;
                 poll_loop!(sub.receive_with(|m| (m.stamp_ns, m.seq)).ok().flatten());
-            } else {
-                let sub = bus.subscriber::<LargeTopic>()?;
-                poll_loop!(sub.receive_with(|m| (m.stamp_ns, m.seq)).ok().flatten());
-            }
+            }};
+        }
+        match (self.raw, self.size <= 256) {
+            (true, true) => raw_receive!(Small),
+            (true, false) => raw_receive!(Large),
+            (false, true) => bus_receive!(SmallTopic),
+            (false, false) => bus_receive!(LargeTopic),
         }
         let json =
             serde_json::json!({"count": hist.len(), "lost": lost, "latency": summary_json(&hist)});

@@ -6,6 +6,7 @@ use std::time::Instant;
 use anyhow::Result;
 use tactus_ipc::{ARM_JOINTS, Side, TICK_S};
 use tactus_sim::poses::{NAMED_POSES, mirror};
+use tactus_sim::teacher::min_jerk;
 use tactus_sim::{ArmCommand, BaxterModel, NEUTRAL, RobotCommand, RobotConfig, SimBaxter, Tool};
 
 use crate::ModelArgs;
@@ -71,13 +72,6 @@ fn move_duration(
         }
     }
     t
-}
-
-fn min_jerk(tau: f64) -> (f64, f64) {
-    let t = tau.clamp(0.0, 1.0);
-    let s = t * t * t * (10.0 - 15.0 * t + 6.0 * t * t);
-    let ds = 30.0 * t * t * (1.0 - t) * (1.0 - t);
-    (s, ds)
 }
 
 impl DemoArgs {

@@ -13,6 +13,7 @@ use tactus_rt::os::{self, DmaLatencyGuard};
 use tactus_rt::{Flow, RtOptions, RtStats};
 
 use crate::plot::{HistogramSeries, latency_histogram};
+use crate::stack::summary_json;
 
 /// Measure the timing of a 1 kHz loop on this machine.
 ///
@@ -54,10 +55,6 @@ pub struct JitterCmd {
     /// Stack prefix for --ipc (default: a private one).
     #[arg(long)]
     prefix: Option<String>,
-}
-
-fn summary_json(s: &Summary) -> serde_json::Value {
-    serde_json::json!({"min_us": s.min_us, "p50_us": s.p50_us, "p99_us": s.p99_us, "p999_us": s.p999_us, "max_us": s.max_us})
 }
 
 fn summary_from_json(v: &serde_json::Value) -> Option<Summary> {
@@ -198,20 +195,17 @@ impl JitterCmd {
             bail!("--vs-cyclictest needs cyclictest: apt-get install rt-tests");
         }
         os::install_termination_handler();
-        let before = if self.vs_cyclictest {
+        let cyclictest = |when: &str| -> Result<Option<Cyclictest>> {
+            if !self.vs_cyclictest {
+                return Ok(None);
+            }
             eprintln!(
-                "tactus jitter: cyclictest for {} s (before)…",
+                "tactus jitter: cyclictest for {} s ({when})…",
                 self.duration
             );
-            Some(run_cyclictest(
-                self.rate,
-                self.duration,
-                self.fifo,
-                self.cpu,
-            )?)
-        } else {
-            None
+            run_cyclictest(self.rate, self.duration, self.fifo, self.cpu).map(Some)
         };
+        let before = cyclictest("before")?;
         eprintln!(
             "tactus jitter: {} for {} s at {} Hz…",
             if self.ipc {
@@ -232,17 +226,7 @@ impl JitterCmd {
         } else {
             self.run_loop()
         };
-        let after = if self.vs_cyclictest {
-            eprintln!("tactus jitter: cyclictest for {} s (after)…", self.duration);
-            Some(run_cyclictest(
-                self.rate,
-                self.duration,
-                self.fifo,
-                self.cpu,
-            )?)
-        } else {
-            None
-        };
+        let after = cyclictest("after")?;
         let mut json = serde_json::json!({
             "rate_hz": self.rate,
             "duration_s": self.duration,

@@ -102,7 +102,8 @@ fn grid_start() -> u64 {
     now.div_ceil(1_000_000) * 1_000_000
 }
 
-fn summary_json(s: &Summary) -> serde_json::Value {
+/// The five latency figures of a summary as the JSON object scripts read.
+pub(crate) fn summary_json(s: &Summary) -> serde_json::Value {
     serde_json::json!({"min_us": s.min_us, "p50_us": s.p50_us, "p99_us": s.p99_us, "p999_us": s.p999_us, "max_us": s.max_us})
 }
 
@@ -511,7 +512,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         })?;
         return write_stats(
             &args.stack.stats,
-            serde_json::json!({"process": "interp", "rt": rt_json(&stats), "sampler_to_interp": summary_json(&latency.summary()), "latency_samples": latency.count()}),
+            serde_json::json!({"process": "interp", "rt": rt_json(&stats), "sampler_to_interp": summary_json(&latency.summary()), "dropped_statuses": interp.dropped_statuses(), "latency_samples": latency.count()}),
         );
     }
     let watchdog = args.stack.watchdog();
