@@ -224,17 +224,25 @@ pub fn interp_config(model: &BaxterModel, robot: &RobotConfig) -> InterpConfig {
 pub struct SimProcessArgs {
     #[command(flatten)]
     pub stack: StackArgs,
-    /// Seed of the sensor noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Stop after this many ticks (default: run until Ctrl-C / SIGTERM).
-    #[arg(long)]
-    pub ticks: Option<u64>,
-    /// Lockstep: step only as far as clock grants allow (a test or conductor drives time).
-    #[arg(long)]
-    pub paused: bool,
+    #[command(flatten)]
+    pub run: RobotRunArgs,
     #[command(flatten)]
     pub model: ModelArgs,
+}
+
+/// How the simulated robot runs; shared by `tactus sim` and `tactus up`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RobotRunArgs {
+    /// Seed of the simulated robot's sensor noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Stop after this many robot ticks (default: run until Ctrl-C / SIGTERM).
+    #[arg(long)]
+    pub ticks: Option<u64>,
+    /// Lockstep: the robot steps only as far as clock grants allow (a test or conductor
+    /// drives time).
+    #[arg(long)]
+    pub paused: bool,
 }
 
 /// Runs the simulated robot as a process.
@@ -242,12 +250,12 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
     os::install_termination_handler();
     let model = args.model.model()?;
     let config = args.model.config()?;
-    let mut sim = SimBaxter::new(model, config, args.seed);
+    let mut sim = SimBaxter::new(model, config, args.run.seed);
     let bus = Bus::new(&args.stack.prefix, "tactus-sim")?;
     let commands = bus.subscriber::<RobotCommandTopic>()?;
     let grants = bus.subscriber::<ClockTopic>()?;
     let states = bus.publisher::<RobotStateTopic>()?;
-    let limit = args.ticks.unwrap_or(u64::MAX);
+    let limit = args.run.ticks.unwrap_or(u64::MAX);
     let mut latency = Histogram::new();
     if args.stack.realtime {
         let opts = args.stack.rt_options(0);
@@ -283,7 +291,7 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
     // Lockstep.
     states.send(&state_message(sim.sensed(), 0))?;
     let watchdog = args.stack.watchdog();
-    let mut granted = if args.paused { 0 } else { u64::MAX };
+    let mut granted = if args.run.paused { 0 } else { u64::MAX };
     let mut saw_interp = false;
     let mut polls = 0u32;
     // On the first tick, give a starting interpolator 2 s to appear.
@@ -541,15 +549,8 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
 pub struct UpArgs {
     #[command(flatten)]
     pub stack: StackArgs,
-    /// Seed of the simulated robot's sensor noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Stop after this many robot ticks (default: until Ctrl-C / SIGTERM).
-    #[arg(long)]
-    pub ticks: Option<u64>,
-    /// Lockstep: the robot steps only as far as clock grants allow.
-    #[arg(long)]
-    pub paused: bool,
+    #[command(flatten)]
+    pub run: RobotRunArgs,
     /// Write each process's timing statistics as JSON into this folder on exit.
     #[arg(long, value_name = "DIR")]
     pub stats_dir: Option<PathBuf>,
@@ -584,11 +585,11 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
     };
     let mut sim_args = vec!["sim".to_string()];
     sim_args.extend(args.stack.child_args());
-    sim_args.extend(["--seed".into(), args.seed.to_string()]);
-    if let Some(t) = args.ticks {
+    sim_args.extend(["--seed".into(), args.run.seed.to_string()]);
+    if let Some(t) = args.run.ticks {
         sim_args.extend(["--ticks".into(), t.to_string()]);
     }
-    if args.paused {
+    if args.run.paused {
         sim_args.push("--paused".into());
     }
     sim_args.extend(model_args.iter().cloned());
