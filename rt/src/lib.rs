@@ -8,6 +8,7 @@
 #[cfg(test)]
 extern crate self as tactus_rt;
 
+pub mod beat;
 pub mod driver;
 pub mod histogram;
 pub mod interp;

@@ -1,6 +1,8 @@
 //! `tactus`: the one command-line program of the tactus control stack for Rethink Baxter.
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
+mod audio;
+mod beats;
 mod bench;
 mod demo;
 mod jitter;
@@ -83,6 +85,8 @@ enum Command {
     Goal(stack::GoalArgs),
     /// Measure wake-up jitter and IPC latency of 1 kHz loops (like cyclictest, for this stack).
     Jitter(jitter::JitterCmd),
+    /// Track the beats of an audio file (or raw PCM on stdin) with the streaming tracker.
+    Beats(beats::BeatsCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
 }
@@ -103,6 +107,7 @@ fn main() -> ExitCode {
         Command::Up(args) => stack::run_up(&args),
         Command::Goal(args) => stack::run_goal(&args),
         Command::Jitter(cmd) => cmd.run(),
+        Command::Beats(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };
     match result {

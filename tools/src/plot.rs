@@ -89,3 +89,140 @@ pub fn latency_histogram(path: &Path, title: &str, series: &[HistogramSeries<'_>
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// Beat tracker timeline: waveform, onset function and tempo over time, committed beats as
+/// vertical lines (and the moment each was committed as a tick on the onset panel).
+pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> Result<()> {
+    register_font();
+    let end = run.duration_s.max(0.1);
+    let root = BitMapBackend::new(path, (1400, 900)).into_drawing_area();
+    root.fill(&WHITE).context("drawing the plot")?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .context("drawing the title")?;
+    let panels = root.split_evenly((3, 1));
+    let beat_color = RGBColor(200, 30, 30);
+
+    let peak = run
+        .envelope
+        .iter()
+        .map(|e| e.1.abs().max(e.2.abs()))
+        .fold(0.01f32, f32::max);
+    let mut wave = ChartBuilder::on(&panels[0])
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..end, -peak..peak)
+        .context("setting up the waveform panel")?;
+    wave.configure_mesh()
+        .y_desc("waveform")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    wave.draw_series(
+        run.envelope
+            .iter()
+            .map(|&(t, lo, hi)| PathElement::new(vec![(t, lo), (t, hi)], RGBColor(60, 90, 160))),
+    )
+    .context("drawing the waveform")?;
+    wave.draw_series(run.beats.iter().map(|b| {
+        PathElement::new(
+            vec![(b.time_s, -peak), (b.time_s, peak)],
+            beat_color.stroke_width(1),
+        )
+    }))
+    .context("drawing the beats")?;
+
+    let top = run.frames.iter().map(|f| f.onset).fold(0.01f32, f32::max);
+    let mut onset = ChartBuilder::on(&panels[1])
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..end, 0.0..top * 1.05)
+        .context("setting up the onset panel")?;
+    onset
+        .configure_mesh()
+        .y_desc("onset strength")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    onset
+        .draw_series(LineSeries::new(
+            run.frames.iter().map(|f| (f.time_s, f.onset)),
+            RGBColor(30, 120, 60),
+        ))
+        .context("drawing the onset function")?;
+    onset
+        .draw_series(
+            run.beats.iter().map(|b| {
+                PathElement::new(vec![(b.time_s, 0.0), (b.time_s, top)], beat_color.mix(0.6))
+            }),
+        )
+        .context("drawing the beats")?
+        .label("committed beat")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], beat_color));
+    onset
+        .draw_series(run.beats.iter().map(|b| {
+            PathElement::new(
+                vec![(b.emit_s, top * 0.9), (b.time_s, top * 0.9)],
+                BLACK.stroke_width(2),
+            )
+        }))
+        .context("drawing the notice")?
+        .label("notice (commit → beat)")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    onset
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .context("drawing the legend")?;
+
+    let (lo, hi) = run
+        .frames
+        .iter()
+        .filter(|f| f.bpm > 0.0)
+        .fold((f64::MAX, f64::MIN), |(lo, hi), f| {
+            (lo.min(f.bpm), hi.max(f.bpm))
+        });
+    let (lo, hi) = if lo <= hi {
+        (lo * 0.9, hi * 1.1)
+    } else {
+        (40.0, 240.0)
+    };
+    let mut tempo = ChartBuilder::on(&panels[2])
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..end, lo..hi)
+        .context("setting up the tempo panel")?;
+    tempo
+        .configure_mesh()
+        .x_desc("audio time [s]")
+        .y_desc("tempo [BPM]")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    tempo
+        .draw_series(LineSeries::new(
+            run.frames
+                .iter()
+                .filter(|f| f.bpm > 0.0)
+                .map(|f| (f.time_s, f.bpm)),
+            RGBColor(120, 40, 160).stroke_width(2),
+        ))
+        .context("drawing the tempo")?;
+    tempo
+        .draw_series(run.beats.windows(2).map(|w| {
+            Circle::new(
+                (w[1].time_s, 60.0 / (w[1].time_s - w[0].time_s)),
+                3,
+                beat_color.filled(),
+            )
+        }))
+        .context("drawing beat intervals")?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

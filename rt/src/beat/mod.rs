@@ -1,0 +1,30 @@
+//! Streaming beat tracker: strictly causal, allocation-free per hop, committing each beat ahead
+//! of time so that an arm can be told where to be on it.
+//!
+//! Pure computation: the `tactus` binary feeds it from files (symphonia), raw PCM or a live
+//! microphone (cpal) through the same [`BeatTracker::push`] path.
+
+mod onset;
+mod phase;
+mod resample;
+mod tempo;
+mod tracker;
+
+pub use onset::{ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame};
+pub use phase::{BeatScore, PhaseConfig};
+pub use tempo::{TempoConfig, TempoEstimate, TempoEstimator};
+pub use tracker::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+
+/// Why a tracker could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BeatError {
+    /// The input sample rate is outside what the tracker accepts.
+    #[error("unsupported sample rate {0} Hz (need 1 kHz to 768 kHz)")]
+    SampleRate(u32),
+    /// The resampler could not be built for this rate pair.
+    #[error("cannot resample to the analysis rate: {0}")]
+    Resampler(String),
+    /// A setting is out of range.
+    #[error("invalid beat tracker setting: {0}")]
+    Config(String),
+}

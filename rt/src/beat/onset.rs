@@ -1,0 +1,292 @@
+//! Onset strength: log-compressed, log-frequency spectral flux ("SuperFlux" style).
+//!
+//! The thesis used Duxbury's complex-domain detection function. A log-magnitude flux over a
+//! semitone-spaced filter bank, compared against a frequency-max-filtered earlier frame, is what
+//! the well-known trackers use instead: the log makes it level-independent, the filter bank
+//! weights bass and treble alike, and the max filter suppresses vibrato and beating partials that
+//! the complex domain mistakes for onsets.
+
+use rustfft::num_complex::Complex32;
+use rustfft::{Fft, FftPlanner};
+use std::sync::Arc;
+
+/// Sample rate the analysis runs at; every input is resampled to it.
+pub const ANALYSIS_RATE: u32 = 22_050;
+/// Analysis frame length in samples (46 ms).
+pub const FRAME_LEN: usize = 1024;
+/// Hop between frames in samples (9.98 ms, ~100 frames per second).
+pub const HOP: usize = 220;
+/// Frames per second of the onset function.
+pub const FRAME_RATE: f64 = ANALYSIS_RATE as f64 / HOP as f64;
+
+const BANDS_PER_OCTAVE: f64 = 12.0;
+const LOW_HZ: f64 = 30.0;
+const HIGH_HZ: f64 = 10_500.0;
+const LOG_MUL: f32 = 1.0;
+/// How many frames back the flux compares against (10 ms at 100 fps).
+const FLUX_LAG: usize = 1;
+
+/// One triangular filter of the bank: first FFT bin and its weights.
+struct Band {
+    start: usize,
+    weights: Vec<f32>,
+}
+
+/// One analysed frame of the onset function.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OnsetFrame {
+    /// Frame number since the start (0-based).
+    pub index: u64,
+    /// Onset strength (non-negative, level-independent).
+    pub strength: f32,
+    /// Loudness of the frame in dB relative to full scale (-120 for digital silence).
+    pub level_db: f32,
+}
+
+/// Streaming onset detector at [`ANALYSIS_RATE`]; feed samples, get one [`OnsetFrame`] per hop.
+pub struct OnsetDetector {
+    fft: Arc<dyn Fft<f32>>,
+    window: Vec<f32>,
+    ring: Vec<f32>,
+    ring_pos: usize,
+    since_hop: usize,
+    frames: u64,
+    spectrum: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+    bands: Vec<Band>,
+    /// The last `FLUX_LAG + 1` log band vectors, newest at `history_pos`.
+    history: Vec<Vec<f32>>,
+    history_pos: usize,
+}
+
+impl Default for OnsetDetector {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl OnsetDetector {
+    /// A detector with empty history (the signal before the first sample counts as silence).
+    pub fn new() -> Self {
+        let fft = FftPlanner::<f32>::new().plan_fft_forward(FRAME_LEN);
+        let scratch = vec![Complex32::default(); fft.get_inplace_scratch_len()];
+        let window = (0..FRAME_LEN)
+            .map(|i| {
+                let x = std::f64::consts::TAU * i as f64 / FRAME_LEN as f64;
+                (0.5 - 0.5 * x.cos()) as f32
+            })
+            .collect();
+        let bands = filter_bank();
+        let history = (0..=FLUX_LAG).map(|_| vec![0.0; bands.len()]).collect();
+        Self {
+            fft,
+            window,
+            ring: vec![0.0; FRAME_LEN],
+            ring_pos: 0,
+            since_hop: 0,
+            frames: 0,
+            spectrum: vec![Complex32::default(); FRAME_LEN],
+            scratch,
+            bands,
+            history,
+            history_pos: 0,
+        }
+    }
+
+    /// Number of frames produced so far.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// Feeds samples at [`ANALYSIS_RATE`]; calls `on_frame` for every completed hop with the
+    /// frame and how many of `samples` had been consumed when it completed.
+    pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(OnsetFrame, usize)) {
+        for (i, &x) in samples.iter().enumerate() {
+            self.ring[self.ring_pos] = x;
+            self.ring_pos = (self.ring_pos + 1) % FRAME_LEN;
+            self.since_hop += 1;
+            if self.since_hop == HOP {
+                self.since_hop = 0;
+                let frame = self.analyse();
+                on_frame(frame, i + 1);
+            }
+        }
+    }
+
+    fn analyse(&mut self) -> OnsetFrame {
+        let mut energy = 0.0f64;
+        for i in 0..FRAME_LEN {
+            let x = self.ring[(self.ring_pos + i) % FRAME_LEN];
+            energy += f64::from(x) * f64::from(x);
+            self.spectrum[i] = Complex32::new(x * self.window[i], 0.0);
+        }
+        self.fft
+            .process_with_scratch(&mut self.spectrum, &mut self.scratch);
+        let rms = (energy / FRAME_LEN as f64).sqrt();
+        let level_db = if rms > 1e-6 {
+            (20.0 * rms.log10()) as f32
+        } else {
+            -120.0
+        };
+
+        let newest = (self.history_pos + 1) % self.history.len();
+        let previous = (newest + self.history.len() - FLUX_LAG) % self.history.len();
+        let (current, reference) = two_rows(&mut self.history, newest, previous);
+        for (value, band) in current.iter_mut().zip(&self.bands) {
+            let mut sum = 0.0f32;
+            for (k, w) in band.weights.iter().enumerate() {
+                sum += w * self.spectrum[band.start + k].norm();
+            }
+            *value = (1.0 + LOG_MUL * sum).log10();
+        }
+        let mut flux = 0.0f32;
+        let last = current.len() - 1;
+        for b in 0..current.len() {
+            let lo = b.saturating_sub(1);
+            let hi = (b + 1).min(last);
+            let mut reference_max = reference[lo];
+            for r in &reference[lo + 1..=hi] {
+                reference_max = reference_max.max(*r);
+            }
+            flux += (current[b] - reference_max).max(0.0);
+        }
+        self.history_pos = newest;
+        let index = self.frames;
+        self.frames += 1;
+        OnsetFrame {
+            index,
+            strength: flux,
+            level_db,
+        }
+    }
+}
+
+/// Mutable access to one row and shared access to another of a set of rows.
+fn two_rows(rows: &mut [Vec<f32>], write: usize, read: usize) -> (&mut [f32], &[f32]) {
+    debug_assert_ne!(write, read);
+    if write < read {
+        let (a, b) = rows.split_at_mut(read);
+        (&mut a[write], &b[0])
+    } else {
+        let (a, b) = rows.split_at_mut(write);
+        (&mut b[0], &a[read])
+    }
+}
+
+/// Triangular filters with centres a semitone apart from `LOW_HZ` to `HIGH_HZ`; filters that would
+/// fall between the same FFT bins are merged, so every band covers at least one bin of its own.
+fn filter_bank() -> Vec<Band> {
+    let bin_hz = f64::from(ANALYSIS_RATE) / FRAME_LEN as f64;
+    let octaves = (HIGH_HZ / LOW_HZ).log2();
+    let count = (octaves * BANDS_PER_OCTAVE).floor() as usize;
+    let mut centres: Vec<usize> = Vec::new();
+    for i in 0..=count + 1 {
+        let hz = LOW_HZ * 2f64.powf(i as f64 / BANDS_PER_OCTAVE);
+        let bin = (hz / bin_hz).round() as usize;
+        if centres.last() != Some(&bin) {
+            centres.push(bin);
+        }
+    }
+    centres
+        .windows(3)
+        .map(|w| {
+            let (lo, mid, hi) = (w[0], w[1], w[2]);
+            let weights: Vec<f32> = (lo..=hi)
+                .map(|k| {
+                    if k <= mid {
+                        if mid == lo {
+                            1.0
+                        } else {
+                            (k - lo) as f32 / (mid - lo) as f32
+                        }
+                    } else {
+                        (hi - k) as f32 / (hi - mid) as f32
+                    }
+                })
+                .collect();
+            // Each filter passes a flat spectrum at unit gain, whatever its width.
+            let sum: f32 = weights.iter().sum();
+            Band {
+                start: lo,
+                weights: weights.iter().map(|w| w / sum).collect(),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(signal: &[f32]) -> Vec<OnsetFrame> {
+        let mut detector = OnsetDetector::new();
+        let mut frames = Vec::new();
+        detector.push(signal, |f, _| frames.push(f));
+        frames
+    }
+
+    #[test]
+    fn bank_covers_the_spectrum_without_empty_bands() {
+        let bank = filter_bank();
+        assert!(bank.len() > 60, "{} bands", bank.len());
+        for band in &bank {
+            assert!(band.start + band.weights.len() <= FRAME_LEN / 2 + 1);
+            assert!((band.weights.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn silence_has_no_onsets() {
+        let frames = run(&vec![0.0; ANALYSIS_RATE as usize]);
+        assert_eq!(frames.len(), ANALYSIS_RATE as usize / HOP);
+        assert!(
+            frames
+                .iter()
+                .all(|f| f.strength == 0.0 && f.level_db == -120.0)
+        );
+    }
+
+    #[test]
+    fn a_click_gives_one_peak_at_the_click() {
+        let mut signal = vec![0.0f32; ANALYSIS_RATE as usize];
+        let at = 11_025;
+        for (i, s) in signal[at..at + 200].iter_mut().enumerate() {
+            *s = 0.8 * (-(i as f32) / 40.0).exp() * if i % 2 == 0 { 1.0 } else { -1.0 };
+        }
+        let frames = run(&signal);
+        let peak = frames
+            .iter()
+            .max_by(|a, b| a.strength.total_cmp(&b.strength))
+            .unwrap();
+        // Frame n ends at sample (n + 1) * HOP; the click must lie inside the peak frame.
+        let end = (peak.index as usize + 1) * HOP;
+        assert!(
+            end > at && end - at <= FRAME_LEN,
+            "peak frame ends at {end}"
+        );
+        let others = frames
+            .iter()
+            .filter(|f| (f.index as i64 - peak.index as i64).abs() > 5)
+            .map(|f| f.strength)
+            .fold(0.0f32, f32::max);
+        assert!(
+            others < 0.05 * peak.strength,
+            "{others} vs {}",
+            peak.strength
+        );
+    }
+
+    #[test]
+    fn steady_tone_gives_no_onsets_after_its_start() {
+        let signal: Vec<f32> = (0..ANALYSIS_RATE as usize)
+            .map(|i| 0.5 * (std::f32::consts::TAU * 440.0 * i as f32 / ANALYSIS_RATE as f32).sin())
+            .collect();
+        let frames = run(&signal);
+        let start: f32 = frames[..10].iter().map(|f| f.strength).sum();
+        let later = frames[20..]
+            .iter()
+            .map(|f| f.strength)
+            .fold(0.0f32, f32::max);
+        assert!(later < 0.01 * start, "{later} vs {start}");
+    }
+}

@@ -1,0 +1,328 @@
+//! Beat period: autocorrelation of the recent onset function through a comb filter bank
+//! (Davies & Plumbley, as in the thesis), followed over time by a forward-filtered tempo HMM
+//! (BTrack's idea, with a small chance of an abrupt jump so that tempo changes are followed).
+
+use rustfft::num_complex::Complex32;
+use rustfft::{Fft, FftPlanner};
+use std::sync::Arc;
+
+/// Settings of the tempo model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TempoConfig {
+    /// Slowest tempo considered, beats per minute.
+    pub min_bpm: f64,
+    /// Fastest tempo considered, beats per minute.
+    pub max_bpm: f64,
+    /// Tempo bins per octave (log-spaced).
+    pub bins_per_octave: usize,
+    /// Length of the analysed onset history, seconds.
+    pub window_s: f64,
+    /// Centre of the log-normal tempo preference, BPM (the tempo listeners tap most often).
+    pub prior_bpm: f64,
+    /// Width of the tempo preference, octaves (one standard deviation).
+    pub prior_octaves: f64,
+    /// Standard deviation of the tempo drift per second, octaves.
+    pub drift_octaves_per_s: f64,
+    /// Probability per second of an abrupt tempo change to any tempo.
+    pub jump_per_s: f64,
+    /// Exponent sharpening the comb-filter evidence.
+    pub evidence_power: f64,
+}
+
+impl Default for TempoConfig {
+    fn default() -> Self {
+        Self {
+            min_bpm: 50.0,
+            max_bpm: 220.0,
+            bins_per_octave: 60,
+            window_s: 6.0,
+            prior_bpm: 120.0,
+            prior_octaves: 0.8,
+            drift_octaves_per_s: 0.04,
+            jump_per_s: 0.02,
+            evidence_power: 2.0,
+        }
+    }
+}
+
+/// Current tempo belief.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TempoEstimate {
+    /// Beat period in onset frames (fractional).
+    pub period_frames: f64,
+    /// Tempo in beats per minute.
+    pub bpm: f64,
+    /// Posterior probability mass within ±4 % of the estimate (0..1).
+    pub confidence: f64,
+}
+
+/// Tempo estimator over a stream of onset strengths.
+pub struct TempoEstimator {
+    frame_rate: f64,
+    history: Vec<f32>,
+    history_pos: usize,
+    filled: usize,
+    fft_forward: Arc<dyn Fft<f32>>,
+    fft_inverse: Arc<dyn Fft<f32>>,
+    buffer: Vec<Complex32>,
+    scratch: Vec<Complex32>,
+    detrended: Vec<f32>,
+    acf: Vec<f32>,
+    periods: Vec<f64>,
+    bpms: Vec<f64>,
+    prior: Vec<f64>,
+    evidence: Vec<f64>,
+    posterior: Vec<f64>,
+    predicted: Vec<f64>,
+    drift_kernel: Vec<f64>,
+    evidence_power: f64,
+    /// Probability of an abrupt tempo change between two updates.
+    jump: f64,
+}
+
+impl TempoEstimator {
+    /// An estimator for onset frames arriving at `frame_rate` per second.
+    /// The tempo is re-estimated every `update_every` frames.
+    pub fn new(frame_rate: f64, config: &TempoConfig, update_every: usize) -> Self {
+        let window = (config.window_s * frame_rate).round() as usize;
+        let octaves = (config.max_bpm / config.min_bpm).log2();
+        let count = (octaves * config.bins_per_octave as f64).round() as usize + 1;
+        let bpms: Vec<f64> = (0..count)
+            .map(|i| config.min_bpm * 2f64.powf(i as f64 / config.bins_per_octave as f64))
+            .collect();
+        let periods: Vec<f64> = bpms.iter().map(|b| 60.0 * frame_rate / b).collect();
+        let prior: Vec<f64> = bpms
+            .iter()
+            .map(|b| {
+                let z = (b / config.prior_bpm).log2() / config.prior_octaves;
+                (-0.5 * z * z).exp()
+            })
+            .collect();
+        let max_lag = window;
+        let fft_len = (window + max_lag).next_power_of_two();
+        let mut planner = FftPlanner::<f32>::new();
+        let fft_forward = planner.plan_fft_forward(fft_len);
+        let fft_inverse = planner.plan_fft_inverse(fft_len);
+        let scratch_len = fft_forward
+            .get_inplace_scratch_len()
+            .max(fft_inverse.get_inplace_scratch_len());
+        let uniform = 1.0 / count as f64;
+        let interval_s = update_every.max(1) as f64 / frame_rate;
+        Self {
+            frame_rate,
+            history: vec![0.0; window],
+            history_pos: 0,
+            filled: 0,
+            fft_forward,
+            fft_inverse,
+            buffer: vec![Complex32::default(); fft_len],
+            scratch: vec![Complex32::default(); scratch_len],
+            detrended: vec![0.0; window],
+            acf: vec![0.0; max_lag],
+            periods,
+            bpms,
+            prior,
+            evidence: vec![0.0; count],
+            posterior: vec![uniform; count],
+            predicted: vec![0.0; count],
+            drift_kernel: drift_kernel(
+                config.drift_octaves_per_s,
+                config.bins_per_octave,
+                interval_s,
+            ),
+            evidence_power: config.evidence_power,
+            jump: (config.jump_per_s * interval_s).min(0.5),
+        }
+    }
+
+    /// Appends one onset strength.
+    pub fn push(&mut self, strength: f32) {
+        self.history[self.history_pos] = strength;
+        self.history_pos = (self.history_pos + 1) % self.history.len();
+        self.filled = (self.filled + 1).min(self.history.len());
+    }
+
+    /// Seconds of onset history held (up to the window length).
+    pub fn history_s(&self) -> f64 {
+        self.filled as f64 / self.frame_rate
+    }
+
+    /// Re-estimates the tempo from the history (call every `update_every` frames).
+    pub fn update(&mut self) -> TempoEstimate {
+        self.autocorrelate();
+        self.comb_evidence();
+        self.forward_step();
+        self.estimate()
+    }
+
+    /// Unbiased autocorrelation of the adaptively thresholded onset history.
+    fn autocorrelate(&mut self) {
+        let n = self.history.len();
+        let start = if self.filled == n {
+            self.history_pos
+        } else {
+            0
+        };
+        let valid = self.filled;
+        // Adaptive threshold: subtract a moving mean over ±8 frames and half-wave rectify, so
+        // the correlation sees peaks, not the level of the music.
+        const HALF: usize = 8;
+        for i in 0..valid {
+            let lo = i.saturating_sub(HALF);
+            let hi = (i + HALF + 1).min(valid);
+            let mut sum = 0.0f32;
+            for j in lo..hi {
+                sum += self.history[(start + j) % n];
+            }
+            let mean = sum / (hi - lo) as f32;
+            self.detrended[i] = (self.history[(start + i) % n] - mean).max(0.0);
+        }
+        for (i, slot) in self.buffer.iter_mut().enumerate() {
+            *slot = Complex32::new(if i < valid { self.detrended[i] } else { 0.0 }, 0.0);
+        }
+        self.fft_forward
+            .process_with_scratch(&mut self.buffer, &mut self.scratch);
+        for c in &mut self.buffer {
+            *c = Complex32::new(c.norm_sqr(), 0.0);
+        }
+        self.fft_inverse
+            .process_with_scratch(&mut self.buffer, &mut self.scratch);
+        let zero = self.buffer[0].re.max(f32::MIN_POSITIVE);
+        for (lag, value) in self.acf.iter_mut().enumerate() {
+            *value = if lag < valid {
+                let unbias = valid as f32 / (valid - lag) as f32;
+                self.buffer[lag].re / zero * unbias
+            } else {
+                0.0
+            };
+        }
+    }
+
+    /// Comb filter bank: mean autocorrelation at the first harmonics of each candidate period
+    /// (each taken as the maximum over a tolerance growing with the harmonic).
+    fn comb_evidence(&mut self) {
+        let usable = (self.filled as f64 * 0.67) as usize;
+        for (j, &period) in self.periods.iter().enumerate() {
+            let mut sum = 0.0f64;
+            let mut count = 0.0f64;
+            for k in 1..=4usize {
+                let centre = period * k as f64;
+                let tol = (k as f64).min(3.0);
+                let lo = (centre - tol).floor().max(1.0) as usize;
+                let hi = (centre + tol).ceil() as usize;
+                if hi >= usable.min(self.acf.len()) {
+                    break;
+                }
+                let mut best = f32::MIN;
+                for lag in lo..=hi {
+                    best = best.max(self.acf[lag]);
+                }
+                sum += f64::from(best);
+                count += 1.0;
+            }
+            self.evidence[j] = if count > 0.0 {
+                (sum / count).max(0.0)
+            } else {
+                0.0
+            };
+        }
+    }
+
+    fn forward_step(&mut self) {
+        let count = self.posterior.len();
+        let jump = self.jump;
+        let half = self.drift_kernel.len() / 2;
+        for j in 0..count {
+            let mut acc = 0.0;
+            for (d, w) in self.drift_kernel.iter().enumerate() {
+                let i = j as isize + d as isize - half as isize;
+                if i >= 0 && (i as usize) < count {
+                    acc += w * self.posterior[i as usize];
+                }
+            }
+            self.predicted[j] = (1.0 - jump) * acc + jump / count as f64;
+        }
+        let max_evidence = self.evidence.iter().cloned().fold(0.0, f64::max);
+        let mut total = 0.0;
+        for j in 0..count {
+            let e = if max_evidence > 0.0 {
+                self.evidence[j] / max_evidence
+            } else {
+                1.0
+            };
+            let likelihood = self.prior[j] * (e.powf(self.evidence_power) + 1e-3);
+            self.posterior[j] = self.predicted[j] * likelihood;
+            total += self.posterior[j];
+        }
+        if total > 0.0 && total.is_finite() {
+            for p in &mut self.posterior {
+                *p /= total;
+            }
+        } else {
+            let uniform = 1.0 / count as f64;
+            self.posterior.fill(uniform);
+        }
+    }
+
+    fn estimate(&self) -> TempoEstimate {
+        let (best, _) = self
+            .posterior
+            .iter()
+            .enumerate()
+            .fold(
+                (0, f64::MIN),
+                |acc, (i, &p)| if p > acc.1 { (i, p) } else { acc },
+            );
+        // Refine between bins with a parabola through the log-posterior.
+        let refined = if best > 0 && best + 1 < self.posterior.len() {
+            let (a, b, c) = (
+                self.posterior[best - 1].max(1e-300).ln(),
+                self.posterior[best].max(1e-300).ln(),
+                self.posterior[best + 1].max(1e-300).ln(),
+            );
+            let denom = a - 2.0 * b + c;
+            if denom < 0.0 {
+                (best as f64 + 0.5 * (a - c) / denom).clamp(best as f64 - 0.5, best as f64 + 0.5)
+            } else {
+                best as f64
+            }
+        } else {
+            best as f64
+        };
+        let step = (self.bpms[1] / self.bpms[0]).ln();
+        let bpm = self.bpms[0] * (refined * step).exp();
+        let near: f64 = self
+            .bpms
+            .iter()
+            .zip(&self.posterior)
+            .filter(|(b, _)| (**b / bpm - 1.0).abs() <= 0.04)
+            .map(|(_, p)| p)
+            .sum();
+        TempoEstimate {
+            period_frames: 60.0 * self.frame_rate / bpm,
+            bpm,
+            confidence: near,
+        }
+    }
+
+    /// Strength of the best comb-filter evidence relative to its mean (1 = no periodicity).
+    pub fn periodicity(&self) -> f64 {
+        let mean = self.evidence.iter().sum::<f64>() / self.evidence.len() as f64;
+        let max = self.evidence.iter().cloned().fold(0.0, f64::max);
+        if mean > 0.0 { max / mean } else { 1.0 }
+    }
+}
+
+/// A normalised Gaussian over bin offsets for `seconds` of drift.
+fn drift_kernel(octaves_per_s: f64, bins_per_octave: usize, seconds: f64) -> Vec<f64> {
+    let sigma = (octaves_per_s * seconds.sqrt() * bins_per_octave as f64).max(0.3);
+    let half = (3.0 * sigma).ceil() as isize;
+    let mut kernel: Vec<f64> = (-half..=half)
+        .map(|d| (-0.5 * (d as f64 / sigma).powi(2)).exp())
+        .collect();
+    let sum: f64 = kernel.iter().sum();
+    for k in &mut kernel {
+        *k /= sum;
+    }
+    kernel
+}

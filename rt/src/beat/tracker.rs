@@ -1,0 +1,400 @@
+//! The streaming tracker: resampler → onset function → tempo model → cumulative beat score →
+//! beats committed ahead of time.
+
+use super::BeatError;
+use super::onset::{ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame};
+use super::phase::{BeatScore, PhaseConfig};
+use super::resample::StreamResampler;
+use super::tempo::{TempoConfig, TempoEstimate, TempoEstimator};
+
+/// Settings of the whole tracker; the defaults are what the evaluation in the README measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackerConfig {
+    /// Tempo model.
+    pub tempo: TempoConfig,
+    /// Phase model.
+    pub phase: PhaseConfig,
+    /// A beat is committed once it is expected within this many seconds of the audio consumed.
+    pub commit_ahead_s: f64,
+    /// A beat is never committed with less notice than this (seconds); one that would be is
+    /// skipped, since an actuator could not act on it.
+    pub min_notice_s: f64,
+    /// Seconds of audio heard before the first beat is committed.
+    pub warmup_s: f64,
+    /// The tempo is re-estimated every this many onset frames (~10 ms each).
+    pub tempo_every_frames: usize,
+    /// Frames quieter than this (dBFS) count as silence; no beats are committed in silence.
+    pub silence_db: f32,
+    /// Seconds of silence after which the tracker stops committing beats.
+    pub silence_hold_s: f64,
+    /// Constant added to every beat time: where in a frame the onset function peaks relative
+    /// to the sound's start.
+    pub onset_offset_s: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            tempo: TempoConfig::default(),
+            phase: PhaseConfig::default(),
+            commit_ahead_s: 0.25,
+            min_notice_s: 0.12,
+            warmup_s: 3.0,
+            tempo_every_frames: 8,
+            silence_db: -60.0,
+            silence_hold_s: 1.0,
+            onset_offset_s: 0.0,
+        }
+    }
+}
+
+/// A beat the tracker has committed to; final once reported.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Beat {
+    /// Beat time, seconds of audio from the start of the input.
+    pub time_s: f64,
+    /// Seconds of audio consumed when the beat was committed (`emit_s < time_s`).
+    pub emit_s: f64,
+    /// Beat period at the time of commitment, seconds.
+    pub period_s: f64,
+    /// Tempo confidence at commitment (0..1).
+    pub confidence: f64,
+    /// Running number of committed beats (0-based).
+    pub index: u64,
+}
+
+/// The tracker's view of one onset frame, for tempo curves and plots.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameReport {
+    /// Time of the frame, seconds of audio.
+    pub time_s: f64,
+    /// Onset strength.
+    pub onset: f32,
+    /// Loudness, dBFS.
+    pub level_db: f32,
+    /// Current tempo estimate, BPM (0 before the first estimate).
+    pub bpm: f64,
+    /// Tempo confidence (0..1).
+    pub confidence: f64,
+}
+
+/// What [`BeatTracker::push`] reports.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TrackerEvent {
+    /// A newly committed beat.
+    Beat(Beat),
+    /// One analysed frame (only when frame reports are enabled).
+    Frame(FrameReport),
+}
+
+/// Streaming beat tracker for mono or interleaved audio at any sample rate.
+///
+/// Strictly causal: everything reported after a call to `push` depends only on the samples
+/// pushed so far. Allocation-free after construction.
+pub struct BeatTracker {
+    input_rate: u32,
+    input_consumed: u64,
+    resampler: Option<StreamResampler>,
+    onset: OnsetDetector,
+    analysis: Analysis,
+    mono: Vec<f32>,
+    non_finite: u64,
+}
+
+/// Everything downstream of the onset function (split out so that the onset detector's
+/// callback can borrow it).
+struct Analysis {
+    config: TrackerConfig,
+    tempo: TempoEstimator,
+    score: BeatScore,
+    estimate: Option<TempoEstimate>,
+    /// Analysis-clock seconds of frame 0's nominal time.
+    frame0_s: f64,
+    last_beat_frame: Option<f64>,
+    last_loud_frame: Option<u64>,
+    committed: u64,
+    report_frames: bool,
+}
+
+const DOWNMIX_BLOCK: usize = 1024;
+
+impl BeatTracker {
+    /// A tracker for audio at `input_rate` samples per second.
+    pub fn new(input_rate: u32, config: TrackerConfig) -> Result<Self, BeatError> {
+        if !(1000..=768_000).contains(&input_rate) {
+            return Err(BeatError::SampleRate(input_rate));
+        }
+        validate(&config)?;
+        let resampler = if input_rate == ANALYSIS_RATE {
+            None
+        } else {
+            Some(StreamResampler::new(input_rate, ANALYSIS_RATE)?)
+        };
+        let delay = resampler.as_ref().map_or(0, StreamResampler::delay_frames);
+        // Frame n covers analysis samples [(n + 1) HOP - FRAME_LEN, (n + 1) HOP); its nominal
+        // time is its centre, less the resampler's delay.
+        let frame0_s = (HOP as f64 - FRAME_LEN as f64 / 2.0 - delay as f64)
+            / f64::from(ANALYSIS_RATE)
+            + config.onset_offset_s;
+        let tempo = TempoEstimator::new(FRAME_RATE, &config.tempo, config.tempo_every_frames);
+        let score = BeatScore::new(config.phase.clone());
+        Ok(Self {
+            input_rate,
+            input_consumed: 0,
+            resampler,
+            onset: OnsetDetector::new(),
+            analysis: Analysis {
+                config,
+                tempo,
+                score,
+                estimate: None,
+                frame0_s,
+                last_beat_frame: None,
+                last_loud_frame: None,
+                committed: 0,
+                report_frames: false,
+            },
+            mono: vec![0.0; DOWNMIX_BLOCK],
+            non_finite: 0,
+        })
+    }
+
+    /// Also report every analysed frame as [`TrackerEvent::Frame`].
+    pub fn with_frame_reports(mut self) -> Self {
+        self.analysis.report_frames = true;
+        self
+    }
+
+    /// Sample rate of the input.
+    pub fn input_rate(&self) -> u32 {
+        self.input_rate
+    }
+
+    /// Seconds of audio consumed so far.
+    pub fn consumed_s(&self) -> f64 {
+        self.input_consumed as f64 / f64::from(self.input_rate)
+    }
+
+    /// Samples that were NaN or infinite and were replaced by silence.
+    pub fn non_finite_samples(&self) -> u64 {
+        self.non_finite
+    }
+
+    /// Current tempo estimate, if one has been made.
+    pub fn tempo(&self) -> Option<TempoEstimate> {
+        self.analysis.estimate
+    }
+
+    /// The next `out.len()` predicted beat times (seconds of audio), extrapolated from the last
+    /// committed beat at the current period; returns how many were written (0 before the first
+    /// beat or in silence).
+    pub fn predicted_beats(&self, out: &mut [f64]) -> usize {
+        let a = &self.analysis;
+        let (Some(last), Some(estimate)) = (a.last_beat_frame, a.estimate) else {
+            return 0;
+        };
+        for (k, slot) in out.iter_mut().enumerate() {
+            *slot = a.frame_time(last + (k + 1) as f64 * estimate.period_frames);
+        }
+        out.len()
+    }
+
+    /// Feeds interleaved samples with `channels` channels (their mean is analysed).
+    pub fn push_interleaved(
+        &mut self,
+        samples: &[f32],
+        channels: usize,
+        sink: &mut dyn FnMut(TrackerEvent),
+    ) {
+        let channels = channels.max(1);
+        for block in samples.chunks(DOWNMIX_BLOCK * channels) {
+            let frames = block.len() / channels;
+            let mut mono = std::mem::take(&mut self.mono);
+            for (f, out) in mono[..frames].iter_mut().enumerate() {
+                let frame = &block[f * channels..(f + 1) * channels];
+                *out = frame.iter().sum::<f32>() / channels as f32;
+            }
+            self.push(&mono[..frames], sink);
+            self.mono = mono;
+        }
+    }
+
+    /// Feeds mono samples; committed beats (and frame reports) go to `sink` as they happen.
+    pub fn push(&mut self, samples: &[f32], sink: &mut dyn FnMut(TrackerEvent)) {
+        if samples.iter().any(|x| !x.is_finite()) {
+            for block in samples.chunks(DOWNMIX_BLOCK) {
+                let mut clean = std::mem::take(&mut self.mono);
+                for (out, x) in clean.iter_mut().zip(block) {
+                    *out = if x.is_finite() {
+                        *x
+                    } else {
+                        self.non_finite += 1;
+                        0.0
+                    };
+                }
+                self.push_finite(&clean[..block.len()], sink);
+                self.mono = clean;
+            }
+        } else {
+            self.push_finite(samples, sink);
+        }
+    }
+
+    fn push_finite(&mut self, samples: &[f32], sink: &mut dyn FnMut(TrackerEvent)) {
+        let base = self.input_consumed;
+        let rate = f64::from(self.input_rate);
+        let Self {
+            resampler,
+            onset,
+            analysis,
+            ..
+        } = self;
+        match resampler {
+            Some(resampler) => resampler.push(samples, |out, consumed| {
+                let emit_s = (base + consumed as u64) as f64 / rate;
+                onset.push(out, |frame, _| analysis.on_frame(frame, emit_s, sink));
+            }),
+            None => onset.push(samples, |frame, consumed| {
+                let emit_s = (base + consumed as u64) as f64 / rate;
+                analysis.on_frame(frame, emit_s, sink);
+            }),
+        }
+        self.input_consumed += samples.len() as u64;
+    }
+}
+
+impl Analysis {
+    fn frame_time(&self, frame: f64) -> f64 {
+        self.frame0_s + frame * HOP as f64 / f64::from(ANALYSIS_RATE)
+    }
+
+    fn time_frame(&self, time_s: f64) -> f64 {
+        (time_s - self.frame0_s) * f64::from(ANALYSIS_RATE) / HOP as f64
+    }
+
+    fn on_frame(&mut self, frame: OnsetFrame, emit_s: f64, sink: &mut dyn FnMut(TrackerEvent)) {
+        let strength = f64::from(frame.strength);
+        self.tempo.push(frame.strength);
+        let history_s = self.tempo.history_s();
+        if history_s >= 1.5
+            && frame
+                .index
+                .is_multiple_of(self.config.tempo_every_frames as u64)
+        {
+            self.estimate = Some(self.tempo.update());
+        }
+        let period = self
+            .estimate
+            .map_or(60.0 * FRAME_RATE / self.config.tempo.prior_bpm, |e| {
+                e.period_frames
+            });
+        self.score.push(strength, period);
+        if frame.level_db > self.config.silence_db {
+            self.last_loud_frame = Some(frame.index);
+        }
+        let hold = (self.config.silence_hold_s * FRAME_RATE) as u64;
+        let loud = self
+            .last_loud_frame
+            .is_some_and(|last| frame.index - last <= hold);
+        if self.report_frames {
+            sink(TrackerEvent::Frame(FrameReport {
+                time_s: self.frame_time(frame.index as f64),
+                onset: frame.strength,
+                level_db: frame.level_db,
+                bpm: self.estimate.map_or(0.0, |e| e.bpm),
+                confidence: self.estimate.map_or(0.0, |e| e.confidence),
+            }));
+        }
+        let Some(estimate) = self.estimate else {
+            return;
+        };
+        if !loud {
+            self.last_beat_frame = None;
+            return;
+        }
+        if emit_s < self.config.warmup_s {
+            return;
+        }
+        let now = frame.index;
+        let expected = match self.last_beat_frame {
+            Some(last) => last + period,
+            None => {
+                let from = now.saturating_sub(period.round() as u64);
+                match self.score.best_recent(from, now) {
+                    Some(best) => best as f64 + period,
+                    None => return,
+                }
+            }
+        };
+        let earliest_frame = self.time_frame(emit_s + self.config.min_notice_s);
+        let mut expected = expected;
+        // A beat that can no longer be announced in time is skipped.
+        while expected + 0.25 * period < earliest_frame {
+            expected += period;
+        }
+        if self.frame_time(expected) - emit_s > self.config.commit_ahead_s {
+            return;
+        }
+        let earliest = earliest_frame
+            .max(expected - 0.25 * period)
+            .max(now as f64 + 1.0);
+        let latest = (expected + 0.25 * period).max(earliest);
+        let (beat, _) = self.score.predict(period, expected, earliest, latest);
+        self.last_beat_frame = Some(beat);
+        let time_s = self.frame_time(beat);
+        let event = Beat {
+            time_s,
+            emit_s,
+            period_s: period / FRAME_RATE,
+            confidence: estimate.confidence,
+            index: self.committed,
+        };
+        self.committed += 1;
+        sink(TrackerEvent::Beat(event));
+    }
+}
+
+fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
+    let t = &config.tempo;
+    let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
+    let checks: [(bool, &str); 8] = [
+        (
+            t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
+            "tempo range: need 20 <= min_bpm < max_bpm",
+        ),
+        (
+            t.max_bpm <= 400.0,
+            "tempo range: max_bpm must be at most 400",
+        ),
+        (
+            max_bpm_period <= BeatScore::max_period(),
+            "min_bpm too slow for the beat score's history",
+        ),
+        (
+            t.window_s >= 2.0 && t.window_s <= 10.0,
+            "tempo window must be 2-10 s",
+        ),
+        (
+            config.min_notice_s >= 0.0 && config.commit_ahead_s >= config.min_notice_s,
+            "need 0 <= min_notice_s <= commit_ahead_s",
+        ),
+        (
+            config.commit_ahead_s <= 2.0,
+            "commit_ahead_s must be at most 2 s",
+        ),
+        (
+            config.tempo_every_frames >= 1,
+            "tempo_every_frames must be at least 1",
+        ),
+        (
+            config.phase.memory > 0.0 && config.phase.memory < 1.0,
+            "phase memory must lie in (0, 1)",
+        ),
+    ];
+    for (ok, what) in checks {
+        if !ok {
+            return Err(BeatError::Config(what.to_string()));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,311 @@
+//! Audio inputs for the beat tracker: files (symphonia), raw PCM on stdin, and the live microphone
+//! (cpal). All of them deliver the same thing, interleaved `f32` blocks of [`BLOCK_FRAMES`]
+//! frames, so a file goes through exactly the path live audio takes.
+
+use std::fs::File;
+use std::io::Read;
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, bail};
+use symphonia::core::codecs::audio::{AudioDecoder, AudioDecoderOptions};
+use symphonia::core::errors::Error as SymphoniaError;
+use symphonia::core::formats::probe::Hint;
+use symphonia::core::formats::{FormatOptions, FormatReader, TrackType};
+use symphonia::core::io::MediaSourceStream;
+use symphonia::core::meta::MetadataOptions;
+
+/// Frames per block handed to the tracker: what a live capture callback typically delivers
+/// (11.6 ms at 44.1 kHz).
+pub const BLOCK_FRAMES: usize = 512;
+
+/// Sample rate and channel count of a stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StreamSpec {
+    /// Frames per second.
+    pub rate: u32,
+    /// Interleaved channels per frame.
+    pub channels: usize,
+}
+
+/// A source of interleaved `f32` audio.
+pub trait AudioSource {
+    /// Rate and channels of the samples `next_block` delivers.
+    fn spec(&self) -> StreamSpec;
+    /// Fills `block` (cleared first) with up to [`BLOCK_FRAMES`] frames; `Ok(false)` at the end.
+    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool>;
+    /// Problems met and survived so far (skipped packets, truncation), for the user.
+    fn warnings(&self) -> Vec<String> {
+        Vec::new()
+    }
+}
+
+/// A decoded audio file (WAV, FLAC, MP3, OGG/Vorbis and the rest symphonia reads).
+pub struct FileSource {
+    path: String,
+    format: Box<dyn FormatReader>,
+    decoder: Box<dyn AudioDecoder>,
+    track_id: u32,
+    spec: StreamSpec,
+    pending: Vec<f32>,
+    pending_pos: usize,
+    skipped_packets: usize,
+    truncated_at_s: Option<f64>,
+    frames_out: u64,
+    finished: bool,
+}
+
+impl FileSource {
+    /// Opens and probes `path`; fails with a message naming the file when it is not audio.
+    pub fn open(path: &Path) -> Result<Self> {
+        let shown = path.display().to_string();
+        let file = File::open(path).with_context(|| format!("cannot open {shown}"))?;
+        let mss = MediaSourceStream::new(Box::new(file), Default::default());
+        let mut hint = Hint::new();
+        if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
+            hint.with_extension(ext);
+        }
+        let format = symphonia::default::get_probe()
+            .probe(
+                &hint,
+                mss,
+                FormatOptions::default(),
+                MetadataOptions::default(),
+            )
+            .map_err(|e| {
+                anyhow!("{shown} is not an audio file tactus can read (WAV, FLAC, MP3, OGG): {e}")
+            })?;
+        let track = format
+            .default_track(TrackType::Audio)
+            .ok_or_else(|| anyhow!("{shown} has no audio track"))?;
+        let params = track
+            .codec_params
+            .as_ref()
+            .and_then(|p| p.audio())
+            .ok_or_else(|| anyhow!("{shown}: the audio track has no codec parameters"))?;
+        let rate = params
+            .sample_rate
+            .ok_or_else(|| anyhow!("{shown}: the audio track has no sample rate"))?;
+        let channels = params.channels.as_ref().map_or(0, |c| c.count());
+        let track_id = track.id;
+        let decoder = symphonia::default::get_codecs()
+            .make_audio_decoder(params, &AudioDecoderOptions::default())
+            .map_err(|e| anyhow!("{shown}: cannot decode its audio: {e}"))?;
+        if rate == 0 {
+            bail!("{shown}: sample rate 0");
+        }
+        Ok(Self {
+            path: shown,
+            format,
+            decoder,
+            track_id,
+            spec: StreamSpec {
+                rate,
+                channels: channels.max(1),
+            },
+            pending: Vec::new(),
+            pending_pos: 0,
+            skipped_packets: 0,
+            truncated_at_s: None,
+            frames_out: 0,
+            finished: false,
+        })
+    }
+
+    /// Decodes packets until at least one block is pending or the stream ends.
+    fn refill(&mut self) -> Result<()> {
+        let channels = self.spec.channels;
+        while !self.finished && self.pending.len() - self.pending_pos < BLOCK_FRAMES * channels {
+            let packet = match self.format.next_packet() {
+                Ok(Some(packet)) => packet,
+                Ok(None) => {
+                    self.finished = true;
+                    break;
+                }
+                Err(SymphoniaError::IoError(e))
+                    if e.kind() == std::io::ErrorKind::UnexpectedEof =>
+                {
+                    self.truncated_at_s = Some(self.decoded_s());
+                    self.finished = true;
+                    break;
+                }
+                Err(SymphoniaError::DecodeError(_)) => {
+                    self.skipped_packets += 1;
+                    continue;
+                }
+                Err(e) => return Err(anyhow!("{}: reading failed: {e}", self.path)),
+            };
+            if packet.track_id != self.track_id {
+                continue;
+            }
+            match self.decoder.decode(&packet) {
+                Ok(buffer) => {
+                    let got_channels = buffer.spec().channels().count().max(1);
+                    if got_channels != channels || buffer.spec().rate() != self.spec.rate {
+                        bail!(
+                            "{}: the stream changes format mid-way ({} ch {} Hz after {} ch {} Hz)",
+                            self.path,
+                            got_channels,
+                            buffer.spec().rate(),
+                            channels,
+                            self.spec.rate
+                        );
+                    }
+                    if self.pending_pos > 0 {
+                        self.pending.drain(..self.pending_pos);
+                        self.pending_pos = 0;
+                    }
+                    let start = self.pending.len();
+                    self.pending
+                        .resize(start + buffer.samples_interleaved(), 0.0);
+                    buffer.copy_to_slice_interleaved(&mut self.pending[start..]);
+                }
+                Err(SymphoniaError::DecodeError(_)) => self.skipped_packets += 1,
+                Err(SymphoniaError::IoError(e))
+                    if e.kind() == std::io::ErrorKind::UnexpectedEof =>
+                {
+                    self.truncated_at_s = Some(self.decoded_s());
+                    self.finished = true;
+                }
+                Err(e) => return Err(anyhow!("{}: decoding failed: {e}", self.path)),
+            }
+        }
+        Ok(())
+    }
+
+    fn decoded_s(&self) -> f64 {
+        let pending_frames = (self.pending.len() - self.pending_pos) / self.spec.channels;
+        (self.frames_out + pending_frames as u64) as f64 / f64::from(self.spec.rate)
+    }
+}
+
+impl AudioSource for FileSource {
+    fn spec(&self) -> StreamSpec {
+        self.spec
+    }
+
+    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool> {
+        self.refill()?;
+        block.clear();
+        let channels = self.spec.channels;
+        let available = (self.pending.len() - self.pending_pos) / channels;
+        let frames = available.min(BLOCK_FRAMES);
+        if frames == 0 {
+            return Ok(false);
+        }
+        let end = self.pending_pos + frames * channels;
+        block.extend_from_slice(&self.pending[self.pending_pos..end]);
+        self.pending_pos = end;
+        self.frames_out += frames as u64;
+        Ok(true)
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.skipped_packets > 0 {
+            out.push(format!(
+                "{}: {} corrupt packet(s) skipped",
+                self.path, self.skipped_packets
+            ));
+        }
+        if let Some(at) = self.truncated_at_s {
+            out.push(format!(
+                "{}: file is truncated; analysed the {at:.2} s before the cut",
+                self.path
+            ));
+        }
+        out
+    }
+}
+
+/// Sample encodings accepted on stdin.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RawFormat {
+    /// Signed 16-bit little-endian.
+    S16le,
+    /// 32-bit float little-endian.
+    F32le,
+}
+
+/// Raw interleaved PCM from a reader (stdin).
+pub struct RawSource<R: Read> {
+    reader: R,
+    format: RawFormat,
+    spec: StreamSpec,
+    bytes: Vec<u8>,
+    carry: usize,
+    odd_tail: bool,
+}
+
+impl<R: Read> RawSource<R> {
+    /// Raw PCM of the given encoding, rate and channel count.
+    pub fn new(reader: R, format: RawFormat, rate: u32, channels: usize) -> Result<Self> {
+        if rate == 0 || channels == 0 {
+            bail!("raw PCM needs a sample rate and channel count above zero");
+        }
+        Ok(Self {
+            reader,
+            format,
+            spec: StreamSpec { rate, channels },
+            bytes: Vec::new(),
+            carry: 0,
+            odd_tail: false,
+        })
+    }
+
+    fn sample_bytes(&self) -> usize {
+        match self.format {
+            RawFormat::S16le => 2,
+            RawFormat::F32le => 4,
+        }
+    }
+}
+
+impl<R: Read> AudioSource for RawSource<R> {
+    fn spec(&self) -> StreamSpec {
+        self.spec
+    }
+
+    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool> {
+        let frame_bytes = self.sample_bytes() * self.spec.channels;
+        let want = BLOCK_FRAMES * frame_bytes;
+        self.bytes.resize(want, 0);
+        let mut filled = self.carry;
+        while filled < want {
+            match self.reader.read(&mut self.bytes[filled..want]) {
+                Ok(0) => break,
+                Ok(n) => filled += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e).context("reading raw PCM from stdin"),
+            }
+        }
+        let whole = filled / frame_bytes * frame_bytes;
+        if whole == 0 {
+            self.odd_tail = filled > 0;
+            return Ok(false);
+        }
+        block.clear();
+        match self.format {
+            RawFormat::S16le => block.extend(
+                self.bytes[..whole]
+                    .chunks_exact(2)
+                    .map(|b| f32::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0),
+            ),
+            RawFormat::F32le => block.extend(
+                self.bytes[..whole]
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            ),
+        }
+        self.bytes.copy_within(whole..filled, 0);
+        self.carry = filled - whole;
+        Ok(true)
+    }
+
+    fn warnings(&self) -> Vec<String> {
+        if self.odd_tail {
+            vec!["stdin ended in the middle of a frame; the partial frame was dropped".into()]
+        } else {
+            Vec::new()
+        }
+    }
+}

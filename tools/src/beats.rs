@@ -1,0 +1,229 @@
+//! `tactus beats`: run the streaming beat tracker over a file or raw PCM on stdin, printing each
+//! beat the moment it is committed.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+
+use crate::audio::{AudioSource, FileSource, RawFormat, RawSource};
+
+/// Tracker settings a user may want to change.
+#[derive(Args, Debug, Clone)]
+pub struct TrackerArgs {
+    /// Slowest tempo considered (BPM).
+    #[arg(long, default_value_t = TrackerConfig::default().tempo.min_bpm)]
+    pub min_bpm: f64,
+    /// Fastest tempo considered (BPM).
+    #[arg(long, default_value_t = TrackerConfig::default().tempo.max_bpm)]
+    pub max_bpm: f64,
+    /// Commit each beat once it is expected within this many seconds.
+    #[arg(long, value_name = "S", default_value_t = TrackerConfig::default().commit_ahead_s)]
+    pub commit_ahead: f64,
+    /// Never commit a beat with less notice than this (seconds).
+    #[arg(long, value_name = "S", default_value_t = TrackerConfig::default().min_notice_s)]
+    pub min_notice: f64,
+}
+
+impl TrackerArgs {
+    /// The tracker configuration these arguments describe.
+    pub fn config(&self) -> TrackerConfig {
+        let mut config = TrackerConfig::default();
+        config.tempo.min_bpm = self.min_bpm;
+        config.tempo.max_bpm = self.max_bpm;
+        config.commit_ahead_s = self.commit_ahead;
+        config.min_notice_s = self.min_notice;
+        config
+    }
+}
+
+/// Prints one committed beat per line: the beat time in seconds, then the emit time (seconds of
+/// audio consumed when the beat was committed; always earlier than the beat).
+#[derive(Args, Debug)]
+#[command(
+    after_help = "Examples:\n  tactus beats song.wav\n  tactus beats song.flac --json > beats.json\n  \
+    tactus beats song.mp3 --plot song.png\n  sox song.wav -t raw -e signed -b 16 -c 1 -r 44100 - | \
+    tactus beats - --raw s16le --rate 44100 --channels 1"
+)]
+pub struct BeatsCmd {
+    /// Audio file (WAV, FLAC, MP3, OGG), or `-` for raw PCM on stdin (see --raw).
+    pub input: PathBuf,
+    /// Print one JSON object instead: beats, tempo curve and confidence.
+    #[arg(long)]
+    pub json: bool,
+    /// Also draw waveform, onset function, beats and tempo over time into this PNG.
+    #[arg(long, value_name = "PNG")]
+    pub plot: Option<PathBuf>,
+    /// Encoding of raw PCM on stdin.
+    #[arg(long, value_enum, default_value_t = RawFormat::S16le)]
+    pub raw: RawFormat,
+    /// Sample rate of raw PCM on stdin.
+    #[arg(long, default_value_t = 44_100)]
+    pub rate: u32,
+    /// Channels of raw PCM on stdin (interleaved).
+    #[arg(long, default_value_t = 1)]
+    pub channels: usize,
+    #[command(flatten)]
+    pub tracker: TrackerArgs,
+}
+
+/// Everything a run over one input produced.
+pub struct TrackRun {
+    /// Committed beats in order.
+    pub beats: Vec<Beat>,
+    /// One report per onset frame (only when asked for).
+    pub frames: Vec<FrameReport>,
+    /// Waveform envelope: (time s, min, max) per 10 ms (only when asked for).
+    pub envelope: Vec<(f64, f32, f32)>,
+    /// Seconds of audio consumed.
+    pub duration_s: f64,
+    /// Rate and channels of the input.
+    pub rate: u32,
+    /// Channels of the input.
+    pub channels: usize,
+    /// Survived problems (corrupt packets, truncation, NaN samples).
+    pub warnings: Vec<String>,
+}
+
+/// Streams a source through the tracker block by block, calling `on_beat` as beats commit.
+pub fn track(
+    source: &mut dyn AudioSource,
+    config: TrackerConfig,
+    keep_frames: bool,
+    on_beat: &mut dyn FnMut(&Beat) -> Result<()>,
+) -> Result<TrackRun> {
+    let spec = source.spec();
+    let mut tracker = BeatTracker::new(spec.rate, config).context("starting the beat tracker")?;
+    if keep_frames {
+        tracker = tracker.with_frame_reports();
+    }
+    let mut run = TrackRun {
+        beats: Vec::new(),
+        frames: Vec::new(),
+        envelope: Vec::new(),
+        duration_s: 0.0,
+        rate: spec.rate,
+        channels: spec.channels,
+        warnings: Vec::new(),
+    };
+    let mut block = Vec::new();
+    let mut failure = None;
+    let envelope_frames = (spec.rate / 100).max(1) as usize;
+    let mut envelope_acc = (f32::MAX, f32::MIN, 0usize, 0u64);
+    while source.next_block(&mut block)? {
+        if keep_frames {
+            for frame in block.chunks(spec.channels) {
+                let x = frame.iter().sum::<f32>() / spec.channels as f32;
+                envelope_acc.0 = envelope_acc.0.min(x);
+                envelope_acc.1 = envelope_acc.1.max(x);
+                envelope_acc.2 += 1;
+                envelope_acc.3 += 1;
+                if envelope_acc.2 == envelope_frames {
+                    let t = envelope_acc.3 as f64 / f64::from(spec.rate);
+                    run.envelope.push((t, envelope_acc.0, envelope_acc.1));
+                    envelope_acc = (f32::MAX, f32::MIN, 0, envelope_acc.3);
+                }
+            }
+        }
+        tracker.push_interleaved(&block, spec.channels, &mut |event| match event {
+            TrackerEvent::Beat(beat) => {
+                if failure.is_none()
+                    && let Err(e) = on_beat(&beat)
+                {
+                    failure = Some(e);
+                }
+                run.beats.push(beat);
+            }
+            TrackerEvent::Frame(frame) => run.frames.push(frame),
+        });
+        if let Some(e) = failure.take() {
+            return Err(e);
+        }
+    }
+    run.duration_s = tracker.consumed_s();
+    run.warnings = source.warnings();
+    if tracker.non_finite_samples() > 0 {
+        run.warnings.push(format!(
+            "{} NaN or infinite samples were replaced by silence",
+            tracker.non_finite_samples()
+        ));
+    }
+    Ok(run)
+}
+
+impl BeatsCmd {
+    /// Runs the command.
+    pub fn run(&self) -> Result<()> {
+        let mut source: Box<dyn AudioSource> = if self.input.as_os_str() == "-" {
+            Box::new(RawSource::new(
+                std::io::stdin().lock(),
+                self.raw,
+                self.rate,
+                self.channels,
+            )?)
+        } else {
+            Box::new(FileSource::open(&self.input)?)
+        };
+        let stdout = std::io::stdout();
+        let mut out = stdout.lock();
+        let streaming = !self.json;
+        if streaming {
+            writeln!(out, "# beat_s emit_s")?;
+        }
+        let mut print = |beat: &Beat| -> Result<()> {
+            if streaming {
+                writeln!(out, "{:.4} {:.4}", beat.time_s, beat.emit_s)?;
+                out.flush()?;
+            }
+            Ok(())
+        };
+        let keep = self.json || self.plot.is_some();
+        let run = track(source.as_mut(), self.tracker.config(), keep, &mut print)?;
+        for warning in &run.warnings {
+            eprintln!("tactus beats: warning: {warning}");
+        }
+        if run.duration_s == 0.0 {
+            bail!("{}: no audio in the input", self.input.display());
+        }
+        if self.json {
+            let json = run_json(&run);
+            writeln!(out, "{}", serde_json::to_string_pretty(&json)?)?;
+        }
+        if let Some(path) = &self.plot {
+            crate::plot::beat_timeline(path, &self.input.display().to_string(), &run)
+                .with_context(|| format!("drawing {}", path.display()))?;
+        }
+        Ok(())
+    }
+}
+
+fn run_json(run: &TrackRun) -> serde_json::Value {
+    let beats: Vec<_> = run
+        .beats
+        .iter()
+        .map(|b| {
+            serde_json::json!({
+                "time_s": b.time_s, "emit_s": b.emit_s, "period_s": b.period_s,
+                "confidence": b.confidence,
+            })
+        })
+        .collect();
+    // The tempo curve at 10 frames per second is plenty for plotting and reading.
+    let tempo: Vec<_> = run
+        .frames
+        .iter()
+        .step_by(10)
+        .filter(|f| f.bpm > 0.0)
+        .map(|f| serde_json::json!({"time_s": f.time_s, "bpm": f.bpm, "confidence": f.confidence}))
+        .collect();
+    serde_json::json!({
+        "sample_rate": run.rate,
+        "channels": run.channels,
+        "duration_s": run.duration_s,
+        "beats": beats,
+        "tempo": tempo,
+        "warnings": run.warnings,
+    })
+}
