@@ -11,31 +11,50 @@ use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEven
 use crate::audio::{AudioSource, FileSource, RawFormat, RawSource};
 
 /// Tracker settings a user may want to change.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, Default)]
 pub struct TrackerArgs {
-    /// Slowest tempo considered (BPM).
-    #[arg(long, default_value_t = TrackerConfig::default().tempo.min_bpm)]
-    pub min_bpm: f64,
-    /// Fastest tempo considered (BPM).
-    #[arg(long, default_value_t = TrackerConfig::default().tempo.max_bpm)]
-    pub max_bpm: f64,
-    /// Commit each beat once it is expected within this many seconds.
-    #[arg(long, value_name = "S", default_value_t = TrackerConfig::default().commit_ahead_s)]
-    pub commit_ahead: f64,
-    /// Never commit a beat with less notice than this (seconds).
-    #[arg(long, value_name = "S", default_value_t = TrackerConfig::default().min_notice_s)]
-    pub min_notice: f64,
+    /// TOML with any of the tracker's settings (`tactus beats --print-config` shows them all
+    /// with their defaults); the options below override it.
+    #[arg(long, value_name = "TOML")]
+    pub tracker_config: Option<PathBuf>,
+    /// Slowest tempo considered, BPM [default: 50].
+    #[arg(long)]
+    pub min_bpm: Option<f64>,
+    /// Fastest tempo considered, BPM [default: 220].
+    #[arg(long)]
+    pub max_bpm: Option<f64>,
+    /// Commit each beat once it is expected within this many seconds [default: 0.25].
+    #[arg(long, value_name = "S")]
+    pub commit_ahead: Option<f64>,
+    /// Never commit a beat with less notice than this, seconds [default: 0.12].
+    #[arg(long, value_name = "S")]
+    pub min_notice: Option<f64>,
 }
 
 impl TrackerArgs {
     /// The tracker configuration these arguments describe.
-    pub fn config(&self) -> TrackerConfig {
-        let mut config = TrackerConfig::default();
-        config.tempo.min_bpm = self.min_bpm;
-        config.tempo.max_bpm = self.max_bpm;
-        config.commit_ahead_s = self.commit_ahead;
-        config.min_notice_s = self.min_notice;
-        config
+    pub fn config(&self) -> Result<TrackerConfig> {
+        let mut config = match &self.tracker_config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
+            }
+            None => TrackerConfig::default(),
+        };
+        if let Some(v) = self.min_bpm {
+            config.tempo.min_bpm = v;
+        }
+        if let Some(v) = self.max_bpm {
+            config.tempo.max_bpm = v;
+        }
+        if let Some(v) = self.commit_ahead {
+            config.commit_ahead_s = v;
+        }
+        if let Some(v) = self.min_notice {
+            config.min_notice_s = v;
+        }
+        Ok(config)
     }
 }
 
@@ -49,7 +68,11 @@ impl TrackerArgs {
 )]
 pub struct BeatsCmd {
     /// Audio file (WAV, FLAC, MP3, OGG), or `-` for raw PCM on stdin (see --raw).
-    pub input: PathBuf,
+    #[arg(required_unless_present = "print_config")]
+    pub input: Option<PathBuf>,
+    /// Print every tracker setting with its default value (TOML) and exit.
+    #[arg(long)]
+    pub print_config: bool,
     /// Print one JSON object instead: beats, tempo curve and confidence.
     #[arg(long)]
     pub json: bool,
@@ -87,12 +110,13 @@ pub struct TrackRun {
     pub warnings: Vec<String>,
 }
 
-/// Streams a source through the tracker block by block, calling `on_beat` as beats commit.
+/// Streams a source through the tracker block by block, calling `on_beat` with each beat as it
+/// commits (and the source, for its clock).
 pub fn track(
     source: &mut dyn AudioSource,
     config: TrackerConfig,
     keep_frames: bool,
-    on_beat: &mut dyn FnMut(&Beat) -> Result<()>,
+    on_beat: &mut dyn FnMut(&Beat, &dyn AudioSource) -> Result<()>,
 ) -> Result<TrackRun> {
     let spec = source.spec();
     let mut tracker = BeatTracker::new(spec.rate, config).context("starting the beat tracker")?;
@@ -127,10 +151,11 @@ pub fn track(
                 }
             }
         }
+        let source_now: &dyn AudioSource = source;
         tracker.push_interleaved(&block, spec.channels, &mut |event| match event {
             TrackerEvent::Beat(beat) => {
                 if failure.is_none()
-                    && let Err(e) = on_beat(&beat)
+                    && let Err(e) = on_beat(&beat, source_now)
                 {
                     failure = Some(e);
                 }
@@ -156,7 +181,14 @@ pub fn track(
 impl BeatsCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
-        let mut source: Box<dyn AudioSource> = if self.input.as_os_str() == "-" {
+        if self.print_config {
+            print!("{}", toml::to_string(&self.tracker.config()?)?);
+            return Ok(());
+        }
+        let Some(input) = &self.input else {
+            bail!("no input given");
+        };
+        let mut source: Box<dyn AudioSource> = if input.as_os_str() == "-" {
             Box::new(RawSource::new(
                 std::io::stdin().lock(),
                 self.raw,
@@ -164,7 +196,7 @@ impl BeatsCmd {
                 self.channels,
             )?)
         } else {
-            Box::new(FileSource::open(&self.input)?)
+            Box::new(FileSource::open(input)?)
         };
         let stdout = std::io::stdout();
         let mut out = stdout.lock();
@@ -172,7 +204,7 @@ impl BeatsCmd {
         if streaming {
             writeln!(out, "# beat_s emit_s")?;
         }
-        let mut print = |beat: &Beat| -> Result<()> {
+        let mut print = |beat: &Beat, _: &dyn AudioSource| -> Result<()> {
             if streaming {
                 writeln!(out, "{:.4} {:.4}", beat.time_s, beat.emit_s)?;
                 out.flush()?;
@@ -180,19 +212,19 @@ impl BeatsCmd {
             Ok(())
         };
         let keep = self.json || self.plot.is_some();
-        let run = track(source.as_mut(), self.tracker.config(), keep, &mut print)?;
+        let run = track(source.as_mut(), self.tracker.config()?, keep, &mut print)?;
         for warning in &run.warnings {
             eprintln!("tactus beats: warning: {warning}");
         }
         if run.duration_s == 0.0 {
-            bail!("{}: no audio in the input", self.input.display());
+            bail!("{}: no audio in the input", input.display());
         }
         if self.json {
             let json = run_json(&run);
             writeln!(out, "{}", serde_json::to_string_pretty(&json)?)?;
         }
         if let Some(path) = &self.plot {
-            crate::plot::beat_timeline(path, &self.input.display().to_string(), &run)
+            crate::plot::beat_timeline(path, &input.display().to_string(), &run)
                 .with_context(|| format!("drawing {}", path.display()))?;
         }
         Ok(())
@@ -224,6 +256,11 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
         "duration_s": run.duration_s,
         "beats": beats,
         "tempo": tempo,
+        "onset": {
+            "frame_rate": tactus_rt::beat::FRAME_RATE,
+            "first_time_s": run.frames.first().map_or(0.0, |f| f.time_s),
+            "strength": run.frames.iter().map(|f| f.onset).collect::<Vec<_>>(),
+        },
         "warnings": run.warnings,
     })
 }

@@ -7,6 +7,8 @@ mod bench;
 mod demo;
 mod jitter;
 mod kin;
+mod listen;
+mod mic;
 mod model_cmd;
 mod plot;
 mod stack;
@@ -87,6 +89,8 @@ enum Command {
     Jitter(jitter::JitterCmd),
     /// Track the beats of an audio file (or raw PCM on stdin) with the streaming tracker.
     Beats(beats::BeatsCmd),
+    /// Live beat tracking from the microphone: prints and publishes beats ahead of time.
+    Listen(listen::ListenCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
 }
@@ -108,6 +112,7 @@ fn main() -> ExitCode {
         Command::Goal(args) => stack::run_goal(&args),
         Command::Jitter(cmd) => cmd.run(),
         Command::Beats(cmd) => cmd.run(),
+        Command::Listen(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };
     match result {

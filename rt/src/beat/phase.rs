@@ -6,7 +6,8 @@
 //! into the future with no onsets and picks the best frame near where the next beat is expected.
 
 /// Settings of the cumulative score.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PhaseConfig {
     /// Weight of the past in the recursion (α).
     pub memory: f64,

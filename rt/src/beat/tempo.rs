@@ -7,7 +7,8 @@ use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
 
 /// Settings of the tempo model.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TempoConfig {
     /// Slowest tempo considered, beats per minute.
     pub min_bpm: f64,
@@ -17,6 +18,9 @@ pub struct TempoConfig {
     pub bins_per_octave: usize,
     /// Length of the analysed onset history, seconds.
     pub window_s: f64,
+    /// Time constant of the exponential weighting of that history, seconds (recent onsets
+    /// count more, so a tempo change shows sooner); 0 weights the window evenly.
+    pub decay_s: f64,
     /// Centre of the log-normal tempo preference, BPM (the tempo listeners tap most often).
     pub prior_bpm: f64,
     /// Width of the tempo preference, octaves (one standard deviation).
@@ -27,6 +31,14 @@ pub struct TempoConfig {
     pub jump_per_s: f64,
     /// Exponent sharpening the comb-filter evidence.
     pub evidence_power: f64,
+    /// Exponent compressing the thresholded onsets before autocorrelation (below 1 evens out
+    /// strong and weak onsets, so a steady pulse of unequal drums reads as one pulse).
+    pub onset_power: f64,
+    /// Share of the onset spectrum's harmonic comb in the evidence (0 = autocorrelation only).
+    /// The autocorrelation comb favours slower metrical levels (its lags include every bar),
+    /// the spectrum's comb faster ones (its frequencies include every subdivision); their
+    /// geometric blend peaks at the beat.
+    pub spectrum_weight: f64,
 }
 
 impl Default for TempoConfig {
@@ -36,11 +48,14 @@ impl Default for TempoConfig {
             max_bpm: 220.0,
             bins_per_octave: 60,
             window_s: 6.0,
+            decay_s: 3.0,
             prior_bpm: 120.0,
             prior_octaves: 0.8,
             drift_octaves_per_s: 0.04,
             jump_per_s: 0.02,
             evidence_power: 2.0,
+            onset_power: 1.0,
+            spectrum_weight: 0.7,
         }
     }
 }
@@ -68,6 +83,9 @@ pub struct TempoEstimator {
     scratch: Vec<Complex32>,
     detrended: Vec<f32>,
     acf: Vec<f32>,
+    /// Magnitude spectrum of the weighted onset history (bins of `fft_len`).
+    spectrum: Vec<f32>,
+    spectrum_weight: f64,
     periods: Vec<f64>,
     bpms: Vec<f64>,
     prior: Vec<f64>,
@@ -76,6 +94,9 @@ pub struct TempoEstimator {
     predicted: Vec<f64>,
     drift_kernel: Vec<f64>,
     evidence_power: f64,
+    onset_power: f32,
+    /// Weighting time constant in frames (infinite for an even window).
+    decay_frames: f64,
     /// Probability of an abrupt tempo change between two updates.
     jump: f64,
 }
@@ -119,6 +140,8 @@ impl TempoEstimator {
             scratch: vec![Complex32::default(); scratch_len],
             detrended: vec![0.0; window],
             acf: vec![0.0; max_lag],
+            spectrum: vec![0.0; fft_len / 2 + 1],
+            spectrum_weight: config.spectrum_weight.clamp(0.0, 1.0),
             periods,
             bpms,
             prior,
@@ -131,6 +154,12 @@ impl TempoEstimator {
                 interval_s,
             ),
             evidence_power: config.evidence_power,
+            onset_power: config.onset_power as f32,
+            decay_frames: if config.decay_s > 0.0 {
+                config.decay_s * frame_rate
+            } else {
+                f64::INFINITY
+            },
             jump: (config.jump_per_s * interval_s).min(0.5),
         }
     }
@@ -175,23 +204,38 @@ impl TempoEstimator {
                 sum += self.history[(start + j) % n];
             }
             let mean = sum / (hi - lo) as f32;
-            self.detrended[i] = (self.history[(start + i) % n] - mean).max(0.0);
+            self.detrended[i] = (self.history[(start + i) % n] - mean)
+                .max(0.0)
+                .powf(self.onset_power);
         }
+        // Amplitude weight exp(-age / 2T): each lag product then carries exp(-mean age / T).
+        let half_decay = 2.0 * self.decay_frames;
         for (i, slot) in self.buffer.iter_mut().enumerate() {
-            *slot = Complex32::new(if i < valid { self.detrended[i] } else { 0.0 }, 0.0);
+            let value = if i < valid {
+                let age = (valid - 1 - i) as f64;
+                self.detrended[i] * (-age / half_decay).exp() as f32
+            } else {
+                0.0
+            };
+            *slot = Complex32::new(value, 0.0);
         }
         self.fft_forward
             .process_with_scratch(&mut self.buffer, &mut self.scratch);
-        for c in &mut self.buffer {
-            *c = Complex32::new(c.norm_sqr(), 0.0);
+        for (i, c) in self.buffer.iter_mut().enumerate() {
+            let power = c.norm_sqr();
+            if i < self.spectrum.len() {
+                self.spectrum[i] = power.sqrt();
+            }
+            *c = Complex32::new(power, 0.0);
         }
         self.fft_inverse
             .process_with_scratch(&mut self.buffer, &mut self.scratch);
         let zero = self.buffer[0].re.max(f32::MIN_POSITIVE);
+        let norm_zero = weight_sum(0, valid, self.decay_frames);
         for (lag, value) in self.acf.iter_mut().enumerate() {
             *value = if lag < valid {
-                let unbias = valid as f32 / (valid - lag) as f32;
-                self.buffer[lag].re / zero * unbias
+                let unbias = norm_zero / weight_sum(lag, valid, self.decay_frames);
+                self.buffer[lag].re / zero * unbias as f32
             } else {
                 0.0
             };
@@ -220,12 +264,27 @@ impl TempoEstimator {
                 sum += f64::from(best);
                 count += 1.0;
             }
-            self.evidence[j] = if count > 0.0 {
-                (sum / count).max(0.0)
-            } else {
-                0.0
-            };
+            let acf_comb = if count > 0.0 { (sum / count).max(1e-6) } else { 1e-6 };
+            let spectral = self.spectrum_comb(period);
+            self.evidence[j] = acf_comb.powf(1.0 - self.spectrum_weight)
+                * spectral.powf(self.spectrum_weight);
         }
+    }
+
+    /// Mean onset-spectrum magnitude at the first four harmonics of the tempo of `period`.
+    fn spectrum_comb(&self, period: f64) -> f64 {
+        let bins_per_cycle = self.buffer.len() as f64 / period;
+        let mut sum = 0.0f64;
+        let mut count = 0.0f64;
+        for k in 1..=4 {
+            let bin = (k as f64 * bins_per_cycle).floor() as usize;
+            if bin + 1 >= self.spectrum.len() {
+                break;
+            }
+            sum += f64::from(self.spectrum[bin].max(self.spectrum[bin + 1]));
+            count += 1.0;
+        }
+        if count > 0.0 { (sum / count).max(1e-9) } else { 1e-9 }
     }
 
     fn forward_step(&mut self) {
@@ -311,6 +370,17 @@ impl TempoEstimator {
         let max = self.evidence.iter().cloned().fold(0.0, f64::max);
         if mean > 0.0 { max / mean } else { 1.0 }
     }
+}
+
+/// Sum over the `valid - lag` products at `lag` of the exponential weights (closed form), so the
+/// weighted autocorrelation can be unbiased like the plain one.
+fn weight_sum(lag: usize, valid: usize, decay_frames: f64) -> f64 {
+    if !decay_frames.is_finite() {
+        return (valid - lag) as f64;
+    }
+    let q = (-1.0 / decay_frames).exp();
+    let l = lag as f64;
+    (l / (2.0 * decay_frames)).exp() * (q.powf(l) - q.powf(valid as f64)) / (1.0 - q)
 }
 
 /// A normalised Gaussian over bin offsets for `seconds` of drift.

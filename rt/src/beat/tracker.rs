@@ -8,7 +8,8 @@ use super::resample::StreamResampler;
 use super::tempo::{TempoConfig, TempoEstimate, TempoEstimator};
 
 /// Settings of the whole tracker; the defaults are what the evaluation in the README measured.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
     /// Tempo model.
     pub tempo: TempoConfig,

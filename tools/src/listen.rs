@@ -1,0 +1,141 @@
+//! `tactus listen`: the live beat tracker. Captures the microphone (or plays a file at real
+//! speed), prints tempo and beats as they are committed, and publishes `BeatEvent`s for the
+//! dance conductor.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use tactus_ipc::bus::{BeatTopic, Bus, Pub};
+use tactus_ipc::messages::{BeatEvent, MAX_BEATS, MESSAGE_VERSION, Stamp};
+use tactus_rt::beat::Beat;
+use tactus_rt::os;
+
+use crate::audio::{AudioSource, FileSource, PacedSource};
+use crate::beats::{TrackerArgs, track};
+use crate::mic::{MicSource, list_devices};
+
+/// Listen live: print tempo and beats as they are committed and publish them over iceoryx2.
+#[derive(Args, Debug)]
+#[command(after_help = "Examples:\n  tactus listen --list-devices\n  tactus listen\n  \
+    tactus listen --device pulse --duration 60\n  tactus listen --file song.wav   \
+    # a file at real speed, as if heard live")]
+pub struct ListenCmd {
+    /// List the audio input devices and exit.
+    #[arg(long)]
+    pub list_devices: bool,
+    /// Capture device (an id or name from --list-devices) instead of the default one.
+    #[arg(long, value_name = "NAME", conflicts_with = "file")]
+    pub device: Option<String>,
+    /// Play this audio file at real speed instead of capturing (same path as live audio).
+    #[arg(long, value_name = "FILE")]
+    pub file: Option<PathBuf>,
+    /// Stop after this many seconds of audio.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Do not publish BeatEvents over iceoryx2.
+    #[arg(long)]
+    pub no_publish: bool,
+    /// Name prefix of the stack's iceoryx2 services.
+    #[arg(long, env = "TACTUS_PREFIX", default_value = tactus_ipc::bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    #[command(flatten)]
+    pub tracker: TrackerArgs,
+}
+
+/// The `BeatEvent` announcing `beat` and the beats predicted after it at its period, on the
+/// monotonic clock given by `to_monotonic` (audio seconds → ns).
+pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
+    let mut beats_ns = [0u64; MAX_BEATS];
+    for (k, slot) in beats_ns.iter_mut().enumerate() {
+        *slot = to_monotonic(beat.time_s + k as f64 * beat.period_s);
+    }
+    BeatEvent {
+        version: MESSAGE_VERSION,
+        count: MAX_BEATS as u16,
+        confidence: beat.confidence as f32,
+        stamp: Stamp {
+            tick: 0,
+            monotonic_ns: to_monotonic(beat.emit_s),
+        },
+        period_ns: (beat.period_s * 1e9) as u64,
+        beats_ns,
+    }
+}
+
+impl ListenCmd {
+    /// Runs the command.
+    pub fn run(&self) -> Result<()> {
+        if self.list_devices {
+            let devices = list_devices()?;
+            if devices.is_empty() {
+                println!("no audio input devices found");
+            }
+            for d in devices {
+                println!(
+                    "{}{}{}\n    {}",
+                    d.id,
+                    if d.is_default { " [default]" } else { "" },
+                    if d.description.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" - {}", d.description)
+                    },
+                    match d.default_config {
+                        Ok(c) => c,
+                        Err(e) => format!("cannot capture: {e}"),
+                    }
+                );
+            }
+            return Ok(());
+        }
+        os::install_termination_handler();
+        let mut source: Box<dyn AudioSource> = match &self.file {
+            Some(path) => Box::new(PacedSource::new(FileSource::open(path)?)),
+            None => {
+                let mic = MicSource::open(self.device.as_deref(), self.duration)?;
+                eprintln!(
+                    "tactus listen: capturing {} ({} Hz, {} ch); Ctrl-C stops",
+                    mic.device_id(),
+                    mic.spec().rate,
+                    mic.spec().channels
+                );
+                Box::new(mic)
+            }
+        };
+        let publisher: Option<Pub<BeatTopic>> = if self.no_publish {
+            None
+        } else {
+            let bus = Bus::new(&self.prefix, "listen").context("joining the iceoryx2 bus")?;
+            let publisher = bus.publisher::<BeatTopic>().context("publishing beats")?;
+            // The bus must outlive the publisher; it lives as long as the process.
+            std::mem::forget(bus);
+            Some(publisher)
+        };
+        let config = self.tracker.config()?;
+        let mut on_beat = |beat: &Beat, source: &dyn AudioSource| -> Result<()> {
+            let clock = |t: f64| source.monotonic_ns_at(t).unwrap_or(0);
+            println!(
+                "beat {:9.3} s  (committed {:.3} s ahead)  {:6.1} BPM  confidence {:.2}",
+                beat.time_s,
+                beat.time_s - beat.emit_s,
+                60.0 / beat.period_s,
+                beat.confidence
+            );
+            if let Some(p) = &publisher {
+                p.send(&beat_event(beat, clock)).context("publishing a beat")?;
+            }
+            Ok(())
+        };
+        let run = track(source.as_mut(), config, false, &mut on_beat)?;
+        for warning in &run.warnings {
+            eprintln!("tactus listen: warning: {warning}");
+        }
+        eprintln!(
+            "tactus listen: {:.1} s of audio, {} beats committed",
+            run.duration_s,
+            run.beats.len()
+        );
+        Ok(())
+    }
+}
