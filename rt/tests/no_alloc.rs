@@ -1,6 +1,7 @@
 //! Proof that the 1 kHz step functions allocate nothing: a counting global allocator around
 //! every step of a run that exercises goals, replacement, waypoints, rejections, leases, stops
-//! and a sample drop-out. (Locks and system calls: the step code calls neither — no `std::sync`,
+//! and a sample drop-out. The same for the beat tracker's per-hop work (resampling, onset
+//! function, tempo model, beat score, commits), once it has started. (Locks and system calls: the step code calls neither — no `std::sync`,
 //! no I/O, no clock — which the allocator cannot see but `grep` can.)
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -13,6 +14,8 @@ use tactus_rt::{Interpolator, Sampler};
 
 mod common;
 use common::baxter::baxter_config as config;
+use common::drums::{beat_times, render};
+use tactus_rt::beat::{BeatTracker, TrackerConfig, TrackerEvent};
 use tactus_sim::NEUTRAL;
 
 struct Counting;
@@ -133,4 +136,37 @@ fn interpolator_and_sampler_steps_allocate_nothing() {
     }
     assert!(interp.faulted() || commands > 5900, "the schedule ran");
     assert_eq!(total, 0, "step functions allocated {total} times");
+}
+
+#[test]
+fn the_beat_tracker_allocates_nothing_per_hop() {
+    for (rate, channels) in [(44_100u32, 2usize), (22_050, 1), (48_000, 1)] {
+        let truth = beat_times(|t| 100.0 + 2.0 * t, 0.3, 20.0);
+        let mono = render(&truth, rate, 20.0, 1);
+        let audio: Vec<f32> = mono
+            .iter()
+            .flat_map(|&x| std::iter::repeat_n(x, channels))
+            .collect();
+        let mut tracker = BeatTracker::new(rate, TrackerConfig::default()).unwrap();
+        let mut beats = 0usize;
+        let block = 512 * channels;
+        let warmup = 2 * rate as usize * channels / block * block;
+        for chunk in audio[..warmup].chunks(block) {
+            tracker.push_interleaved(chunk, channels, &mut |_| {});
+        }
+        let ((), n) = allocations(|| {
+            for chunk in audio[warmup..].chunks(block) {
+                tracker.push_interleaved(chunk, channels, &mut |e| {
+                    if let TrackerEvent::Beat(_) = e {
+                        beats += 1;
+                    }
+                });
+            }
+        });
+        assert!(beats > 20, "{rate} Hz: only {beats} beats");
+        assert_eq!(
+            n, 0,
+            "{rate} Hz x {channels}: {n} allocations over 18 s of audio"
+        );
+    }
 }

@@ -17,9 +17,11 @@ use crate::mic::{MicSource, list_devices};
 
 /// Listen live: print tempo and beats as they are committed and publish them over iceoryx2.
 #[derive(Args, Debug)]
-#[command(after_help = "Examples:\n  tactus listen --list-devices\n  tactus listen\n  \
+#[command(
+    after_help = "Examples:\n  tactus listen --list-devices\n  tactus listen\n  \
     tactus listen --device pulse --duration 60\n  tactus listen --file song.wav   \
-    # a file at real speed, as if heard live")]
+    # a file at real speed, as if heard live"
+)]
 pub struct ListenCmd {
     /// List the audio input devices and exit.
     #[arg(long)]
@@ -123,7 +125,8 @@ impl ListenCmd {
                 beat.confidence
             );
             if let Some(p) = &publisher {
-                p.send(&beat_event(beat, clock)).context("publishing a beat")?;
+                p.send(&beat_event(beat, clock))
+                    .context("publishing a beat")?;
             }
             Ok(())
         };

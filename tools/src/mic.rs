@@ -115,8 +115,13 @@ impl MicSource {
                 .map_err(|e| anyhow!("cannot list audio input devices: {e}"))?
                 .find(|d| {
                     let id = d.id().map(|id| id.to_string()).unwrap_or_default();
-                    let name = d.description().map(|d| d.name().to_string()).unwrap_or_default();
-                    id == wanted || id.split_once(':').is_some_and(|(_, n)| n == wanted) || name == wanted
+                    let name = d
+                        .description()
+                        .map(|d| d.name().to_string())
+                        .unwrap_or_default();
+                    id == wanted
+                        || id.split_once(':').is_some_and(|(_, n)| n == wanted)
+                        || name == wanted
                 })
                 .ok_or_else(|| {
                     anyhow!(
@@ -152,15 +157,53 @@ impl MicSource {
         let (producer, consumer) = rtrb::RingBuffer::<f32>::new(capacity);
         let overrun_frames = Arc::new(AtomicU64::new(0));
         let stream_errors = Arc::new(AtomicU64::new(0));
-        let stream_config: cpal::StreamConfig = config.clone().into();
+        let stream_config: cpal::StreamConfig = config.into();
         let stream = match config.sample_format() {
-            SampleFormat::F32 => build::<f32>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            SampleFormat::I16 => build::<i16>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            SampleFormat::I32 => build::<i32>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            SampleFormat::U16 => build::<u16>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            SampleFormat::U8 => build::<u8>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            SampleFormat::I8 => build::<i8>(&chosen, &stream_config, producer, &overrun_frames, &stream_errors),
-            other => bail!("audio input device {device_id}: sample format {other:?} is not supported"),
+            SampleFormat::F32 => build::<f32>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            SampleFormat::I16 => build::<i16>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            SampleFormat::I32 => build::<i32>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            SampleFormat::U16 => build::<u16>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            SampleFormat::U8 => build::<u8>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            SampleFormat::I8 => build::<i8>(
+                &chosen,
+                &stream_config,
+                producer,
+                &overrun_frames,
+                &stream_errors,
+            ),
+            other => {
+                bail!("audio input device {device_id}: sample format {other:?} is not supported")
+            }
         }
         .map_err(|e| anyhow!("cannot open audio input device {device_id}: {e}"))?;
         stream
@@ -205,7 +248,7 @@ where
     let overruns = Arc::clone(overruns);
     let errors = Arc::clone(errors);
     device.build_input_stream(
-        config.clone(),
+        *config,
         move |data: &[T], _: &cpal::InputCallbackInfo| {
             // Whole buffers only, so channels stay aligned when one has to be dropped.
             if producer.slots() < data.len() {
@@ -235,7 +278,10 @@ impl AudioSource for MicSource {
             if os::termination_requested() {
                 return Ok(false);
             }
-            if self.limit_frames.is_some_and(|limit| self.frames_read >= limit) {
+            if self
+                .limit_frames
+                .is_some_and(|limit| self.frames_read >= limit)
+            {
                 return Ok(false);
             }
             if self.consumer.slots() >= want {
@@ -272,7 +318,10 @@ impl AudioSource for MicSource {
         }
         let errors = self.stream_errors.load(Ordering::Relaxed);
         if errors > 0 {
-            out.push(format!("{}: {errors} stream errors reported by the driver", self.device_id));
+            out.push(format!(
+                "{}: {errors} stream errors reported by the driver",
+                self.device_id
+            ));
         }
         out
     }

@@ -21,6 +21,10 @@ pub struct TempoConfig {
     /// Time constant of the exponential weighting of that history, seconds (recent onsets
     /// count more, so a tempo change shows sooner); 0 weights the window evenly.
     pub decay_s: f64,
+    /// Time constant of the short memory that notices tempo changes, seconds.
+    pub short_decay_s: f64,
+    /// Share of the short memory in the tempo evidence (0..1).
+    pub short_weight: f64,
     /// Centre of the log-normal tempo preference, BPM (the tempo listeners tap most often).
     pub prior_bpm: f64,
     /// Width of the tempo preference, octaves (one standard deviation).
@@ -49,13 +53,15 @@ impl Default for TempoConfig {
             bins_per_octave: 60,
             window_s: 6.0,
             decay_s: 3.0,
+            short_decay_s: 1.0,
+            short_weight: 0.5,
             prior_bpm: 120.0,
             prior_octaves: 0.8,
             drift_octaves_per_s: 0.04,
-            jump_per_s: 0.02,
+            jump_per_s: 0.3,
             evidence_power: 2.0,
             onset_power: 1.0,
-            spectrum_weight: 0.7,
+            spectrum_weight: 0.5,
         }
     }
 }
@@ -97,6 +103,10 @@ pub struct TempoEstimator {
     onset_power: f32,
     /// Weighting time constant in frames (infinite for an even window).
     decay_frames: f64,
+    /// The same for the short memory.
+    short_decay_frames: f64,
+    /// Share of the short memory in the evidence.
+    short_weight: f64,
     /// Probability of an abrupt tempo change between two updates.
     jump: f64,
 }
@@ -160,6 +170,8 @@ impl TempoEstimator {
             } else {
                 f64::INFINITY
             },
+            short_decay_frames: config.short_decay_s.max(0.1) * frame_rate,
+            short_weight: config.short_weight.clamp(0.0, 1.0),
             jump: (config.jump_per_s * interval_s).min(0.5),
         }
     }
@@ -178,14 +190,18 @@ impl TempoEstimator {
 
     /// Re-estimates the tempo from the history (call every `update_every` frames).
     pub fn update(&mut self) -> TempoEstimate {
-        self.autocorrelate();
-        self.comb_evidence();
+        // Long memory for stability, short memory to notice a tempo change within a few beats;
+        // their evidence is blended geometrically.
+        self.autocorrelate(self.decay_frames);
+        self.comb_evidence(1.0 - self.short_weight, true);
+        self.autocorrelate(self.short_decay_frames);
+        self.comb_evidence(self.short_weight, false);
         self.forward_step();
         self.estimate()
     }
 
     /// Unbiased autocorrelation of the adaptively thresholded onset history.
-    fn autocorrelate(&mut self) {
+    fn autocorrelate(&mut self, decay_frames: f64) {
         let n = self.history.len();
         let start = if self.filled == n {
             self.history_pos
@@ -209,7 +225,7 @@ impl TempoEstimator {
                 .powf(self.onset_power);
         }
         // Amplitude weight exp(-age / 2T): each lag product then carries exp(-mean age / T).
-        let half_decay = 2.0 * self.decay_frames;
+        let half_decay = 2.0 * decay_frames;
         for (i, slot) in self.buffer.iter_mut().enumerate() {
             let value = if i < valid {
                 let age = (valid - 1 - i) as f64;
@@ -231,10 +247,10 @@ impl TempoEstimator {
         self.fft_inverse
             .process_with_scratch(&mut self.buffer, &mut self.scratch);
         let zero = self.buffer[0].re.max(f32::MIN_POSITIVE);
-        let norm_zero = weight_sum(0, valid, self.decay_frames);
+        let norm_zero = weight_sum(0, valid, decay_frames);
         for (lag, value) in self.acf.iter_mut().enumerate() {
             *value = if lag < valid {
-                let unbias = norm_zero / weight_sum(lag, valid, self.decay_frames);
+                let unbias = norm_zero / weight_sum(lag, valid, decay_frames);
                 self.buffer[lag].re / zero * unbias as f32
             } else {
                 0.0
@@ -244,7 +260,9 @@ impl TempoEstimator {
 
     /// Comb filter bank: mean autocorrelation at the first harmonics of each candidate period
     /// (each taken as the maximum over a tolerance growing with the harmonic).
-    fn comb_evidence(&mut self) {
+    /// Multiplies the evidence (reset first when `first`) by this history's comb evidence
+    /// raised to `share`.
+    fn comb_evidence(&mut self, share: f64, first: bool) {
         let usable = (self.filled as f64 * 0.67) as usize;
         for (j, &period) in self.periods.iter().enumerate() {
             let mut sum = 0.0f64;
@@ -264,10 +282,20 @@ impl TempoEstimator {
                 sum += f64::from(best);
                 count += 1.0;
             }
-            let acf_comb = if count > 0.0 { (sum / count).max(1e-6) } else { 1e-6 };
+            let acf_comb = if count > 0.0 {
+                (sum / count).max(1e-6)
+            } else {
+                1e-6
+            };
             let spectral = self.spectrum_comb(period);
-            self.evidence[j] = acf_comb.powf(1.0 - self.spectrum_weight)
-                * spectral.powf(self.spectrum_weight);
+            let value = (acf_comb.powf(1.0 - self.spectrum_weight)
+                * spectral.powf(self.spectrum_weight))
+            .powf(share);
+            self.evidence[j] = if first {
+                value
+            } else {
+                self.evidence[j] * value
+            };
         }
     }
 
@@ -284,7 +312,11 @@ impl TempoEstimator {
             sum += f64::from(self.spectrum[bin].max(self.spectrum[bin + 1]));
             count += 1.0;
         }
-        if count > 0.0 { (sum / count).max(1e-9) } else { 1e-9 }
+        if count > 0.0 {
+            (sum / count).max(1e-9)
+        } else {
+            1e-9
+        }
     }
 
     fn forward_step(&mut self) {

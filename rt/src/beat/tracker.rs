@@ -99,6 +99,7 @@ pub struct BeatTracker {
     onset: OnsetDetector,
     analysis: Analysis,
     mono: Vec<f32>,
+    clean: Vec<f32>,
     non_finite: u64,
 }
 
@@ -156,6 +157,7 @@ impl BeatTracker {
                 report_frames: false,
             },
             mono: vec![0.0; DOWNMIX_BLOCK],
+            clean: vec![0.0; DOWNMIX_BLOCK],
             non_finite: 0,
         })
     }
@@ -224,7 +226,7 @@ impl BeatTracker {
     pub fn push(&mut self, samples: &[f32], sink: &mut dyn FnMut(TrackerEvent)) {
         if samples.iter().any(|x| !x.is_finite()) {
             for block in samples.chunks(DOWNMIX_BLOCK) {
-                let mut clean = std::mem::take(&mut self.mono);
+                let mut clean = std::mem::take(&mut self.clean);
                 for (out, x) in clean.iter_mut().zip(block) {
                     *out = if x.is_finite() {
                         *x
@@ -234,7 +236,7 @@ impl BeatTracker {
                     };
                 }
                 self.push_finite(&clean[..block.len()], sink);
-                self.mono = clean;
+                self.clean = clean;
             }
         } else {
             self.push_finite(samples, sink);

@@ -1,2 +1,5 @@
-//! Helpers shared by this crate's tests.
+//! Helpers shared by this crate's tests (each test binary uses only some of them).
+#[allow(dead_code)]
 pub mod baxter;
+#[allow(dead_code)]
+pub mod drums;

@@ -1,0 +1,166 @@
+//! The streaming beat tracker on generated music: accuracy at several sample rates and channel
+//! counts, beats committed ahead of time, a tempo change followed, strict causality, and bad
+//! input (silence, noise, NaN, very short input) handled without panics.
+
+use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+
+mod common;
+use common::drums::{Noise, beat_times, f_measure, render};
+
+/// Runs `samples` (interleaved, `channels`) through a tracker in 512-frame blocks.
+fn run(samples: &[f32], rate: u32, channels: usize) -> (Vec<Beat>, Vec<FrameReport>, BeatTracker) {
+    let mut tracker = BeatTracker::new(rate, TrackerConfig::default())
+        .unwrap()
+        .with_frame_reports();
+    let mut beats = Vec::new();
+    let mut frames = Vec::new();
+    for block in samples.chunks(512 * channels) {
+        tracker.push_interleaved(block, channels, &mut |e| match e {
+            TrackerEvent::Beat(b) => beats.push(b),
+            TrackerEvent::Frame(f) => frames.push(f),
+        });
+    }
+    (beats, frames, tracker)
+}
+
+fn times(beats: &[Beat]) -> Vec<f64> {
+    beats.iter().map(|b| b.time_s).collect()
+}
+
+#[test]
+fn steady_groove_is_tracked_at_every_common_rate() {
+    let truth = beat_times(|_| 120.0, 0.5, 20.0);
+    for rate in [16_000, 22_050, 44_100, 48_000] {
+        let mono = render(&truth, rate, 20.0, 7);
+        let (beats, _, _) = run(&mono, rate, 1);
+        let f = f_measure(&truth, &times(&beats), 5.0);
+        assert!(f >= 0.95, "{rate} Hz: F = {f:.3}");
+    }
+}
+
+#[test]
+fn stereo_input_is_mixed_down() {
+    let truth = beat_times(|_| 100.0, 0.3, 20.0);
+    let mono = render(&truth, 44_100, 20.0, 3);
+    let stereo: Vec<f32> = mono.iter().flat_map(|&x| [x, 0.5 * x]).collect();
+    let (beats, _, _) = run(&stereo, 44_100, 2);
+    let f = f_measure(&truth, &times(&beats), 5.0);
+    assert!(f >= 0.95, "F = {f:.3}");
+}
+
+#[test]
+fn every_beat_is_committed_ahead_with_the_minimum_notice() {
+    let truth = beat_times(|_| 132.0, 0.2, 15.0);
+    let (beats, _, _) = run(&render(&truth, 22_050, 15.0, 11), 22_050, 1);
+    let config = TrackerConfig::default();
+    assert!(beats.len() > 20);
+    for pair in beats.windows(2) {
+        assert!(pair[1].time_s > pair[0].time_s, "beats out of order");
+    }
+    for b in &beats {
+        let notice = b.time_s - b.emit_s;
+        assert!(
+            notice >= config.min_notice_s - 1e-9 && notice <= config.commit_ahead_s + 0.05,
+            "beat {:.3} committed {notice:.3} s ahead",
+            b.time_s
+        );
+    }
+}
+
+#[test]
+fn a_tempo_step_is_followed_within_three_seconds() {
+    let change = 12.0;
+    let bpm = |t: f64| if t < change { 100.0 } else { 140.0 };
+    let truth = beat_times(bpm, 0.4, 26.0);
+    let (beats, frames, _) = run(&render(&truth, 22_050, 26.0, 5), 22_050, 1);
+    let late: Vec<_> = frames
+        .iter()
+        .filter(|f| f.time_s > change + 3.0 && (f.bpm / 140.0 - 1.0).abs() > 0.04)
+        .map(|f| (f.time_s, f.bpm))
+        .collect();
+    assert!(
+        late.is_empty(),
+        "still off after the change: {:?}",
+        &late[..late.len().min(5)]
+    );
+    let before = f_measure(&truth, &times(&beats), 5.0);
+    assert!(before >= 0.85, "F = {before:.3}");
+}
+
+#[test]
+fn beats_committed_before_a_cut_do_not_depend_on_what_follows() {
+    let truth = beat_times(|t| 110.0 + t, 0.1, 20.0);
+    let audio = render(&truth, 44_100, 20.0, 9);
+    let (full, _, _) = run(&audio, 44_100, 1);
+    let cut_s = 11.3;
+    let (prefix, _, _) = run(&audio[..(cut_s * 44_100.0) as usize], 44_100, 1);
+    let committed: Vec<&Beat> = full.iter().filter(|b| b.emit_s <= cut_s).collect();
+    assert!(committed.len() > 10);
+    assert_eq!(committed.len(), prefix.len());
+    for (a, b) in committed.iter().zip(&prefix) {
+        assert_eq!(**a, *b);
+    }
+}
+
+#[test]
+fn silence_gives_no_beats_and_music_after_it_does() {
+    let rate = 22_050;
+    let (beats, _, _) = run(&vec![0.0; 20 * rate as usize], rate, 1);
+    assert!(beats.is_empty(), "{} beats in silence", beats.len());
+
+    let truth = beat_times(|_| 120.0, 10.0, 25.0);
+    let mut audio = render(&truth, rate, 25.0, 2);
+    audio[..10 * rate as usize].fill(0.0);
+    let (beats, _, _) = run(&audio, rate, 1);
+    assert!(
+        beats.iter().all(|b| b.time_s > 10.0),
+        "a beat in the silent part"
+    );
+    assert!(f_measure(&truth, &times(&beats), 15.0) >= 0.9);
+}
+
+#[test]
+fn noise_clipping_nan_and_tiny_inputs_do_not_panic() {
+    let rate = 44_100;
+    let mut noise = Noise::new(42);
+    let white: Vec<f32> = (0..10 * rate).map(|_| 0.5 * noise.next()).collect();
+    run(&white, rate, 1);
+
+    let truth = beat_times(|_| 120.0, 0.5, 12.0);
+    let clipped: Vec<f32> = render(&truth, rate, 12.0, 4)
+        .iter()
+        .map(|x| (x * 20.0).clamp(-1.0, 1.0))
+        .collect();
+    let (beats, _, _) = run(&clipped, rate, 1);
+    assert!(f_measure(&truth, &times(&beats), 5.0) >= 0.9);
+
+    let mut with_nan = render(&truth, rate, 12.0, 4);
+    for x in with_nan.iter_mut().step_by(997) {
+        *x = f32::NAN;
+    }
+    with_nan[5] = f32::INFINITY;
+    let (beats, _, tracker) = run(&with_nan, rate, 1);
+    assert!(tracker.non_finite_samples() > 500);
+    assert!(beats.iter().all(|b| b.time_s.is_finite()));
+
+    let (beats, _, _) = run(&render(&truth, rate, 0.5, 1), rate, 1);
+    assert!(beats.is_empty());
+    let (beats, _, _) = run(&[], rate, 1);
+    assert!(beats.is_empty());
+    for channels in [1, 3, 6] {
+        run(&vec![0.1; 1000 * channels], 8_000, channels);
+    }
+}
+
+#[test]
+fn bad_settings_and_rates_are_refused_with_a_reason() {
+    assert!(BeatTracker::new(0, TrackerConfig::default()).is_err());
+    assert!(BeatTracker::new(10_000_000, TrackerConfig::default()).is_err());
+    let mut config = TrackerConfig::default();
+    config.tempo.min_bpm = 300.0;
+    let err = BeatTracker::new(44_100, config).err().unwrap();
+    assert!(err.to_string().contains("min_bpm"), "{err}");
+    let mut config = TrackerConfig::default();
+    config.commit_ahead_s = 0.01;
+    assert!(BeatTracker::new(44_100, config).is_err());
+}
