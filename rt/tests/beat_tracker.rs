@@ -160,7 +160,9 @@ fn bad_settings_and_rates_are_refused_with_a_reason() {
     config.tempo.min_bpm = 300.0;
     let err = BeatTracker::new(44_100, config).err().unwrap();
     assert!(err.to_string().contains("min_bpm"), "{err}");
-    let mut config = TrackerConfig::default();
-    config.commit_ahead_s = 0.01;
+    let config = TrackerConfig {
+        commit_ahead_s: 0.01,
+        ..TrackerConfig::default()
+    };
     assert!(BeatTracker::new(44_100, config).is_err());
 }
