@@ -38,6 +38,8 @@ fn every_subcommand_has_help() {
     for args in [
         vec!["--help"],
         vec!["model", "--help"],
+        vec!["beats", "--help"],
+        vec!["listen", "--help"],
         vec!["fk", "--help"],
         vec!["ik", "--help"],
         vec!["sim", "--help"],
@@ -282,4 +284,192 @@ fn teach_sim_writes_complete_deterministic_demonstrations() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("juggling"));
+}
+
+fn bundled_clip() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/music/funk_100-108.wav")
+}
+
+/// (beat, emit) pairs from `tactus beats` output.
+fn parse_beats(text: &str) -> Vec<(f64, f64)> {
+    text.lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let mut cols = l.split_whitespace().map(|c| c.parse::<f64>().unwrap());
+            (cols.next().unwrap(), cols.next().unwrap())
+        })
+        .collect()
+}
+
+/// F-measure (±70 ms, beats from 5 s on) of `estimate` against `truth`.
+fn f_measure(truth: &[f64], estimate: &[f64]) -> f64 {
+    let truth: Vec<f64> = truth.iter().copied().filter(|t| *t >= 5.0).collect();
+    let estimate: Vec<f64> = estimate.iter().copied().filter(|t| *t >= 5.0).collect();
+    let mut used = vec![false; estimate.len()];
+    let mut hits = 0;
+    for t in &truth {
+        if let Some(i) = (0..estimate.len()).find(|&i| !used[i] && (estimate[i] - t).abs() <= 0.07)
+        {
+            used[i] = true;
+            hits += 1;
+        }
+    }
+    if hits == 0 {
+        return 0.0;
+    }
+    let (p, r) = (
+        hits as f64 / estimate.len() as f64,
+        hits as f64 / truth.len() as f64,
+    );
+    2.0 * p * r / (p + r)
+}
+
+/// A 16-bit mono WAV of `samples` at `rate`.
+fn write_wav(path: &Path, samples: &[i16], rate: u32) {
+    let data_len = (samples.len() * 2) as u32;
+    let mut bytes = Vec::new();
+    bytes.extend_from_slice(b"RIFF");
+    bytes.extend_from_slice(&(36 + data_len).to_le_bytes());
+    bytes.extend_from_slice(b"WAVEfmt ");
+    bytes.extend_from_slice(&16u32.to_le_bytes());
+    bytes.extend_from_slice(&1u16.to_le_bytes());
+    bytes.extend_from_slice(&1u16.to_le_bytes());
+    bytes.extend_from_slice(&rate.to_le_bytes());
+    bytes.extend_from_slice(&(rate * 2).to_le_bytes());
+    bytes.extend_from_slice(&2u16.to_le_bytes());
+    bytes.extend_from_slice(&16u16.to_le_bytes());
+    bytes.extend_from_slice(b"data");
+    bytes.extend_from_slice(&data_len.to_le_bytes());
+    for s in samples {
+        bytes.extend_from_slice(&s.to_le_bytes());
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn beats_tracks_the_bundled_clip_ahead_of_time() {
+    let clip = bundled_clip();
+    let out = tactus(&["beats", clip.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let beats = parse_beats(&stdout(&out));
+    let truth: Vec<f64> = std::fs::read_to_string(clip.with_extension("beats"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    let times: Vec<f64> = beats.iter().map(|b| b.0).collect();
+    let f = f_measure(&truth, &times);
+    assert!(f >= 0.9, "F = {f:.3}");
+    assert!(
+        beats.iter().all(|(beat, emit)| beat - emit >= 0.1),
+        "a beat with under 0.1 s notice"
+    );
+}
+
+#[test]
+fn beats_json_and_plot_carry_the_tempo_curve() {
+    let dir = scratch("beats-json");
+    let png = dir.join("beats.png");
+    let clip = bundled_clip();
+    let out = tactus(&[
+        "beats",
+        clip.to_str().unwrap(),
+        "--json",
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    assert!(json["beats"].as_array().unwrap().len() > 20);
+    let tempo = json["tempo"].as_array().unwrap();
+    let last = tempo.last().unwrap()["bpm"].as_f64().unwrap();
+    assert!((last - 108.0).abs() < 4.0, "tempo at the end {last}");
+    assert_eq!(json["sample_rate"], 22_050);
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
+}
+
+#[test]
+fn raw_pcm_on_stdin_gives_the_same_beats_as_the_file() {
+    use std::io::Write;
+    let clip = bundled_clip();
+    let wav = std::fs::read(&clip).unwrap();
+    let data = wav.windows(4).position(|w| w == b"data").unwrap() + 8;
+    let file_run = tactus(&["beats", clip.to_str().unwrap()]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args([
+            "beats",
+            "-",
+            "--raw",
+            "s16le",
+            "--rate",
+            "22050",
+            "--channels",
+            "1",
+        ])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(&wav[data..]).unwrap();
+    let raw_run = child.wait_with_output().unwrap();
+    assert!(raw_run.status.success());
+    assert_eq!(stdout(&raw_run), stdout(&file_run));
+}
+
+#[test]
+fn beats_handles_bad_and_odd_audio_files() {
+    let dir = scratch("beats-bad");
+    let corrupt = dir.join("corrupt.wav");
+    std::fs::write(&corrupt, b"this is not audio at all, just text pretending").unwrap();
+    let out = tactus(&["beats", corrupt.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("not an audio file"),
+        "{}",
+        stderr(&out)
+    );
+
+    let missing = tactus(&["beats", dir.join("missing.wav").to_str().unwrap()]);
+    assert!(!missing.status.success());
+    assert!(
+        stderr(&missing).contains("cannot open"),
+        "{}",
+        stderr(&missing)
+    );
+
+    // Truncated mid-way: what was complete is still analysed, with a warning.
+    let wav = std::fs::read(bundled_clip()).unwrap();
+    let truncated = dir.join("truncated.wav");
+    std::fs::write(&truncated, &wav[..wav.len() / 2]).unwrap();
+    let out = tactus(&["beats", truncated.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("truncated"), "{}", stderr(&out));
+    let beats = parse_beats(&stdout(&out));
+    assert!(beats.len() > 5 && beats.iter().all(|b| b.1 <= 10.1));
+
+    let silence = dir.join("silence.wav");
+    write_wav(&silence, &vec![0; 44_100 * 8], 44_100);
+    let out = tactus(&["beats", silence.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(parse_beats(&stdout(&out)).is_empty());
+
+    let short = dir.join("short.wav");
+    let tone: Vec<i16> = (0..8_000)
+        .map(|i| ((i as f32 * 0.3).sin() * 8000.0) as i16)
+        .collect();
+    write_wav(&short, &tone, 16_000);
+    let out = tactus(&["beats", short.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(parse_beats(&stdout(&out)).is_empty());
+}
+
+#[test]
+fn listen_without_the_named_device_lists_devices_and_suggests_a_file() {
+    let out = tactus(&["listen", "--device", "no-such-device", "--no-publish"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("no-such-device") && err.contains("tactus beats FILE"),
+        "{err}"
+    );
 }

@@ -1,0 +1,46 @@
+//! Speed of the streaming beat tracker: 30 s of generated music at 44.1 kHz stereo (the
+//! resampler included) and at the analysis rate, pushed in 512-frame blocks as live audio
+//! arrives. cpuRTF = time per run / 30 s; the goal is at most 0.005.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use tactus_rt::beat::{BeatTracker, TrackerConfig, TrackerEvent};
+
+#[path = "../tests/common/drums.rs"]
+#[allow(dead_code)]
+mod drums;
+
+const SECONDS: f64 = 30.0;
+
+fn track(audio: &[f32], rate: u32, channels: usize) -> usize {
+    let mut tracker = BeatTracker::new(rate, TrackerConfig::default()).unwrap();
+    let mut beats = 0;
+    for block in audio.chunks(512 * channels) {
+        tracker.push_interleaved(block, channels, &mut |e| {
+            if let TrackerEvent::Beat(_) = e {
+                beats += 1;
+            }
+        });
+    }
+    beats
+}
+
+fn bench(c: &mut Criterion) {
+    let truth = drums::beat_times(|t| 96.0 + t, 0.2, SECONDS);
+    let mut group = c.benchmark_group("beat_tracker_30s");
+    group.sample_size(20);
+    for (rate, channels) in [(44_100u32, 2usize), (22_050, 1)] {
+        let mono = drums::render(&truth, rate, SECONDS, 1);
+        let audio: Vec<f32> = mono
+            .iter()
+            .flat_map(|&x| std::iter::repeat_n(x, channels))
+            .collect();
+        group.bench_function(format!("{rate}Hz_{channels}ch"), |b| {
+            b.iter(|| black_box(track(black_box(&audio), rate, channels)))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
