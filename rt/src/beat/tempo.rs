@@ -25,6 +25,12 @@ pub struct TempoConfig {
     pub short_decay_s: f64,
     /// Share of the short memory in the tempo evidence (0..1).
     pub short_weight: f64,
+    /// Tempo updates in a row the short memory must prefer a new tempo before half of the
+    /// belief moves to it.
+    pub change_updates: u32,
+    /// How much stronger (ratio) the short memory's evidence for the new tempo must be than for
+    /// the current one.
+    pub change_margin: f64,
     /// Centre of the log-normal tempo preference, BPM (the tempo listeners tap most often).
     pub prior_bpm: f64,
     /// Width of the tempo preference, octaves (one standard deviation).
@@ -55,6 +61,8 @@ impl Default for TempoConfig {
             decay_s: 3.0,
             short_decay_s: 1.0,
             short_weight: 0.5,
+            change_updates: 6,
+            change_margin: 1.5,
             prior_bpm: 120.0,
             prior_octaves: 0.8,
             drift_octaves_per_s: 0.04,
@@ -107,6 +115,12 @@ pub struct TempoEstimator {
     short_decay_frames: f64,
     /// Share of the short memory in the evidence.
     short_weight: f64,
+    /// Short-memory evidence times the tempo preference, for the change detector.
+    short_evidence: Vec<f64>,
+    change_candidate: usize,
+    change_streak: u32,
+    change_updates: u32,
+    change_margin: f64,
     /// Probability of an abrupt tempo change between two updates.
     jump: f64,
 }
@@ -172,6 +186,11 @@ impl TempoEstimator {
             },
             short_decay_frames: config.short_decay_s.max(0.1) * frame_rate,
             short_weight: config.short_weight.clamp(0.0, 1.0),
+            short_evidence: vec![0.0; count],
+            change_candidate: 0,
+            change_streak: 0,
+            change_updates: config.change_updates.max(1),
+            change_margin: config.change_margin,
             jump: (config.jump_per_s * interval_s).min(0.5),
         }
     }
@@ -288,9 +307,12 @@ impl TempoEstimator {
                 1e-6
             };
             let spectral = self.spectrum_comb(period);
-            let value = (acf_comb.powf(1.0 - self.spectrum_weight)
-                * spectral.powf(self.spectrum_weight))
-            .powf(share);
+            let raw =
+                acf_comb.powf(1.0 - self.spectrum_weight) * spectral.powf(self.spectrum_weight);
+            if !first {
+                self.short_evidence[j] = raw * self.prior[j];
+            }
+            let value = raw.powf(share);
             self.evidence[j] = if first {
                 value
             } else {
@@ -352,6 +374,45 @@ impl TempoEstimator {
         } else {
             let uniform = 1.0 / count as f64;
             self.posterior.fill(uniform);
+        }
+        self.detect_change();
+    }
+
+    /// When the short memory has preferred one clearly different tempo (not an octave of the
+    /// current one) for `CHANGE_UPDATES` updates in a row, half of the belief moves there: an
+    /// abrupt tempo change is taken up without waiting for the long memory to forget.
+    fn detect_change(&mut self) {
+        let argmax = |v: &[f64]| {
+            v.iter()
+                .enumerate()
+                .fold((0, f64::MIN), |a, (i, &x)| if x > a.1 { (i, x) } else { a })
+                .0
+        };
+        let current = argmax(&self.posterior);
+        let short = argmax(&self.short_evidence);
+        let ratio = (self.bpms[short] / self.bpms[current]).log2();
+        let octave_apart = (ratio.abs() - 1.0).abs() < 0.06;
+        let clearer =
+            self.short_evidence[short] > self.change_margin * self.short_evidence[current];
+        let different = ratio.abs() > 0.11 && !octave_apart && clearer;
+        if different && self.change_candidate.abs_diff(short) <= 2 {
+            self.change_streak += 1;
+        } else {
+            self.change_candidate = short;
+            self.change_streak = u32::from(different);
+        }
+        if self.change_streak >= self.change_updates {
+            let half = self.drift_kernel.len() / 2;
+            for p in &mut self.posterior {
+                *p *= 0.5;
+            }
+            for (d, w) in self.drift_kernel.iter().enumerate() {
+                let i = short as isize + d as isize - half as isize;
+                if i >= 0 && (i as usize) < self.posterior.len() {
+                    self.posterior[i as usize] += 0.5 * w;
+                }
+            }
+            self.change_streak = 0;
         }
     }
 
