@@ -69,15 +69,6 @@ impl BeatScore {
         self.score[(frame % CAPACITY as u64) as usize]
     }
 
-    /// Score at a past frame (0 when it has left the history).
-    pub fn score_at(&self, frame: u64) -> f64 {
-        if frame >= self.frames || self.frames - frame >= CAPACITY as u64 {
-            0.0
-        } else {
-            self.at(frame)
-        }
-    }
-
     /// Transition weights for gaps `period/2 ..= 2 period`, cached per period.
     fn prepare_weights(&mut self, period: f64) {
         if (period - self.weights_period).abs() < 0.05 && !self.weights.is_empty() {

@@ -456,13 +456,6 @@ impl TempoEstimator {
             confidence: near,
         }
     }
-
-    /// Strength of the best comb-filter evidence relative to its mean (1 = no periodicity).
-    pub fn periodicity(&self) -> f64 {
-        let mean = self.evidence.iter().sum::<f64>() / self.evidence.len() as f64;
-        let max = self.evidence.iter().cloned().fold(0.0, f64::max);
-        if mean > 0.0 { max / mean } else { 1.0 }
-    }
 }
 
 /// Sum over the `valid - lag` products at `lag` of the exponential weights (closed form), so the

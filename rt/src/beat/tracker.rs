@@ -188,20 +188,6 @@ impl BeatTracker {
         self.analysis.estimate
     }
 
-    /// The next `out.len()` predicted beat times (seconds of audio), extrapolated from the last
-    /// committed beat at the current period; returns how many were written (0 before the first
-    /// beat or in silence).
-    pub fn predicted_beats(&self, out: &mut [f64]) -> usize {
-        let a = &self.analysis;
-        let (Some(last), Some(estimate)) = (a.last_beat_frame, a.estimate) else {
-            return 0;
-        };
-        for (k, slot) in out.iter_mut().enumerate() {
-            *slot = a.frame_time(last + (k + 1) as f64 * estimate.period_frames);
-        }
-        out.len()
-    }
-
     /// Feeds interleaved samples with `channels` channels (their mean is analysed).
     pub fn push_interleaved(
         &mut self,
