@@ -102,7 +102,7 @@ pub struct TrackRun {
     pub envelope: Vec<(f64, f32, f32)>,
     /// Seconds of audio consumed.
     pub duration_s: f64,
-    /// Rate and channels of the input.
+    /// Sample rate of the input.
     pub rate: u32,
     /// Channels of the input.
     pub channels: usize,
@@ -134,20 +134,13 @@ pub fn track(
     };
     let mut block = Vec::new();
     let mut failure = None;
-    let envelope_frames = (spec.rate / 100).max(1) as usize;
-    let mut envelope_acc = (f32::MAX, f32::MIN, 0usize, 0u64);
+    let mut envelope = Envelope::new(spec.rate);
     while source.next_block(&mut block)? {
         if keep_frames {
             for frame in block.chunks(spec.channels) {
                 let x = frame.iter().sum::<f32>() / spec.channels as f32;
-                envelope_acc.0 = envelope_acc.0.min(x);
-                envelope_acc.1 = envelope_acc.1.max(x);
-                envelope_acc.2 += 1;
-                envelope_acc.3 += 1;
-                if envelope_acc.2 == envelope_frames {
-                    let t = envelope_acc.3 as f64 / f64::from(spec.rate);
-                    run.envelope.push((t, envelope_acc.0, envelope_acc.1));
-                    envelope_acc = (f32::MAX, f32::MIN, 0, envelope_acc.3);
+                if let Some(point) = envelope.push(x) {
+                    run.envelope.push(point);
                 }
             }
         }
@@ -176,6 +169,43 @@ pub fn track(
         ));
     }
     Ok(run)
+}
+
+/// Min/max of the waveform over 10 ms spans, for plots.
+struct Envelope {
+    span: usize,
+    rate: f64,
+    lo: f32,
+    hi: f32,
+    in_span: usize,
+    frames: u64,
+}
+
+impl Envelope {
+    fn new(rate: u32) -> Self {
+        Self {
+            span: (rate / 100).max(1) as usize,
+            rate: f64::from(rate),
+            lo: f32::MAX,
+            hi: f32::MIN,
+            in_span: 0,
+            frames: 0,
+        }
+    }
+
+    /// Adds one sample; returns (end time s, min, max) when a span completes.
+    fn push(&mut self, x: f32) -> Option<(f64, f32, f32)> {
+        self.lo = self.lo.min(x);
+        self.hi = self.hi.max(x);
+        self.in_span += 1;
+        self.frames += 1;
+        if self.in_span < self.span {
+            return None;
+        }
+        let point = (self.frames as f64 / self.rate, self.lo, self.hi);
+        (self.lo, self.hi, self.in_span) = (f32::MAX, f32::MIN, 0);
+        Some(point)
+    }
 }
 
 impl BeatsCmd {

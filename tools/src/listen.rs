@@ -74,20 +74,7 @@ impl ListenCmd {
                 println!("no audio input devices found");
             }
             for d in devices {
-                println!(
-                    "{}{}{}\n    {}",
-                    d.id,
-                    if d.is_default { " [default]" } else { "" },
-                    if d.description.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" - {}", d.description)
-                    },
-                    match d.default_config {
-                        Ok(c) => c,
-                        Err(e) => format!("cannot capture: {e}"),
-                    }
-                );
+                println!("{d}");
             }
             return Ok(());
         }
@@ -105,15 +92,15 @@ impl ListenCmd {
                 Box::new(mic)
             }
         };
-        let publisher: Option<Pub<BeatTopic>> = if self.no_publish {
+        let bus = if self.no_publish {
             None
         } else {
-            let bus = Bus::new(&self.prefix, "listen").context("joining the iceoryx2 bus")?;
-            let publisher = bus.publisher::<BeatTopic>().context("publishing beats")?;
-            // The bus must outlive the publisher; it lives as long as the process.
-            std::mem::forget(bus);
-            Some(publisher)
+            Some(Bus::new(&self.prefix, "listen").context("joining the iceoryx2 bus")?)
         };
+        let publisher: Option<Pub<BeatTopic>> = bus
+            .as_ref()
+            .map(|bus| bus.publisher::<BeatTopic>().context("publishing beats"))
+            .transpose()?;
         let config = self.tracker.config()?;
         let mut on_beat = |beat: &Beat, source: &dyn AudioSource| -> Result<()> {
             let clock = |t: f64| source.monotonic_ns_at(t).unwrap_or(0);

@@ -64,26 +64,30 @@ pub fn list_devices() -> Result<Vec<DeviceInfo>> {
         .collect())
 }
 
+impl std::fmt::Display for DeviceInfo {
+    /// `id [default] - description`, then the default configuration on an indented line.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.id)?;
+        if self.is_default {
+            write!(f, " [default]")?;
+        }
+        if !self.description.is_empty() {
+            write!(f, " - {}", self.description)?;
+        }
+        match &self.default_config {
+            Ok(c) => write!(f, "\n    {c}"),
+            Err(e) => write!(f, "\n    cannot capture: {e}"),
+        }
+    }
+}
+
+/// The device list for error messages, indented.
 fn device_list_text() -> String {
     match list_devices() {
         Ok(devices) if devices.is_empty() => "  (no input devices found)".to_string(),
         Ok(devices) => devices
             .iter()
-            .map(|d| {
-                format!(
-                    "  {}{}{}",
-                    d.id,
-                    if d.description.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" ({})", d.description)
-                    },
-                    match &d.default_config {
-                        Ok(c) => format!(": {c}"),
-                        Err(e) => format!(": unusable: {e}"),
-                    }
-                )
-            })
+            .map(|d| format!("  {}", d.to_string().replace('\n', "\n  ")))
             .collect::<Vec<_>>()
             .join("\n"),
         Err(e) => format!("  ({e})"),

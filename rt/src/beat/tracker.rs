@@ -98,8 +98,8 @@ pub struct BeatTracker {
     resampler: Option<StreamResampler>,
     onset: OnsetDetector,
     analysis: Analysis,
-    mono: Vec<f32>,
-    clean: Vec<f32>,
+    /// Downmix and clean-up buffer (one block).
+    staged: Vec<f32>,
     non_finite: u64,
 }
 
@@ -156,8 +156,7 @@ impl BeatTracker {
                 committed: 0,
                 report_frames: false,
             },
-            mono: vec![0.0; DOWNMIX_BLOCK],
-            clean: vec![0.0; DOWNMIX_BLOCK],
+            staged: vec![0.0; DOWNMIX_BLOCK],
             non_finite: 0,
         })
     }
@@ -178,7 +177,7 @@ impl BeatTracker {
         self.input_consumed as f64 / f64::from(self.input_rate)
     }
 
-    /// Samples that were NaN or infinite and were replaced by silence.
+    /// Frames that were NaN or infinite (in any channel) and were replaced by silence.
     pub fn non_finite_samples(&self) -> u64 {
         self.non_finite
     }
@@ -195,38 +194,45 @@ impl BeatTracker {
         channels: usize,
         sink: &mut dyn FnMut(TrackerEvent),
     ) {
-        let channels = channels.max(1);
-        for block in samples.chunks(DOWNMIX_BLOCK * channels) {
-            let frames = block.len() / channels;
-            let mut mono = std::mem::take(&mut self.mono);
-            for (f, out) in mono[..frames].iter_mut().enumerate() {
-                let frame = &block[f * channels..(f + 1) * channels];
-                *out = frame.iter().sum::<f32>() / channels as f32;
-            }
-            self.push(&mono[..frames], sink);
-            self.mono = mono;
+        if channels <= 1 {
+            self.push(samples, sink);
+        } else {
+            self.push_staged(samples, channels, sink);
         }
     }
 
     /// Feeds mono samples; committed beats (and frame reports) go to `sink` as they happen.
     pub fn push(&mut self, samples: &[f32], sink: &mut dyn FnMut(TrackerEvent)) {
-        if samples.iter().any(|x| !x.is_finite()) {
-            for block in samples.chunks(DOWNMIX_BLOCK) {
-                let mut clean = std::mem::take(&mut self.clean);
-                for (out, x) in clean.iter_mut().zip(block) {
-                    *out = if x.is_finite() {
-                        *x
-                    } else {
-                        self.non_finite += 1;
-                        0.0
-                    };
-                }
-                self.push_finite(&clean[..block.len()], sink);
-                self.clean = clean;
-            }
-        } else {
+        if samples.iter().all(|x| x.is_finite()) {
             self.push_finite(samples, sink);
+        } else {
+            self.push_staged(samples, 1, sink);
         }
+    }
+
+    /// Mixes `samples` down to mono and replaces non-finite frames by silence, block by block
+    /// through the preallocated staging buffer, then analyses them.
+    fn push_staged(
+        &mut self,
+        samples: &[f32],
+        channels: usize,
+        sink: &mut dyn FnMut(TrackerEvent),
+    ) {
+        let mut staged = std::mem::take(&mut self.staged);
+        for block in samples.chunks(DOWNMIX_BLOCK * channels) {
+            let frames = block.len() / channels;
+            for (out, frame) in staged.iter_mut().zip(block.chunks_exact(channels)) {
+                let mean = frame.iter().sum::<f32>() / channels as f32;
+                *out = if mean.is_finite() {
+                    mean
+                } else {
+                    self.non_finite += 1;
+                    0.0
+                };
+            }
+            self.push_finite(&staged[..frames], sink);
+        }
+        self.staged = staged;
     }
 
     fn push_finite(&mut self, samples: &[f32], sink: &mut dyn FnMut(TrackerEvent)) {
