@@ -435,7 +435,13 @@ pub struct BeatEvent {
     pub stamp: Stamp,
     /// Beat period [ns].
     pub period_ns: u64,
-    /// Predicted times of the next beats on `CLOCK_MONOTONIC` [ns].
+    /// Index of the first beat in `beats_ns` since the stream started (0, 1, 2, …).
+    pub index: u64,
+    /// The monotonic time [ns] of audio time zero of the stream, so a listener can put the
+    /// beats back on the audio's own time line (e.g. to compare with ground truth).
+    pub audio_origin_ns: u64,
+    /// Times of the committed beat (first) and of the beats predicted after it at its period,
+    /// on `CLOCK_MONOTONIC` [ns] (in lockstep: tick × 1 ms).
     pub beats_ns: [u64; MAX_BEATS],
 }
 

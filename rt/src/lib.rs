@@ -13,9 +13,11 @@ pub mod driver;
 pub mod histogram;
 pub mod interp;
 pub mod os;
+pub mod plan;
 pub mod sampler;
 
 pub use driver::{Flow, RtOptions, RtStats};
 pub use histogram::Histogram;
 pub use interp::{ArmLimits, InterpConfig, Interpolator};
+pub use plan::{ArmState, MovePlanner, PlanError};
 pub use sampler::Sampler;

@@ -61,6 +61,8 @@ pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
             monotonic_ns: to_monotonic(beat.emit_s),
         },
         period_ns: (beat.period_s * 1e9) as u64,
+        index: beat.index,
+        audio_origin_ns: to_monotonic(0.0),
         beats_ns,
     }
 }

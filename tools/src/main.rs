@@ -4,6 +4,7 @@
 mod audio;
 mod beats;
 mod bench;
+mod dance;
 mod demo;
 mod jitter;
 mod kin;
@@ -91,6 +92,8 @@ enum Command {
     Beats(beats::BeatsCmd),
     /// Live beat tracking from the microphone: prints and publishes beats ahead of time.
     Listen(listen::ListenCmd),
+    /// Learn dance moves for a tempo or a song by Q-learning (writes a policy).
+    LearnDance(dance::learn::LearnDanceCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
 }
@@ -113,6 +116,7 @@ fn main() -> ExitCode {
         Command::Jitter(cmd) => cmd.run(),
         Command::Beats(cmd) => cmd.run(),
         Command::Listen(cmd) => cmd.run(),
+        Command::LearnDance(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };
     match result {

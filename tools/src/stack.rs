@@ -181,7 +181,7 @@ fn state_message(state: &RobotState, now_ns: u64) -> JointSample {
 }
 
 /// A command message as the robot backend's command.
-fn robot_command(cmd: &JointCommand) -> RobotCommand {
+pub(crate) fn robot_command(cmd: &JointCommand) -> RobotCommand {
     let mut out = RobotCommand::default();
     for side in Side::BOTH {
         let o = side.joint_offset();

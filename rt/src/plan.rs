@@ -1,0 +1,223 @@
+//! Move timing outside the 1 kHz loop: the same Ruckig planning the interpolator does, for the
+//! learners and the dance conductor (how long a move takes at the limits, and when a move of a
+//! given length comes close enough to its target).
+//!
+//! [`MovePlanner`] uses exactly the limits, synchronisation and tick discretisation of
+//! [`crate::Interpolator`], so what it computes is what the interpolator will command.
+
+use rsruckig::prelude::*;
+use tactus_ipc::{ARM_JOINTS, TICK_S};
+
+use crate::interp::ArmLimits;
+
+/// Why a move could not be planned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A position is NaN/inf or outside the joint range.
+    #[error("joint {joint} position {value} is not inside its range [{lower}, {upper}]")]
+    OutOfRange {
+        /// Joint index 0..7 (s0 … w2).
+        joint: usize,
+        /// The offending value [rad].
+        value: f64,
+        /// Lower limit [rad].
+        lower: f64,
+        /// Upper limit [rad].
+        upper: f64,
+    },
+    /// Ruckig found no trajectory within the limits.
+    #[error("no trajectory within the limits")]
+    Infeasible,
+}
+
+/// A joint state: position, velocity and acceleration of the seven joints of one arm.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ArmState {
+    /// Positions [rad].
+    pub position: [f64; ARM_JOINTS],
+    /// Velocities [rad/s].
+    pub velocity: [f64; ARM_JOINTS],
+    /// Accelerations [rad/s²].
+    pub acceleration: [f64; ARM_JOINTS],
+}
+
+impl ArmState {
+    /// Standing still at `position`.
+    pub fn at_rest(position: [f64; ARM_JOINTS]) -> ArmState {
+        ArmState {
+            position,
+            ..ArmState::default()
+        }
+    }
+}
+
+/// Plans one arm's moves with the interpolator's algorithm and limits.
+pub struct MovePlanner {
+    limits: ArmLimits,
+    otg: Ruckig<ARM_JOINTS, ThrowErrorHandler>,
+    input: InputParameter<ARM_JOINTS>,
+    traj: Trajectory<ARM_JOINTS>,
+}
+
+impl MovePlanner {
+    /// A planner for an arm with these limits.
+    pub fn new(limits: ArmLimits) -> MovePlanner {
+        let mut input = InputParameter::new(None);
+        for j in 0..ARM_JOINTS {
+            input.max_velocity[j] = limits.velocity[j];
+            input.max_acceleration[j] = limits.acceleration[j];
+            input.max_jerk[j] = limits.jerk[j];
+        }
+        input.min_position = Some(DataArrayOrVec::Stack(limits.lower));
+        input.max_position = Some(DataArrayOrVec::Stack(limits.upper));
+        input.duration_discretization = DurationDiscretization::Discrete;
+        input.synchronization = Synchronization::Time;
+        MovePlanner {
+            limits,
+            otg: Ruckig::new(None, TICK_S),
+            input,
+            traj: Trajectory::new(None),
+        }
+    }
+
+    /// The limits this planner plans within.
+    pub fn limits(&self) -> &ArmLimits {
+        &self.limits
+    }
+
+    fn check(&self, q: &[f64; ARM_JOINTS]) -> Result<(), PlanError> {
+        for (j, &value) in q.iter().enumerate() {
+            let (lower, upper) = (self.limits.lower[j], self.limits.upper[j]);
+            if !(value.is_finite() && value >= lower && value <= upper) {
+                return Err(PlanError::OutOfRange {
+                    joint: j,
+                    value,
+                    lower,
+                    upper,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn plan(
+        &mut self,
+        from: &ArmState,
+        to: &[f64; ARM_JOINTS],
+        min_duration: Option<f64>,
+    ) -> Result<f64, PlanError> {
+        self.check(&from.position)?;
+        self.check(to)?;
+        for j in 0..ARM_JOINTS {
+            self.input.current_position[j] = from.position[j];
+            self.input.current_velocity[j] = from.velocity[j];
+            self.input.current_acceleration[j] = from.acceleration[j];
+            self.input.target_position[j] = to[j];
+            self.input.target_velocity[j] = 0.0;
+            self.input.target_acceleration[j] = 0.0;
+        }
+        self.input.minimum_duration = min_duration;
+        match self.otg.calculate(&self.input, &mut self.traj) {
+            Ok(RuckigResult::Working | RuckigResult::Finished) => Ok(self.traj.get_duration()),
+            _ => Err(PlanError::Infeasible),
+        }
+    }
+
+    /// The shortest time [s] (a whole number of ticks) from `from` to standing at `to`.
+    pub fn optimal_duration(
+        &mut self,
+        from: &ArmState,
+        to: &[f64; ARM_JOINTS],
+    ) -> Result<f64, PlanError> {
+        self.plan(from, to, None)
+    }
+
+    /// Plans the move from `from` to `to` lasting `duration` [s] (or the optimal duration if
+    /// that is longer) and returns `(duration, entry)`: the planned duration and the first time
+    /// [s] from which every joint stays within `tolerance` [rad] of `to`.
+    pub fn entry_time(
+        &mut self,
+        from: &ArmState,
+        to: &[f64; ARM_JOINTS],
+        duration: f64,
+        tolerance: f64,
+    ) -> Result<(f64, f64), PlanError> {
+        let total = self.plan(from, to, Some(duration.max(0.0)))?;
+        let ticks = (total / TICK_S).round() as u64;
+        // Walk back from the end: the entry is the tick after the last one outside the ball.
+        let mut entry = 0;
+        let mut p = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        for k in (0..=ticks).rev() {
+            let mut section = None;
+            self.traj.at_time(
+                k as f64 * TICK_S,
+                &mut Some(&mut p),
+                &mut None,
+                &mut None,
+                &mut None,
+                &mut section,
+            );
+            if (0..ARM_JOINTS).any(|j| (p[j] - to[j]).abs() > tolerance) {
+                entry = k + 1;
+                break;
+            }
+        }
+        Ok((total, entry.min(ticks) as f64 * TICK_S))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> ArmLimits {
+        ArmLimits {
+            lower: [-1.7, -2.1, -3.0, -0.05, -3.0, -1.5, -3.0],
+            upper: [1.7, 1.0, 3.0, 2.6, 3.0, 2.0, 3.0],
+            velocity: [1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0],
+            acceleration: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0],
+            jerk: [20.0, 20.0, 20.0, 20.0, 40.0, 40.0, 40.0],
+        }
+    }
+
+    #[test]
+    fn a_long_shoulder_move_is_velocity_limited_as_the_textbook_says() {
+        let mut p = MovePlanner::new(limits());
+        let from = ArmState::at_rest([0.0; ARM_JOINTS]);
+        let mut to = [0.0; ARM_JOINTS];
+        to[0] = 1.5;
+        // Jerk-limited profile reaching full speed: d/v + v/a + a/j.
+        let expected = 1.5 / 1.5 + 1.5 / 4.0 + 4.0 / 20.0;
+        let t = p.optimal_duration(&from, &to).unwrap();
+        assert!((t - expected).abs() < 2e-3, "{t} vs {expected}");
+        assert_eq!(p.optimal_duration(&from, &from.position).unwrap(), 0.0);
+    }
+
+    #[test]
+    fn entry_comes_before_the_end_and_a_longer_move_enters_later() {
+        let mut p = MovePlanner::new(limits());
+        let from = ArmState::at_rest([0.0; ARM_JOINTS]);
+        let mut to = [0.0; ARM_JOINTS];
+        to[1] = -1.0;
+        let (d1, e1) = p.entry_time(&from, &to, 0.0, 0.05).unwrap();
+        let (d2, e2) = p.entry_time(&from, &to, 3.0, 0.05).unwrap();
+        assert!(e1 < d1 && e1 > 0.5 * d1, "{e1} {d1}");
+        assert!((d2 - 3.0).abs() < 1e-9 && e2 > e1 && e2 < d2, "{e2} {d2}");
+    }
+
+    #[test]
+    fn bad_positions_are_named() {
+        let mut p = MovePlanner::new(limits());
+        let from = ArmState::at_rest([0.0; ARM_JOINTS]);
+        let mut to = [0.0; ARM_JOINTS];
+        to[3] = f64::NAN;
+        assert!(matches!(
+            p.optimal_duration(&from, &to),
+            Err(PlanError::OutOfRange { joint: 3, .. })
+        ));
+        to[3] = 0.0;
+        to[0] = 2.0;
+        let err = p.optimal_duration(&from, &to).unwrap_err().to_string();
+        assert!(err.contains("joint 0 position 2"), "{err}");
+    }
+}

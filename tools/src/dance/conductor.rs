@@ -1,0 +1,1 @@
+//! The dance conductor's decisions (pure; see `dance` for the process).
