@@ -166,6 +166,30 @@ impl MovePlanner {
     }
 }
 
+impl MovePlanner {
+    /// The state [s] after `t` seconds of the move planned last (by [`Self::entry_time`] or
+    /// [`Self::optimal_duration`]); after its end, standing at its target.
+    pub fn state_at(&self, t: f64) -> ArmState {
+        let mut p = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut v = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut a = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
+        let mut section = None;
+        self.traj.at_time(
+            t.clamp(0.0, self.traj.get_duration()),
+            &mut Some(&mut p),
+            &mut Some(&mut v),
+            &mut Some(&mut a),
+            &mut None,
+            &mut section,
+        );
+        ArmState {
+            position: std::array::from_fn(|j| p[j]),
+            velocity: std::array::from_fn(|j| v[j]),
+            acceleration: std::array::from_fn(|j| a[j]),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -203,6 +227,10 @@ mod tests {
         let (d2, e2) = p.entry_time(&from, &to, 3.0, 0.05).unwrap();
         assert!(e1 < d1 && e1 > 0.5 * d1, "{e1} {d1}");
         assert!((d2 - 3.0).abs() < 1e-9 && e2 > e1 && e2 < d2, "{e2} {d2}");
+        let mid = p.state_at(1.5);
+        assert!(mid.position[1] < -0.2 && mid.position[1] > -0.8 && mid.velocity[1] < 0.0);
+        let end = p.state_at(10.0);
+        assert!((end.position[1] + 1.0).abs() < 1e-9 && end.velocity[1].abs() < 1e-9);
     }
 
     #[test]

@@ -112,9 +112,29 @@ impl FileSource {
     pub fn open(path: &Path) -> Result<Self> {
         let shown = path.display().to_string();
         let file = File::open(path).with_context(|| format!("cannot open {shown}"))?;
-        let mss = MediaSourceStream::new(Box::new(file), Default::default());
+        let extension = path.extension().and_then(|e| e.to_str());
+        Self::from_stream(shown.clone(), Box::new(file), extension)
+    }
+
+    /// Decodes audio held in memory (e.g. a clip built into the binary); `name` is what
+    /// messages call it.
+    pub fn from_bytes(name: &str, bytes: &'static [u8]) -> Result<Self> {
+        let extension = Path::new(name).extension().and_then(|e| e.to_str());
+        Self::from_stream(
+            name.to_string(),
+            Box::new(std::io::Cursor::new(bytes)),
+            extension,
+        )
+    }
+
+    fn from_stream(
+        shown: String,
+        source: Box<dyn symphonia::core::io::MediaSource>,
+        extension: Option<&str>,
+    ) -> Result<Self> {
+        let mss = MediaSourceStream::new(source, Default::default());
         let mut hint = Hint::new();
-        if let Some(ext) = path.extension().and_then(|e| e.to_str()) {
+        if let Some(ext) = extension {
             hint.with_extension(ext);
         }
         let format = symphonia::default::get_probe()

@@ -12,6 +12,7 @@ mod listen;
 mod mic;
 mod model_cmd;
 mod plot;
+mod record;
 mod stack;
 mod teach_sim;
 
@@ -92,6 +93,8 @@ enum Command {
     Beats(beats::BeatsCmd),
     /// Live beat tracking from the microphone: prints and publishes beats ahead of time.
     Listen(listen::ListenCmd),
+    /// Dance to music on the simulated robot, landing each move on a beat.
+    Dance(dance::run::DanceCmd),
     /// Learn dance moves for a tempo or a song by Q-learning (writes a policy).
     LearnDance(dance::learn::LearnDanceCmd),
     /// Benchmarks that take too long for the test suite.
@@ -116,6 +119,7 @@ fn main() -> ExitCode {
         Command::Jitter(cmd) => cmd.run(),
         Command::Beats(cmd) => cmd.run(),
         Command::Listen(cmd) => cmd.run(),
+        Command::Dance(cmd) => cmd.run(),
         Command::LearnDance(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };

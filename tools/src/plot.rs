@@ -226,3 +226,159 @@ pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> 
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// The dance timeline: beats (true and committed) with pose arrivals, joint angles, tempo.
+pub fn dance_timeline(
+    path: &Path,
+    title: &str,
+    run: &crate::dance::run::DanceRun,
+    truth: Option<&[f64]>,
+) -> Result<()> {
+    register_font();
+    let zero = run.audio_zero_tick;
+    let end = run
+        .trace
+        .last()
+        .map_or(run.duration_s, |t| (t.0 - zero) / 1000.0)
+        .max(run.duration_s)
+        .max(0.1);
+    let start = run
+        .trace
+        .first()
+        .map_or(0.0, |t| ((t.0 - zero) / 1000.0).min(0.0));
+    let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
+    root.fill(&WHITE).context("drawing the plot")?;
+    let root = root
+        .titled(&format!("tactus dance: {title}"), ("sans-serif", 22))
+        .context("drawing the title")?;
+    let (top, rest) = root.split_vertically(220);
+    let (middle, bottom) = rest.split_vertically(560);
+    let truth_color = RGBColor(150, 150, 150);
+    let beat_color = RGBColor(200, 30, 30);
+    let arrival_color = RGBColor(20, 120, 40);
+
+    let mut beats = ChartBuilder::on(&top)
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(start..end, 0.0..3.0)
+        .context("setting up the beat panel")?;
+    beats
+        .configure_mesh()
+        .disable_mesh()
+        .y_labels(0)
+        .y_desc("beats / arrivals")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    if let Some(truth) = truth {
+        beats
+            .draw_series(
+                truth
+                    .iter()
+                    .filter(|t| **t <= end)
+                    .map(|&t| PathElement::new(vec![(t, 2.0), (t, 3.0)], truth_color)),
+            )
+            .context("drawing true beats")?
+            .label("true beat")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], truth_color));
+    }
+    beats
+        .draw_series(
+            run.beats
+                .iter()
+                .map(|b| PathElement::new(vec![(b.0, 1.0), (b.0, 2.0)], beat_color)),
+        )
+        .context("drawing committed beats")?
+        .label("committed beat")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], beat_color));
+    beats
+        .draw_series(run.moves.iter().filter_map(|m| {
+            let t = (m.arrival_tick? as f64 - zero) / 1000.0;
+            Some(TriangleMarker::new((t, 0.5), 7, arrival_color.filled()))
+        }))
+        .context("drawing arrivals")?
+        .label("pose reached (all joints within 0.05 rad)")
+        .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, arrival_color.filled()));
+    beats
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .context("drawing the legend")?;
+
+    let mut joints = ChartBuilder::on(&middle)
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(start..end, -3.2..3.2)
+        .context("setting up the joint panel")?;
+    joints
+        .configure_mesh()
+        .y_desc("joint angle [rad]")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    let names = tactus_ipc::joint_names();
+    for j in 0..tactus_ipc::NUM_JOINTS {
+        let color = Palette99::pick(j).to_rgba();
+        joints
+            .draw_series(LineSeries::new(
+                run.trace.iter().map(|(t, q)| ((*t - zero) / 1000.0, q[j])),
+                color.stroke_width(if j < 7 { 2 } else { 1 }),
+            ))
+            .context("drawing joint angles")?
+            .label(names[j].clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    joints
+        .draw_series(run.moves.iter().filter_map(|m| {
+            let t = (m.arrival_tick? as f64 - zero) / 1000.0;
+            Some(PathElement::new(
+                vec![(t, -3.2), (t, 3.2)],
+                arrival_color.mix(0.5),
+            ))
+        }))
+        .context("drawing arrivals")?;
+    joints
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 11))
+        .draw()
+        .context("drawing the legend")?;
+
+    let (lo, hi) = run.beats.iter().fold((f64::MAX, f64::MIN), |(lo, hi), b| {
+        (lo.min(b.2), hi.max(b.2))
+    });
+    let (lo, hi) = if lo <= hi {
+        (lo * 0.9, hi * 1.1)
+    } else {
+        (40.0, 240.0)
+    };
+    let mut tempo = ChartBuilder::on(&bottom)
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(start..end, lo..hi)
+        .context("setting up the tempo panel")?;
+    tempo
+        .configure_mesh()
+        .x_desc("audio time [s]")
+        .y_desc("tempo [BPM]")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    tempo
+        .draw_series(LineSeries::new(
+            run.beats.iter().map(|b| (b.0, b.2)),
+            RGBColor(120, 40, 160).stroke_width(2),
+        ))
+        .context("drawing the tempo")?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

@@ -608,8 +608,10 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
         ("sampler", &sampler_args),
         ("sim", &sim_args),
     ] {
-        let child = std::process::Command::new(&exe)
-            .args(a)
+        let mut command = std::process::Command::new(&exe);
+        command.args(a);
+        stop_with_parent(&mut command);
+        let child = command
             .spawn()
             .with_context(|| format!("starting the {name} process"))?;
         eprintln!("tactus up: started {name} (pid {})", child.id());
@@ -662,6 +664,19 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
     }
     eprintln!("tactus up: stopped");
     Ok(())
+}
+
+/// Makes a child process receive SIGTERM when this process dies, however it dies (a stack
+/// process never outlives its supervisor).
+pub(crate) fn stop_with_parent(command: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl(2) only, between fork and exec.
+    unsafe {
+        command.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -1,1 +1,713 @@
-//! The dance conductor's decisions (pure; see `dance` for the process).
+//! The dance conductor's decisions, as a pure state machine on the control tick: beat
+//! predictions and robot samples in, trajectory goals out. The `dance` process wires it to the
+//! bus (real time) or drives it in lockstep; both give it the same inputs in ticks.
+//!
+//! A move is chosen from the learned policy when the previous one lands, aimed at the beat
+//! `beats_per_move` beats later (later still if the arms cannot make it), and timed so that the
+//! arms *enter* the arrival tolerance (every joint within 0.05 rad of the pose — how landing is
+//! measured) on that beat: the planner tells when a move of a given length enters it. When a
+//! new prediction moves the target beat, the goal is re-timed. What the robot adds (its
+//! controller runs a few ms ahead or behind the commands) is measured on every landing and fed
+//! back into the aim of the next move.
+
+use anyhow::{Result, bail};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tactus_ipc::{ARM_JOINTS, BeatEvent, GoalKind, JointSample, Side, TrajectoryGoal, arm_bits};
+use tactus_learners::dance::DancePolicy;
+use tactus_rt::{ArmLimits, ArmState, MovePlanner};
+
+/// How a move fills the time up to its beat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+pub enum MoveStyle {
+    /// Leave at once and take all the time to the beat (smooth, flowing; the thesis's moves).
+    Fill,
+    /// Wait, then move as fast as the limits allow, landing on the beat (crisp).
+    Snap,
+}
+
+/// Settings of the conductor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConductorConfig {
+    /// How moves fill their beats.
+    pub style: MoveStyle,
+    /// A pose is reached when every joint is within this of it [rad].
+    pub arrival_tolerance: f64,
+    /// Moves whose Q value is within this of the best are equally good choices.
+    pub choice_tolerance: f64,
+    /// Re-time a goal when its beat moves by more than this [ticks].
+    pub retime_ticks: f64,
+    /// Lease of each goal [ticks]: if the conductor dies, the arms stop within this.
+    pub lease_ticks: u32,
+    /// How much of each measured landing error goes into the aim of the next move (0 … 1).
+    pub correction_gain: f64,
+    /// Most correction applied [ticks].
+    pub max_correction_ticks: f64,
+    /// After its beat, wait at most this long [ticks] for a move to land before the next.
+    pub settle_ticks: f64,
+    /// No new moves once the newest beat prediction is this old [ticks] (the music stopped).
+    pub stale_ticks: f64,
+    /// Seed of the choice among equally good moves.
+    pub seed: u64,
+}
+
+impl Default for ConductorConfig {
+    fn default() -> Self {
+        ConductorConfig {
+            style: MoveStyle::Fill,
+            arrival_tolerance: 0.05,
+            choice_tolerance: 0.25,
+            retime_ticks: 1.5,
+            lease_ticks: 300,
+            correction_gain: 0.5,
+            max_correction_ticks: 60.0,
+            settle_ticks: 150.0,
+            stale_ticks: 2500.0,
+            seed: 1,
+        }
+    }
+}
+
+/// Predicted beats on the tick time line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeatGrid {
+    /// The committed beat (first) and the ones predicted after it [ticks].
+    pub ticks: [f64; tactus_ipc::MAX_BEATS],
+    /// Used entries of `ticks`.
+    pub count: usize,
+    /// Beat period [ticks].
+    pub period: f64,
+    /// When the prediction was made [ticks].
+    pub emitted: f64,
+    /// Tracker confidence 0 … 1.
+    pub confidence: f32,
+}
+
+impl BeatGrid {
+    /// The grid of a `BeatEvent`, with `to_tick` mapping its clock [ns] to ticks.
+    pub fn from_event(event: &BeatEvent, to_tick: impl Fn(u64) -> f64) -> Option<BeatGrid> {
+        let count = usize::from(event.count).min(tactus_ipc::MAX_BEATS);
+        if count == 0 || event.period_ns == 0 {
+            return None;
+        }
+        let mut ticks = [0.0; tactus_ipc::MAX_BEATS];
+        for k in 0..count {
+            ticks[k] = to_tick(event.beats_ns[k]);
+        }
+        Some(BeatGrid {
+            ticks,
+            count,
+            period: event.period_ns as f64 / 1e6,
+            emitted: to_tick(event.stamp.monotonic_ns),
+            confidence: event.confidence,
+        })
+    }
+
+    /// The beat nearest to `t` [ticks], extrapolating past the predicted ones at the period.
+    pub fn nearest(&self, t: f64) -> f64 {
+        let last = self.ticks[self.count - 1];
+        if t > last {
+            return last + ((t - last) / self.period).round() * self.period;
+        }
+        let first = self.ticks[0];
+        if t < first {
+            return first - ((first - t) / self.period).round() * self.period;
+        }
+        self.ticks[..self.count]
+            .iter()
+            .copied()
+            .min_by(|a, b| (a - t).abs().total_cmp(&(b - t).abs()))
+            .unwrap_or(first)
+    }
+
+    /// Tempo [BPM].
+    pub fn bpm(&self) -> f64 {
+        60_000.0 / self.period
+    }
+}
+
+/// One move of the dance, for the report and the timeline.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MoveRecord {
+    /// Goal id of the move's latest goal.
+    pub goal_id: u64,
+    /// Pose left.
+    pub from: usize,
+    /// Pose aimed at.
+    pub to: usize,
+    /// Tick at which it was chosen.
+    pub chosen_tick: u64,
+    /// Tick at which the arms left.
+    pub start_tick: u64,
+    /// The beat it is aimed at [ticks] (as last predicted).
+    pub beat_tick: f64,
+    /// Tempo when chosen [BPM].
+    pub bpm: f64,
+    /// First tick with every joint within the tolerance of the pose.
+    pub arrival_tick: Option<u64>,
+    /// How often the goal was re-timed.
+    pub retimed: u32,
+    /// Whether the arms could not make the beat in time (the move arrives late).
+    pub late: bool,
+    /// When the plan has the arms enter the tolerance [ticks] (the beat less the correction).
+    pub planned_entry_tick: f64,
+}
+
+/// Where the arms are headed: one plan per arm, to re-derive their state mid-move.
+#[derive(Debug, Clone, Copy)]
+struct Plan {
+    start_tick: u64,
+    from: [ArmState; 2],
+    target: [[f64; ARM_JOINTS]; 2],
+    duration: f64,
+}
+
+/// The conductor's state.
+pub struct Conductor {
+    policy: DancePolicy,
+    poses: Vec<[[f64; ARM_JOINTS]; 2]>,
+    planners: [MovePlanner; 2],
+    config: ConductorConfig,
+    rng: ChaCha8Rng,
+    grid: Option<BeatGrid>,
+    fresh_grid: bool,
+    /// Pose the arms are at or headed to (`None` before the first move).
+    pose: Option<usize>,
+    previous: Option<usize>,
+    plan: Option<Plan>,
+    /// A snap move waiting for this start tick.
+    waiting: Option<u64>,
+    correction: f64,
+    next_id: u64,
+    last_message_tick: u64,
+    moves: Vec<MoveRecord>,
+    stopped: bool,
+}
+
+impl Conductor {
+    /// A conductor dancing `policy` within `limits` (per arm: the interpolator's).
+    pub fn new(
+        policy: DancePolicy,
+        limits: [ArmLimits; 2],
+        config: ConductorConfig,
+    ) -> Result<Conductor> {
+        if !(config.arrival_tolerance > 0.0 && config.correction_gain >= 0.0) {
+            bail!("arrival tolerance must be positive and the correction gain not negative");
+        }
+        let poses = policy.poses.iter().map(|p| [p.arm(0), p.arm(1)]).collect();
+        Ok(Conductor {
+            poses,
+            planners: limits.map(MovePlanner::new),
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            config,
+            policy,
+            grid: None,
+            fresh_grid: false,
+            pose: None,
+            previous: None,
+            plan: None,
+            waiting: None,
+            correction: 0.0,
+            next_id: 1,
+            last_message_tick: 0,
+            moves: Vec::new(),
+            stopped: false,
+        })
+    }
+
+    /// The moves so far.
+    pub fn moves(&self) -> &[MoveRecord] {
+        &self.moves
+    }
+
+    /// Names of the policy's poses.
+    pub fn pose_name(&self, k: usize) -> &str {
+        &self.policy.poses[k].name
+    }
+
+    /// Number of poses.
+    pub fn pose_count(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// The correction [ticks] now subtracted from the aim (what the robot was measured to add).
+    pub fn correction(&self) -> f64 {
+        self.correction
+    }
+
+    /// Stops choosing new moves (the current one still lands).
+    pub fn stop(&mut self) {
+        self.stopped = true;
+    }
+
+    /// Whether the last move has landed (or none was made).
+    pub fn idle(&self) -> bool {
+        self.moves.last().is_none_or(|m| m.arrival_tick.is_some()) && self.waiting.is_none()
+    }
+
+    /// A new beat prediction.
+    pub fn on_beats(&mut self, grid: BeatGrid) {
+        self.grid = Some(grid);
+        self.fresh_grid = true;
+    }
+
+    /// One robot sample (every tick, in order). Returns the goal to send now; it takes effect
+    /// at tick `now` (after the sample's tick: when the interpolator will have it).
+    pub fn on_sample(&mut self, sample: &JointSample, now: u64) -> Option<TrajectoryGoal> {
+        let tick = sample.robot.tick;
+        self.detect_arrival(sample, tick);
+        let grid = self.grid?;
+        if self.pose.is_none() {
+            return self.first_move(sample, &grid, now);
+        }
+        if self.fresh_grid {
+            self.fresh_grid = false;
+            if let Some(goal) = self.retime(&grid, now) {
+                return Some(goal);
+            }
+        }
+        let current = self.moves.last().cloned()?;
+        if let Some(start) = self.waiting {
+            if now < start {
+                return self.keep_alive(now);
+            }
+            return Some(self.send(now, false));
+        }
+        let landed_beat = current.beat_tick;
+        let stale = now as f64 - grid.emitted > self.config.stale_ticks;
+        // The next move starts once this one has landed (or, if the arms are slow to settle,
+        // a little after its beat).
+        let landed =
+            current.arrival_tick.is_some() || now as f64 >= landed_beat + self.config.settle_ticks;
+        if (now as f64) < landed_beat.floor() || !landed || self.stopped || stale {
+            return self.keep_alive(now);
+        }
+        // The move has landed on its beat: choose the next one, aimed `beats_per_move` later.
+        let from = current.to;
+        let bpm = grid.bpm();
+        let to = self.policy.choose(
+            from,
+            bpm,
+            self.config.choice_tolerance,
+            self.previous,
+            self.rng.random::<f64>(),
+        );
+        let beats = f64::from(self.policy.beats_per_move);
+        let aim = grid.nearest(landed_beat + beats * grid.period);
+        self.begin(from, to, aim, &grid, now)
+    }
+
+    fn detect_arrival(&mut self, sample: &JointSample, tick: u64) {
+        let tolerance = self.config.arrival_tolerance;
+        let Some(m) = self.moves.last_mut() else {
+            return;
+        };
+        if m.arrival_tick.is_some() || tick < m.start_tick {
+            return;
+        }
+        let target = &self.poses[m.to];
+        let inside = Side::BOTH.iter().all(|side| {
+            let q = sample.arm_position(*side);
+            (0..ARM_JOINTS).all(|j| (q[j] - target[side.index()][j]).abs() <= tolerance)
+        });
+        if inside {
+            m.arrival_tick = Some(tick);
+            if !m.late {
+                // What the robot added to the plan (its controller and dynamics), whatever the
+                // beat prediction did meanwhile.
+                let added = tick as f64 - m.planned_entry_tick;
+                self.correction += self.config.correction_gain * (added - self.correction);
+                self.correction = self.correction.clamp(
+                    -self.config.max_correction_ticks,
+                    self.config.max_correction_ticks,
+                );
+            }
+        }
+    }
+
+    /// The first move: into the policy's first pose if the arms are elsewhere, else a chosen one.
+    fn first_move(
+        &mut self,
+        sample: &JointSample,
+        grid: &BeatGrid,
+        now: u64,
+    ) -> Option<TrajectoryGoal> {
+        let at = |pose: &[[f64; ARM_JOINTS]; 2]| {
+            Side::BOTH.iter().all(|s| {
+                let q = sample.arm_position(*s);
+                (0..ARM_JOINTS).all(|j| (q[j] - pose[s.index()][j]).abs() <= 0.02)
+            })
+        };
+        let start = [
+            sample.arm_position(Side::Left),
+            sample.arm_position(Side::Right),
+        ];
+        self.plan = Some(Plan {
+            start_tick: now,
+            from: start.map(ArmState::at_rest),
+            target: start,
+            duration: 0.0,
+        });
+        let home = 0;
+        let (from, to) = if at(&self.poses[home]) {
+            let to = self.policy.choose(
+                home,
+                grid.bpm(),
+                self.config.choice_tolerance,
+                None,
+                self.rng.random::<f64>(),
+            );
+            (home, to)
+        } else {
+            (home, home)
+        };
+        let aim = grid.nearest(now as f64 + grid.period);
+        self.begin(from, to, aim, grid, now)
+    }
+
+    /// The arms' state at tick `now` according to the last plan.
+    fn state_now(&mut self, now: u64) -> [ArmState; 2] {
+        let Some(plan) = self.plan else {
+            return [ArmState::default(); 2];
+        };
+        let t = now.saturating_sub(plan.start_tick) as f64 * tactus_ipc::TICK_S;
+        if t >= plan.duration {
+            return plan.target.map(ArmState::at_rest);
+        }
+        let tolerance = self.config.arrival_tolerance;
+        std::array::from_fn(|a| {
+            match self.planners[a].entry_time(
+                &plan.from[a],
+                &plan.target[a],
+                plan.duration,
+                tolerance,
+            ) {
+                Ok(_) => self.planners[a].state_at(t),
+                Err(_) => plan.from[a],
+            }
+        })
+    }
+
+    /// When the last plan ends [tick].
+    fn plan_end(&self) -> u64 {
+        self.plan
+            .map_or(0, |p| p.start_tick + (p.duration * 1000.0).round() as u64)
+    }
+
+    /// How long [ticks] a time-optimal move from `state` to `target` takes to enter the
+    /// tolerance (the slower arm).
+    fn optimal_entry(
+        &mut self,
+        state: &[ArmState; 2],
+        target: &[[f64; ARM_JOINTS]; 2],
+    ) -> Option<f64> {
+        let mut earliest = 0.0f64;
+        for a in 0..2 {
+            let (_, entry) = self.planners[a]
+                .entry_time(&state[a], &target[a], 0.0, self.config.arrival_tolerance)
+                .ok()?;
+            earliest = earliest.max(entry * 1000.0);
+        }
+        Some(earliest)
+    }
+
+    /// Starts the move `from` → `to` aimed at the beat `aim` (or a later one the arms can make).
+    fn begin(
+        &mut self,
+        from: usize,
+        to: usize,
+        aim: f64,
+        grid: &BeatGrid,
+        now: u64,
+    ) -> Option<TrajectoryGoal> {
+        let state = self.state_now(now);
+        let target = self.poses[to];
+        // The earliest the arms can enter the tolerance, moving as fast as they may.
+        let earliest = self.optimal_entry(&state, &target)?;
+        let mut beat = aim;
+        let mut late = false;
+        while beat - self.correction < now as f64 + earliest {
+            beat += grid.period;
+            if beat - aim > 8.0 * grid.period {
+                late = true;
+                break;
+            }
+        }
+        self.previous = self.pose;
+        self.pose = Some(to);
+        self.moves.push(MoveRecord {
+            goal_id: 0,
+            from,
+            to,
+            chosen_tick: now - 1,
+            start_tick: now,
+            beat_tick: beat,
+            bpm: grid.bpm(),
+            arrival_tick: None,
+            retimed: 0,
+            late,
+            planned_entry_tick: beat,
+        });
+        if self.config.style == MoveStyle::Snap {
+            // Leave from rest at the last pose once the last move has ended, just in time.
+            let end = self.plan_end();
+            let rest = self.plan.map(|p| p.target.map(ArmState::at_rest));
+            if let Some(rest) = rest
+                && let Some(entry) = self.optimal_entry(&rest, &target)
+            {
+                let start = (beat - self.correction - entry).floor();
+                if start > now as f64 && start as u64 >= end {
+                    self.waiting = Some(start as u64);
+                    return None;
+                }
+            }
+        }
+        Some(self.send(now, false))
+    }
+
+    /// Plans the current move from tick `now` and returns its goal.
+    fn send(&mut self, now: u64, retime: bool) -> TrajectoryGoal {
+        self.waiting = None;
+        let state = self.state_now(now);
+        let m = self.moves.last().expect("a move is under way").clone();
+        let target = self.poses[m.to];
+        let aim = (m.beat_tick - self.correction - now as f64).max(0.0) * tactus_ipc::TICK_S;
+        // Find the duration whose entry lands on the aim (entry grows with the duration; three
+        // secant-free corrections converge to the tick).
+        let mut duration = aim;
+        let mut planned = 0.0;
+        let mut planned_entry = 0.0;
+        for _ in 0..4 {
+            let mut entry = 0.0f64;
+            let mut total = 0.0f64;
+            for a in 0..2 {
+                if let Ok((d, e)) = self.planners[a].entry_time(
+                    &state[a],
+                    &target[a],
+                    duration,
+                    self.config.arrival_tolerance,
+                ) {
+                    entry = entry.max(e);
+                    total = total.max(d);
+                }
+            }
+            planned = total;
+            planned_entry = entry;
+            let step = aim - entry;
+            if step.abs() < 0.5e-3 {
+                break;
+            }
+            duration = (total + step).max(0.0);
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        let arrival = now + (planned * 1000.0).round().max(1.0) as u64;
+        let mut goal = TrajectoryGoal::target(id, Side::Left, target[0], arrival);
+        goal.add_target(Side::Right, target[1], arrival);
+        goal.arms = arm_bits::BOTH;
+        goal.lease_ticks = self.config.lease_ticks;
+        goal.apply_tick = now;
+        goal.stamp.tick = now - 1;
+        self.plan = Some(Plan {
+            start_tick: now,
+            from: state,
+            target,
+            duration: planned,
+        });
+        let last = self.moves.last_mut().expect("a move is under way");
+        last.goal_id = id;
+        last.planned_entry_tick = now as f64 + planned_entry * 1000.0;
+        if retime {
+            last.retimed += 1;
+        } else {
+            last.start_tick = now;
+        }
+        self.last_message_tick = now;
+        goal
+    }
+
+    /// Re-times the current move when the new prediction moved its beat.
+    fn retime(&mut self, grid: &BeatGrid, now: u64) -> Option<TrajectoryGoal> {
+        let m = self.moves.last()?;
+        if m.arrival_tick.is_some() || m.late {
+            return None;
+        }
+        let moved = grid.nearest(m.beat_tick);
+        let shift = moved - m.beat_tick;
+        if shift.abs() <= self.config.retime_ticks || shift.abs() > 0.5 * grid.period {
+            return None;
+        }
+        // Too close to the beat to change course smoothly: keep the plan.
+        if moved - (now as f64) < 0.15 * 1000.0 {
+            return None;
+        }
+        self.moves.last_mut().expect("checked").beat_tick = moved;
+        if let Some(start) = self.waiting {
+            self.waiting = Some((start as f64 + shift).max(now as f64) as u64);
+            return None;
+        }
+        Some(self.send(now, true))
+    }
+
+    fn keep_alive(&mut self, now: u64) -> Option<TrajectoryGoal> {
+        let m = self.moves.last()?;
+        if m.goal_id == 0 || now - self.last_message_tick < u64::from(self.config.lease_ticks) / 3 {
+            return None;
+        }
+        let mut keep = TrajectoryGoal::empty(GoalKind::KeepAlive, m.goal_id);
+        keep.arms = arm_bits::BOTH;
+        keep.apply_tick = now;
+        self.last_message_tick = now;
+        Some(keep)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dance::{move_table, run::policy_for_every_tempo};
+    use crate::stack::{interp_config, robot_command};
+    use tactus_ipc::{GoalState, Stamp};
+    use tactus_learners::dance::PoseLibrary;
+    use tactus_rt::Interpolator;
+    use tactus_sim::{BaxterModel, RobotConfig, SimBaxter};
+
+    /// A metronome: beats every `period` ticks from `first`, the period changing to
+    /// `period2` at tick `change` (with the phase kept), as a tracker would predict them.
+    fn grid_at(now: f64, first: f64, period: f64, change: Option<(f64, f64)>) -> BeatGrid {
+        let beat_time = |k: f64| match change {
+            Some((at, p2)) if first + k * period > at => {
+                let before = ((at - first) / period).floor();
+                first + before * period + (k - before) * p2
+            }
+            _ => first + k * period,
+        };
+        // The committed beat: the first one at least 250 ms ahead.
+        let mut k = 0.0;
+        while beat_time(k) < now + 250.0 {
+            k += 1.0;
+        }
+        let p = beat_time(k + 1.0) - beat_time(k);
+        let mut ticks = [0.0; tactus_ipc::MAX_BEATS];
+        for (i, t) in ticks.iter_mut().enumerate() {
+            *t = beat_time(k) + i as f64 * p;
+        }
+        BeatGrid {
+            ticks,
+            count: tactus_ipc::MAX_BEATS,
+            period: p,
+            emitted: now,
+            confidence: 0.9,
+        }
+    }
+
+    struct Outcome {
+        moves: Vec<MoveRecord>,
+        rejected: usize,
+    }
+
+    /// Conductor, interpolator and simulated robot in one loop, one tick at a time, for
+    /// `ticks` ticks of a metronome.
+    fn dance(ticks: u64, first: f64, period: f64, change: Option<(f64, f64)>) -> Outcome {
+        let model = BaxterModel::builtin();
+        let robot = RobotConfig::default();
+        let library = PoseLibrary::builtin();
+        let table = move_table(&library, &model, &robot).unwrap();
+        let policy = policy_for_every_tempo(&library, &table).unwrap();
+        let limits = interp_config(&model, &robot).limits;
+        let mut conductor = Conductor::new(policy, limits, ConductorConfig::default()).unwrap();
+        let mut interp = Interpolator::new(interp_config(&model, &robot));
+        let mut sim = SimBaxter::new(model, robot, 7);
+        let mut pending: Vec<TrajectoryGoal> = Vec::new();
+        let mut rejected = 0;
+        for tick in 0..ticks {
+            let state = sim.sensed();
+            let stamp = Stamp {
+                tick: state.tick.0,
+                monotonic_ns: 0,
+            };
+            let sample = JointSample {
+                robot: stamp,
+                sampled: stamp,
+                position: state.position,
+                velocity: state.velocity,
+                effort: state.effort,
+                gripper: state.gripper,
+                ..JointSample::default()
+            };
+            // A new prediction every 50 ticks, as a tracker commits beats.
+            if tick >= 3000 && tick % 50 == 0 {
+                conductor.on_beats(grid_at(tick as f64, first, period, change));
+            }
+            let goals = std::mem::take(&mut pending);
+            if let Some(cmd) = interp.step(Some(&sample), &goals) {
+                sim.command(&robot_command(&cmd)).unwrap();
+            }
+            while let Some(s) = interp.pop_status() {
+                if s.goal_state() == GoalState::Rejected {
+                    rejected += 1;
+                }
+            }
+            if let Some(goal) = conductor.on_sample(&sample, tick + 1) {
+                pending.push(goal);
+            }
+            sim.step();
+        }
+        Outcome {
+            moves: conductor.moves().to_vec(),
+            rejected,
+        }
+    }
+
+    #[test]
+    fn moves_land_on_a_steady_metronome_within_a_few_ms() {
+        let out = dance(25_000, 1000.0, 500.0, None);
+        assert_eq!(out.rejected, 0);
+        assert!(out.moves.len() >= 9, "{} moves", out.moves.len());
+        // The last move may still be in flight when the loop ends.
+        for (k, m) in out
+            .moves
+            .iter()
+            .filter(|m| m.beat_tick < 24_700.0)
+            .enumerate()
+        {
+            let arrival = m.arrival_tick.expect("every move lands") as f64;
+            // Every aimed beat is a beat of the metronome, four beats after the last.
+            assert!(
+                ((m.beat_tick - 1000.0) / 500.0).fract().abs() < 1e-6,
+                "{m:?}"
+            );
+            // After the first landings have taught the conductor what the robot adds.
+            if k >= 2 {
+                assert!((arrival - m.beat_tick).abs() <= 15.0, "move {k}: {m:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_tempo_change_re_times_the_goal_and_the_move_lands_on_the_new_beat() {
+        // 120 BPM, then 100 BPM from tick 12 000.
+        let change = Some((12_000.0, 600.0));
+        let out = dance(24_000, 1000.0, 500.0, change);
+        assert_eq!(out.rejected, 0);
+        let across = out
+            .moves
+            .iter()
+            .find(|m| m.chosen_tick < 12_000 && m.beat_tick > 12_000.0)
+            .expect("a move spans the change");
+        assert!(across.retimed > 0, "{across:?}");
+        let later: Vec<_> = out
+            .moves
+            .iter()
+            .filter(|m| m.chosen_tick > 13_000 && m.beat_tick < 23_700.0)
+            .collect();
+        assert!(!later.is_empty());
+        for m in later {
+            let arrival = m.arrival_tick.expect("lands") as f64;
+            let beats_after = (m.beat_tick - 12_000.0) / 600.0;
+            assert!((beats_after - beats_after.round()).abs() < 1e-6, "{m:?}");
+            assert!((arrival - m.beat_tick).abs() <= 25.0, "{m:?}");
+            assert!((m.bpm - 100.0).abs() < 0.5);
+        }
+    }
+}

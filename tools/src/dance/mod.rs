@@ -3,6 +3,7 @@
 
 pub mod conductor;
 pub mod learn;
+pub mod run;
 
 use anyhow::{Context, Result};
 use tactus_learners::dance::{MoveTable, PoseLibrary};

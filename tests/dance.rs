@@ -1,0 +1,186 @@
+//! `tactus learn-dance` and `tactus dance` end to end: the stack runs as separate processes
+//! (lockstep unless said otherwise), the bundled generated clip is the music.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn tactus(dir: &std::path::Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("the tactus binary runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tactus-dance-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn report(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("report.json")).unwrap()).unwrap()
+}
+
+/// Reads the names and positions of a CDR `sensor_msgs/msg/JointState` (little-endian XCDR1:
+/// fields aligned to their size from the end of the 4-byte encapsulation header).
+fn joint_state_names_and_positions(data: &[u8]) -> (Vec<String>, Vec<f64>) {
+    assert_eq!(&data[..2], &[0, 1], "little-endian CDR");
+    let body = &data[4..];
+    let mut at = 8; // stamp: sec, nanosec
+    let u32_at = |at: &mut usize| {
+        *at = at.next_multiple_of(4);
+        let v = u32::from_le_bytes(body[*at..*at + 4].try_into().unwrap());
+        *at += 4;
+        v as usize
+    };
+    let string_at = |at: &mut usize| {
+        let len = u32_at(at);
+        let s = String::from_utf8(body[*at..*at + len - 1].to_vec()).unwrap();
+        *at += len;
+        s
+    };
+    assert_eq!(string_at(&mut at), "base");
+    let names: Vec<String> = (0..u32_at(&mut at)).map(|_| string_at(&mut at)).collect();
+    let n = u32_at(&mut at);
+    at = at.next_multiple_of(8);
+    let positions = (0..n)
+        .map(|k| f64::from_le_bytes(body[at + 8 * k..at + 8 * k + 8].try_into().unwrap()))
+        .collect();
+    (names, positions)
+}
+
+#[test]
+fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
+    let a = scratch("a");
+    let b = scratch("b");
+    for dir in [&a, &b] {
+        let o = tactus(dir, &["dance", "--lockstep", "--report", "report.json"]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(
+            text(&o).contains("landing error vs the true beats"),
+            "{}",
+            text(&o)
+        );
+    }
+    let (ra, rb) = (report(&a), report(&b));
+    assert_eq!(ra, rb, "two lockstep runs differ");
+    let moves = ra["moves"].as_u64().unwrap();
+    assert!(moves >= 6, "{ra}");
+    for key in ["median_ms", "p95_ms", "max_ms", "within_50ms"] {
+        assert!(ra[key].is_number(), "{key} missing: {ra}");
+    }
+    assert!(ra["median_ms"].as_f64().unwrap() <= 30.0, "{ra}");
+    assert!(ra["within_50ms"].as_f64().unwrap() >= 0.85, "{ra}");
+    assert_eq!(ra["rejected_goals"], 0);
+
+    // The recording: every sample as a ROS 2 JointState, the beats and the moves.
+    let bytes = std::fs::read(a.join("dance.mcap")).unwrap();
+    let mut count = BTreeMap::new();
+    let mut first_position = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *count.entry(m.channel.topic.clone()).or_insert(0u64) += 1;
+        if m.channel.topic == "/joint_states" && first_position.is_none() {
+            assert_eq!(m.channel.message_encoding, "cdr");
+            let schema = m.channel.schema.as_ref().unwrap();
+            assert_eq!(schema.name, "sensor_msgs/msg/JointState");
+            let (names, positions) = joint_state_names_and_positions(&m.data);
+            assert_eq!(names[1], "left_s1");
+            first_position = Some(positions[1]);
+        }
+    }
+    assert!(count["/joint_states"] >= 20_000, "{count:?}");
+    assert_eq!(
+        count["/tactus/beats"],
+        ra["beats_committed"].as_u64().unwrap()
+    );
+    assert!(count["/tactus/moves"] >= moves);
+    assert!((first_position.unwrap() + 0.55).abs() < 0.01);
+    assert!(std::fs::metadata(a.join("dance.png")).unwrap().len() > 20_000);
+}
+
+#[test]
+fn a_learned_policy_dances_and_bad_inputs_are_named() {
+    let dir = scratch("policy");
+    let o = tactus(
+        &dir,
+        &["learn-dance", "--bpm", "100", "--out", "p.toml", "--json"],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(summary["moves"], 1000);
+    assert_eq!(summary["classes"][0]["in_time"], 1.0);
+    let o = tactus(
+        &dir,
+        &[
+            "dance",
+            "--lockstep",
+            "--policy",
+            "p.toml",
+            "--no-record",
+            "--no-plot",
+            "-q",
+            "--duration",
+            "12",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("danced"), "{}", text(&o));
+    assert!(!dir.join("dance.mcap").exists());
+
+    // Damaged inputs: each refused with what is wrong.
+    std::fs::write(
+        dir.join("bad.toml"),
+        "beats_per_move = 4\n[[class]]\nq = 3\n",
+    )
+    .unwrap();
+    let o = tactus(&dir, &["dance", "--lockstep", "--policy", "bad.toml"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("bad.toml"), "{}", text(&o));
+    let policy = std::fs::read_to_string(dir.join("p.toml")).unwrap();
+    let mangled = policy.replacen("name = \"arms-up\"", "name = \"neutral\"", 1);
+    std::fs::write(dir.join("twice.toml"), mangled).unwrap();
+    let o = tactus(&dir, &["dance", "--lockstep", "--policy", "twice.toml"]);
+    assert!(text(&o).contains("used twice"), "{}", text(&o));
+    std::fs::write(dir.join("t.beats"), "0.5\nhello\n").unwrap();
+    let o = tactus(&dir, &["dance", "--lockstep", "--truth", "t.beats"]);
+    assert!(text(&o).contains("t.beats line 2"), "{}", text(&o));
+    let o = tactus(&dir, &["dance", "--lockstep", "--audio", "missing.wav"]);
+    assert!(text(&o).contains("missing.wav"), "{}", text(&o));
+    let o = tactus(&dir, &["learn-dance", "--bpm", "5"]);
+    assert!(text(&o).contains("bpm"), "{}", text(&o));
+}
+
+/// The real-time path: audio at real speed, the stack on 1 kHz deadlines, beats over iceoryx2.
+/// Only that it dances is checked here; its timing figures are measured, not asserted.
+#[test]
+fn real_time_dance_runs_to_a_file_played_at_real_speed() {
+    let dir = scratch("rt");
+    let o = tactus(
+        &dir,
+        &[
+            "dance",
+            "--duration",
+            "7",
+            "--report",
+            "report.json",
+            "--no-plot",
+            "-q",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&dir);
+    assert!(r["moves"].as_u64().unwrap() >= 1, "{r}");
+    assert!(std::fs::metadata(dir.join("dance.mcap")).unwrap().len() > 100_000);
+}
