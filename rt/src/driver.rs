@@ -194,7 +194,9 @@ mod tests {
         let mut deadlines = Vec::new();
         run_realtime(&opts, start, &mut stats, |cycle, deadline| {
             deadlines.push((cycle, deadline));
-            if cycle == 2 {
+            // The third call overruns (by call, not by cycle: a loaded machine may already
+            // have skipped a cycle before it).
+            if deadlines.len() == 3 {
                 // Overrun: take three periods.
                 os::sleep_until(deadline + 5_000_000);
             }
@@ -211,8 +213,8 @@ mod tests {
                 "deadlines stay on the grid"
             );
         }
-        // Cycles 3 and 4 were skipped (more only if this VM stalled on its own as well).
-        assert!(deadlines[3].0 >= 5, "{deadlines:?}");
+        // The two cycles after the overrun were skipped (more only if this VM stalled too).
+        assert!(deadlines[3].0 >= deadlines[2].0 + 3, "{deadlines:?}");
         assert!(stats.overruns >= 2);
         assert_eq!(stats.cycles, 5);
     }

@@ -299,13 +299,17 @@ pub fn run_sim(args: &SimProcessArgs) -> Result<()> {
     while sim.tick().0 < limit && !os::termination_requested() {
         let n = sim.tick().0;
         if granted <= n {
-            granted = wait_for(watchdog.max(Duration::from_secs(3600)), || {
+            granted = match wait_for(watchdog.max(Duration::from_secs(3600)), || {
                 states.update_connections()?;
                 grants
                     .latest()
                     .map(|g| g.map(|g| g.run_until_tick).filter(|&t| t > n))
-            })
-            .map_err(stalled("clock grant"))?;
+            }) {
+                Ok(t) => t,
+                // Stopped while paused: a normal end.
+                Err(WaitError::Terminated) => break,
+                Err(e) => return Err(stalled("clock grant")(e)),
+            };
         }
         // Wait for the interpolator's command for tick n, unless no interpolator is there
         // (then the robot runs on and holds after its command timeout, as the real one would).
