@@ -43,6 +43,8 @@ pub struct ConductorConfig {
     pub correction_gain: f64,
     /// Most correction applied [ticks].
     pub max_correction_ticks: f64,
+    /// A move is aimed at a beat no sooner than this many times its time-optimal duration.
+    pub speed_slack: f64,
     /// After its beat, wait at most this long [ticks] for a move to land before the next.
     pub settle_ticks: f64,
     /// No new moves once the newest beat prediction is this old [ticks] (the music stopped).
@@ -62,6 +64,7 @@ impl Default for ConductorConfig {
             correction_gain: 0.5,
             max_correction_ticks: 60.0,
             settle_ticks: 150.0,
+            speed_slack: 1.3,
             stale_ticks: 2500.0,
             seed: 1,
         }
@@ -422,8 +425,10 @@ impl Conductor {
     ) -> Option<TrajectoryGoal> {
         let state = self.state_now(now);
         let target = self.poses[to];
-        // The earliest the arms can enter the tolerance, moving as fast as they may.
-        let earliest = self.optimal_entry(&state, &target)?;
+        // The earliest the arms can enter the tolerance, moving as fast as they may, with some
+        // slack: a move planned right at the limits leaves the robot's controller no room to
+        // catch up, and it lands late.
+        let earliest = self.optimal_entry(&state, &target)? * self.config.speed_slack;
         let mut beat = aim;
         let mut late = false;
         while beat - self.correction < now as f64 + earliest {
