@@ -47,6 +47,9 @@ pub struct ConductorConfig {
     pub speed_slack: f64,
     /// After its beat, wait at most this long [ticks] for a move to land before the next.
     pub settle_ticks: f64,
+    /// The first move waits until the tempo has held (within 4 %) for this long [ticks], as a
+    /// dancer listens for a bar or two before starting.
+    pub steady_ticks: f64,
     /// No new moves once the newest beat prediction is this old [ticks] (the music stopped).
     pub stale_ticks: f64,
     /// Seed of the choice among equally good moves.
@@ -65,6 +68,7 @@ impl Default for ConductorConfig {
             max_correction_ticks: 60.0,
             settle_ticks: 150.0,
             speed_slack: 1.3,
+            steady_ticks: 2000.0,
             stale_ticks: 2500.0,
             seed: 1,
         }
@@ -174,6 +178,8 @@ pub struct Conductor {
     rng: ChaCha8Rng,
     grid: Option<BeatGrid>,
     fresh_grid: bool,
+    /// Since when [ticks] the tempo has held.
+    steady_since: f64,
     /// Pose the arms are at or headed to (`None` before the first move).
     pose: Option<usize>,
     previous: Option<usize>,
@@ -206,6 +212,7 @@ impl Conductor {
             policy,
             grid: None,
             fresh_grid: false,
+            steady_since: f64::INFINITY,
             pose: None,
             previous: None,
             plan: None,
@@ -250,6 +257,12 @@ impl Conductor {
 
     /// A new beat prediction.
     pub fn on_beats(&mut self, grid: BeatGrid) {
+        let held = self
+            .grid
+            .is_some_and(|g| (g.period / grid.period - 1.0).abs() <= 0.04);
+        if !held {
+            self.steady_since = grid.emitted;
+        }
         self.grid = Some(grid);
         self.fresh_grid = true;
     }
@@ -261,6 +274,9 @@ impl Conductor {
         self.detect_arrival(sample, tick);
         let grid = self.grid?;
         if self.pose.is_none() {
+            if (now as f64) < self.steady_since + self.config.steady_ticks {
+                return None;
+            }
             return self.first_move(sample, &grid, now);
         }
         if self.fresh_grid {
@@ -431,14 +447,16 @@ impl Conductor {
         let earliest = self.optimal_entry(&state, &target)? * self.config.speed_slack;
         let mut beat = aim;
         let mut late = false;
+        // Later by two beats at a time: if the tracker follows the eighth notes (twice the
+        // tempo a listener taps), that still lands on a beat, not between two.
         while beat - self.correction < now as f64 + earliest {
-            beat += grid.period;
+            beat += 2.0 * grid.period;
             if beat - aim > 8.0 * grid.period {
                 late = true;
                 break;
             }
         }
-        self.previous = self.pose;
+        self.previous = Some(from);
         self.pose = Some(to);
         self.moves.push(MoveRecord {
             goal_id: 0,
@@ -691,28 +709,33 @@ mod tests {
 
     #[test]
     fn a_tempo_change_re_times_the_goal_and_the_move_lands_on_the_new_beat() {
-        // 120 BPM, then 100 BPM from tick 12 000.
-        let change = Some((12_000.0, 600.0));
-        let out = dance(24_000, 1000.0, 500.0, change);
+        // Where a move is in flight at 120 BPM, change to 100 BPM in the middle of it.
+        let steady = dance(14_000, 1000.0, 500.0, None);
+        let m = &steady.moves[2];
+        let at = 1000.0 + 500.0 * ((m.chosen_tick as f64 + 600.0 - 1000.0) / 500.0).ceil();
+        assert!(at < m.beat_tick - 400.0, "{m:?}");
+        let out = dance(24_000, 1000.0, 500.0, Some((at, 600.0)));
         assert_eq!(out.rejected, 0);
-        let across = out
-            .moves
-            .iter()
-            .find(|m| m.chosen_tick < 12_000 && m.beat_tick > 12_000.0)
-            .expect("a move spans the change");
+        let across = &out.moves[2];
+        assert_eq!(
+            across.chosen_tick, m.chosen_tick,
+            "the same move until the change"
+        );
         assert!(across.retimed > 0, "{across:?}");
-        let later: Vec<_> = out
-            .moves
+        let on_new_grid = |t: f64| {
+            let k = (t - at) / 600.0;
+            (k - k.round()).abs() < 1e-6
+        };
+        assert!(on_new_grid(across.beat_tick), "{across:?}");
+        let later: Vec<_> = out.moves[2..]
             .iter()
-            .filter(|m| m.chosen_tick > 13_000 && m.beat_tick < 23_700.0)
+            .filter(|m| m.beat_tick < 23_700.0)
             .collect();
-        assert!(!later.is_empty());
+        assert!(later.len() >= 3);
         for m in later {
             let arrival = m.arrival_tick.expect("lands") as f64;
-            let beats_after = (m.beat_tick - 12_000.0) / 600.0;
-            assert!((beats_after - beats_after.round()).abs() < 1e-6, "{m:?}");
+            assert!(on_new_grid(m.beat_tick), "{m:?}");
             assert!((arrival - m.beat_tick).abs() <= 25.0, "{m:?}");
-            assert!((m.bpm - 100.0).abs() < 0.5);
         }
     }
 }
