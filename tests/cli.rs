@@ -45,6 +45,10 @@ fn every_subcommand_has_help() {
         vec!["sim", "--help"],
         vec!["sim", "demo", "--help"],
         vec!["teach-sim", "--help"],
+        vec!["dance", "--help"],
+        vec!["learn-dance", "--help"],
+        vec!["capture", "--help"],
+        vec!["inspect", "--help"],
     ] {
         let o = tactus(&args);
         assert!(o.status.success(), "{args:?}: {}", stderr(&o));

@@ -48,6 +48,10 @@ pub struct JointSample {
     pub mode: [u8; 2],
     /// Fault and status bits ([`fault`]).
     pub faults: u32,
+    /// The sampler's running count of published samples (0 on the robot-state service): a
+    /// recorder that sees it jump has lost samples, whereas a jump in `robot.tick` alone means
+    /// the sampler never got those robot ticks.
+    pub sequence: u64,
     /// When the robot measured the state.
     pub robot: Stamp,
     /// When the sampler published it (equal to `robot` on the robot-state service).
@@ -68,6 +72,7 @@ impl Default for JointSample {
             version: MESSAGE_VERSION,
             mode: [0; 2],
             faults: 0,
+            sequence: 0,
             robot: Stamp::default(),
             sampled: Stamp::default(),
             position: [0.0; NUM_JOINTS],

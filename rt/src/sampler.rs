@@ -40,8 +40,9 @@ impl Sampler {
             self.skipped += tick - last - 1;
         }
         self.last_robot_tick = Some(tick);
-        self.produced += 1;
         let mut sample = *state;
+        sample.sequence = self.produced;
+        self.produced += 1;
         sample.sampled = Stamp {
             tick,
             monotonic_ns: now_ns,

@@ -4,6 +4,7 @@
 mod audio;
 mod beats;
 mod bench;
+mod capture;
 mod dance;
 mod demo;
 mod jitter;
@@ -93,6 +94,10 @@ enum Command {
     Beats(beats::BeatsCmd),
     /// Live beat tracking from the microphone: prints and publishes beats ahead of time.
     Listen(listen::ListenCmd),
+    /// Record every sample of the running stack (or the simulated teacher) to MCAP.
+    Capture(capture::CaptureCmd),
+    /// Check a recording (MCAP): samples, lost samples, damage.
+    Inspect(capture::InspectCmd),
     /// Dance to music on the simulated robot, landing each move on a beat.
     Dance(dance::run::DanceCmd),
     /// Learn dance moves for a tempo or a song by Q-learning (writes a policy).
@@ -119,6 +124,8 @@ fn main() -> ExitCode {
         Command::Jitter(cmd) => cmd.run(),
         Command::Beats(cmd) => cmd.run(),
         Command::Listen(cmd) => cmd.run(),
+        Command::Capture(cmd) => cmd.run(),
+        Command::Inspect(cmd) => cmd.run(),
         Command::Dance(cmd) => cmd.run(),
         Command::LearnDance(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),

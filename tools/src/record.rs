@@ -21,6 +21,107 @@ MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
 ================================================================================\n\
 MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n";
 
+/// Every field of a sample, with the FK pose of each hand, in the `ros2msg` schema format.
+pub const SAMPLE_SCHEMA: &str = "uint64 tick\nuint64 monotonic_ns\nuint64 sequence\nuint32 faults\n\
+uint8[2] mode\nfloat64[14] position\nfloat64[14] velocity\nfloat64[14] effort\nfloat64[2] gripper\n\
+geometry_msgs/Pose left_hand\ngeometry_msgs/Pose right_hand\n\
+================================================================================\n\
+MSG: geometry_msgs/Pose\ngeometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n\
+================================================================================\n\
+MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n\
+================================================================================\n\
+MSG: geometry_msgs/Quaternion\nfloat64 x\nfloat64 y\nfloat64 z\nfloat64 w\n";
+
+/// Schema name of [`SAMPLE_SCHEMA`].
+pub const SAMPLE_SCHEMA_NAME: &str = "tactus_msgs/msg/Sample";
+
+/// A hand pose: position [m] and unit quaternion (x, y, z, w) in `base`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HandPose {
+    /// Position [m].
+    pub position: [f64; 3],
+    /// Orientation as (x, y, z, w).
+    pub orientation: [f64; 4],
+}
+
+/// One recorded sample: the sampler's message and the FK pose of each hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecordedSample {
+    /// The sample as the sampler published it.
+    pub sample: JointSample,
+    /// Left and right hand poses.
+    pub hands: [HandPose; 2],
+}
+
+/// Size of an encoded [`SAMPLE_SCHEMA`] message: header, 3 × u64, u32, 2 × u8 (padded to 8),
+/// 44 float64, 2 poses of 7 float64.
+const SAMPLE_CDR_LEN: usize = 4 + 32 + 8 * (14 * 3 + 2) + 2 * 7 * 8;
+
+/// Encodes a sample ([`SAMPLE_SCHEMA`], little-endian CDR).
+pub fn sample_cdr(r: &RecordedSample) -> Vec<u8> {
+    let s = &r.sample;
+    let mut c = Cdr::new();
+    c.buf.reserve(SAMPLE_CDR_LEN);
+    for v in [s.robot.tick, s.sampled.monotonic_ns, s.sequence] {
+        c.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    c.buf.extend_from_slice(&s.faults.to_le_bytes());
+    c.buf.extend_from_slice(&s.mode);
+    c.align(8);
+    for v in s
+        .position
+        .iter()
+        .chain(&s.velocity)
+        .chain(&s.effort)
+        .chain(&s.gripper)
+        .chain(
+            r.hands
+                .iter()
+                .flat_map(|h| h.position.iter().chain(&h.orientation)),
+        )
+    {
+        c.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    debug_assert_eq!(c.buf.len(), SAMPLE_CDR_LEN);
+    c.buf
+}
+
+/// Decodes a [`SAMPLE_SCHEMA`] message; `None` when it has the wrong size or byte order.
+pub fn sample_from_cdr(data: &[u8]) -> Option<RecordedSample> {
+    if data.len() != SAMPLE_CDR_LEN || data[..2] != [0, 1] {
+        return None;
+    }
+    let b = &data[4..];
+    let u64_at = |at: usize| u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
+    let f = |k: usize| f64::from_le_bytes(b[32 + 8 * k..40 + 8 * k].try_into().expect("8 bytes"));
+    let mut sample = JointSample {
+        faults: u32::from_le_bytes(b[24..28].try_into().expect("4 bytes")),
+        mode: [b[28], b[29]],
+        sequence: u64_at(16),
+        ..JointSample::default()
+    };
+    sample.robot.tick = u64_at(0);
+    sample.sampled = tactus_ipc::Stamp {
+        tick: sample.robot.tick,
+        monotonic_ns: u64_at(8),
+    };
+    for j in 0..NUM_JOINTS {
+        sample.position[j] = f(j);
+        sample.velocity[j] = f(NUM_JOINTS + j);
+        sample.effort[j] = f(2 * NUM_JOINTS + j);
+    }
+    sample.gripper = [f(3 * NUM_JOINTS), f(3 * NUM_JOINTS + 1)];
+    let pose = |k: usize| HandPose {
+        position: [f(k), f(k + 1), f(k + 2)],
+        orientation: [f(k + 3), f(k + 4), f(k + 5), f(k + 6)],
+    };
+    let first = 3 * NUM_JOINTS + 2;
+    Some(RecordedSample {
+        sample,
+        hands: [pose(first), pose(first + 7)],
+    })
+}
+
 /// Little-endian CDR (XCDR1) as ROS 2 writes it: a 4-byte encapsulation header, then fields
 /// aligned to their size relative to the end of that header.
 struct Cdr {
@@ -89,6 +190,7 @@ pub struct Recorder {
     path: PathBuf,
     names: Vec<String>,
     joints: u16,
+    samples: Option<u16>,
     json: BTreeMap<&'static str, u16>,
     sequence: u32,
     messages: u64,
@@ -126,6 +228,7 @@ impl Recorder {
             path: path.to_path_buf(),
             names: joint_names,
             joints,
+            samples: None,
             json,
             sequence: 0,
             messages: 0,
@@ -154,6 +257,34 @@ impl Recorder {
         self.write(self.joints, time_ns, &data)
     }
 
+    /// Adds the `/tactus/samples` channel ([`SAMPLE_SCHEMA`]: every field and both hand
+    /// poses) and file metadata `tactus` with `info`.
+    pub fn with_samples(mut self, info: &BTreeMap<String, String>) -> Result<Recorder> {
+        let schema =
+            self.writer
+                .add_schema(SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_SCHEMA.as_bytes())?;
+        self.samples =
+            Some(
+                self.writer
+                    .add_channel(schema, "/tactus/samples", "cdr", &BTreeMap::new())?,
+            );
+        self.writer.write_metadata(&mcap::records::Metadata {
+            name: "tactus".into(),
+            metadata: info.clone(),
+        })?;
+        Ok(self)
+    }
+
+    /// Records one sample with its hand poses on `/tactus/samples` and `/joint_states`.
+    pub fn sample(&mut self, r: &RecordedSample, time_ns: u64) -> Result<()> {
+        let channel = self
+            .samples
+            .context("the recording has no sample channel")?;
+        let data = sample_cdr(r);
+        self.write(channel, time_ns, &data)?;
+        self.joint_state(&r.sample, time_ns)
+    }
+
     /// Records a JSON message on one of the JSON topics.
     pub fn json(&mut self, topic: &str, time_ns: u64, value: &serde_json::Value) -> Result<()> {
         let channel = *self
@@ -177,9 +308,117 @@ impl Recorder {
     }
 }
 
+/// What a recording holds, read back.
+pub struct Recording {
+    /// Every complete sample, in file order.
+    pub samples: Vec<RecordedSample>,
+    /// The `tactus` metadata record.
+    pub info: BTreeMap<String, String>,
+    /// JSON messages by topic.
+    pub json: BTreeMap<String, Vec<serde_json::Value>>,
+    /// What was wrong with the file, when its end is damaged (the rest was read).
+    pub damage: Option<String>,
+}
+
+/// Reads a recording: every sample and JSON message up to the first damage. A file that is
+/// not MCAP at all is an error; a truncated or corrupt one gives what was complete and says
+/// where it broke.
+pub fn read_recording(path: &Path) -> Result<Recording> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let shown = path.display();
+    if bytes.len() < 8 || &bytes[..8] != b"\x89MCAP0\r\n" {
+        anyhow::bail!("{shown} is not an MCAP file (no MCAP magic at its start)");
+    }
+    let mut out = Recording {
+        samples: Vec::new(),
+        info: BTreeMap::new(),
+        json: BTreeMap::new(),
+        damage: None,
+    };
+    let stream = mcap::MessageStream::new(&bytes)
+        .with_context(|| format!("{shown}: cannot read its MCAP records"))?;
+    for (k, message) in stream.enumerate() {
+        let m = match message {
+            Ok(m) => m,
+            Err(e) => {
+                out.damage = Some(format!(
+                    "{shown} is damaged after {k} messages ({e}); the messages before it were read"
+                ));
+                break;
+            }
+        };
+        let schema = m.channel.schema.as_ref().map(|s| s.name.as_str());
+        if schema == Some(SAMPLE_SCHEMA_NAME) {
+            match sample_from_cdr(&m.data) {
+                Some(r) => out.samples.push(r),
+                None => {
+                    out.damage = Some(format!(
+                        "{shown}: message {k} on /tactus/samples is not a valid sample"
+                    ));
+                    break;
+                }
+            }
+        } else if m.channel.message_encoding == "json" {
+            let value = serde_json::from_slice(&m.data).unwrap_or(serde_json::Value::Null);
+            out.json
+                .entry(m.channel.topic.clone())
+                .or_default()
+                .push(value);
+        }
+    }
+    if let Ok(summary) = mcap::Summary::read(&bytes)
+        && let Some(summary) = summary
+    {
+        for index in &summary.metadata_indexes {
+            if index.name == "tactus"
+                && let Ok(meta) = mcap::read::metadata(&bytes, index)
+            {
+                out.info = meta.metadata;
+            }
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn samples_round_trip_through_cdr() {
+        let mut sample = JointSample::default();
+        sample.robot.tick = 77;
+        sample.sampled.monotonic_ns = 123_456;
+        sample.sequence = 76;
+        sample.faults = 2;
+        sample.mode = [0, 1];
+        for j in 0..NUM_JOINTS {
+            sample.position[j] = j as f64 * 0.1;
+            sample.velocity[j] = -(j as f64);
+            sample.effort[j] = 2.0 * j as f64;
+        }
+        sample.gripper = [10.0, 90.0];
+        let r = RecordedSample {
+            sample,
+            hands: [
+                HandPose {
+                    position: [0.1, 0.2, 0.3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+                HandPose {
+                    position: [0.4, 0.5, 0.6],
+                    orientation: [0.5, 0.5, 0.5, 0.5],
+                },
+            ],
+        };
+        let data = sample_cdr(&r);
+        assert_eq!(data.len(), SAMPLE_CDR_LEN);
+        let mut back = sample_from_cdr(&data).unwrap();
+        // The robot's own monotonic stamp is not recorded; the sampler's is.
+        back.sample.robot.monotonic_ns = r.sample.robot.monotonic_ns;
+        assert_eq!(back, r);
+        assert!(sample_from_cdr(&data[..100]).is_none());
+    }
 
     #[test]
     fn joint_state_cdr_has_the_ros2_layout() {

@@ -171,6 +171,7 @@ fn state_message(state: &RobotState, now_ns: u64) -> JointSample {
         version: MESSAGE_VERSION,
         mode: [state.mode[0] as u8, state.mode[1] as u8],
         faults,
+        sequence: 0,
         robot: stamp,
         sampled: stamp,
         position: state.position,
