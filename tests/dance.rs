@@ -2,30 +2,19 @@
 //! (lockstep unless said otherwise), the bundled generated clip is the music.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
-fn tactus(dir: &std::path::Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tactus"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("the tactus binary runs")
-}
+mod common;
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+use common::text;
+
+fn tactus(dir: &Path, args: &[&str]) -> Output {
+    common::tactus_in(dir, args)
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("tactus-dance-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("dance", name)
 }
 
 fn report(dir: &std::path::Path) -> serde_json::Value {

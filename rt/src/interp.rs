@@ -110,16 +110,7 @@ struct Arm {
 
 impl Arm {
     fn new(side: Side, limits: ArmLimits) -> Arm {
-        let mut input = InputParameter::new(None);
-        for j in 0..ARM_JOINTS {
-            input.max_velocity[j] = limits.velocity[j];
-            input.max_acceleration[j] = limits.acceleration[j];
-            input.max_jerk[j] = limits.jerk[j];
-        }
-        input.min_position = Some(DataArrayOrVec::Stack(limits.lower));
-        input.max_position = Some(DataArrayOrVec::Stack(limits.upper));
-        input.duration_discretization = DurationDiscretization::Discrete;
-        input.synchronization = Synchronization::Time;
+        let input = crate::plan::ruckig_input(&limits);
         Arm {
             side,
             limits,

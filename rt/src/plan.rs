@@ -51,6 +51,22 @@ impl ArmState {
     }
 }
 
+/// Ruckig's input set up as the interpolator plans: the arm's limits, whole ticks, all joints
+/// arriving together.
+pub(crate) fn ruckig_input(limits: &ArmLimits) -> InputParameter<ARM_JOINTS> {
+    let mut input = InputParameter::new(None);
+    for j in 0..ARM_JOINTS {
+        input.max_velocity[j] = limits.velocity[j];
+        input.max_acceleration[j] = limits.acceleration[j];
+        input.max_jerk[j] = limits.jerk[j];
+    }
+    input.min_position = Some(DataArrayOrVec::Stack(limits.lower));
+    input.max_position = Some(DataArrayOrVec::Stack(limits.upper));
+    input.duration_discretization = DurationDiscretization::Discrete;
+    input.synchronization = Synchronization::Time;
+    input
+}
+
 /// Plans one arm's moves with the interpolator's algorithm and limits.
 pub struct MovePlanner {
     limits: ArmLimits,
@@ -62,16 +78,7 @@ pub struct MovePlanner {
 impl MovePlanner {
     /// A planner for an arm with these limits.
     pub fn new(limits: ArmLimits) -> MovePlanner {
-        let mut input = InputParameter::new(None);
-        for j in 0..ARM_JOINTS {
-            input.max_velocity[j] = limits.velocity[j];
-            input.max_acceleration[j] = limits.acceleration[j];
-            input.max_jerk[j] = limits.jerk[j];
-        }
-        input.min_position = Some(DataArrayOrVec::Stack(limits.lower));
-        input.max_position = Some(DataArrayOrVec::Stack(limits.upper));
-        input.duration_discretization = DurationDiscretization::Discrete;
-        input.synchronization = Synchronization::Time;
+        let input = ruckig_input(&limits);
         MovePlanner {
             limits,
             otg: Ruckig::new(None, TICK_S),

@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use tactus_ipc::bus::{ClockTopic, SampleTopic};
-use tactus_ipc::{Bus, ClockGrant, JointSample, MESSAGE_VERSION, Side, Stamp};
+use tactus_ipc::{Bus, ClockGrant, JointSample, MESSAGE_VERSION, Side};
 use tactus_rt::os;
 use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use tactus_sim::{BaxterModel, Tool, frame::canonical};
@@ -282,21 +282,8 @@ impl CaptureCmd {
             )?
             .with_samples(&info)?;
             for (n, state) in demo.samples.iter().enumerate() {
-                let stamp = Stamp {
-                    tick: state.tick.0,
-                    monotonic_ns: 0,
-                };
-                let sample = JointSample {
-                    mode: state.mode.map(|m| m as u8),
-                    sequence: n as u64,
-                    robot: stamp,
-                    sampled: stamp,
-                    position: state.position,
-                    velocity: state.velocity,
-                    effort: state.effort,
-                    gripper: state.gripper,
-                    ..JointSample::default()
-                };
+                let mut sample = crate::stack::state_message(state, 0);
+                sample.sequence = n as u64;
                 let time_ns = state.tick.0 * 1_000_000;
                 rec.sample(
                     &RecordedSample {

@@ -388,6 +388,7 @@ mod tests {
     fn samples_round_trip_through_cdr() {
         let mut sample = JointSample::default();
         sample.robot.tick = 77;
+        sample.sampled.tick = 77;
         sample.sampled.monotonic_ns = 123_456;
         sample.sequence = 76;
         sample.faults = 2;

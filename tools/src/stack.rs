@@ -155,7 +155,7 @@ fn warn_all(who: &str, warnings: Vec<String>) {
 }
 
 /// The robot state of the simulator as a message.
-fn state_message(state: &RobotState, now_ns: u64) -> JointSample {
+pub(crate) fn state_message(state: &RobotState, now_ns: u64) -> JointSample {
     let stamp = Stamp {
         tick: state.tick.0,
         monotonic_ns: now_ns,

@@ -590,7 +590,7 @@ mod tests {
     use super::*;
     use crate::dance::{move_table, run::policy_for_every_tempo};
     use crate::stack::{interp_config, robot_command};
-    use tactus_ipc::{GoalState, Stamp};
+    use tactus_ipc::GoalState;
     use tactus_learners::dance::PoseLibrary;
     use tactus_rt::Interpolator;
     use tactus_sim::{BaxterModel, RobotConfig, SimBaxter};
@@ -644,20 +644,7 @@ mod tests {
         let mut pending: Vec<TrajectoryGoal> = Vec::new();
         let mut rejected = 0;
         for tick in 0..ticks {
-            let state = sim.sensed();
-            let stamp = Stamp {
-                tick: state.tick.0,
-                monotonic_ns: 0,
-            };
-            let sample = JointSample {
-                robot: stamp,
-                sampled: stamp,
-                position: state.position,
-                velocity: state.velocity,
-                effort: state.effort,
-                gripper: state.gripper,
-                ..JointSample::default()
-            };
+            let sample = crate::stack::state_message(sim.sensed(), 0);
             // A new prediction every 50 ticks, as a tracker commits beats.
             if tick >= 3000 && tick % 50 == 0 {
                 conductor.on_beats(grid_at(tick as f64, first, period, change));

@@ -54,7 +54,7 @@ pub fn write_atomically(path: &std::path::Path, text: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tactus_ipc::{ARM_JOINTS, JointSample, Side, TrajectoryGoal};
+    use tactus_ipc::{ARM_JOINTS, Side, TrajectoryGoal};
     use tactus_rt::Interpolator;
     use tactus_sim::SimBaxter;
 
@@ -73,22 +73,7 @@ mod tests {
         goal.arrival_tick = [1, 1];
         let mut inside_since = None;
         for tick in 0..8000u64 {
-            let state = sim.sensed();
-            let sample = JointSample {
-                robot: tactus_ipc::Stamp {
-                    tick: state.tick.0,
-                    monotonic_ns: 0,
-                },
-                sampled: tactus_ipc::Stamp {
-                    tick: state.tick.0,
-                    monotonic_ns: 0,
-                },
-                position: state.position,
-                velocity: state.velocity,
-                effort: state.effort,
-                gripper: state.gripper,
-                ..JointSample::default()
-            };
+            let sample = crate::stack::state_message(sim.sensed(), 0);
             let goals = if tick == 0 {
                 std::slice::from_ref(&goal)
             } else {
@@ -96,7 +81,7 @@ mod tests {
             };
             let inside = (0..2).all(|a| {
                 (0..ARM_JOINTS)
-                    .all(|j| (state.position[a * ARM_JOINTS + j] - target[a][j]).abs() <= 0.05)
+                    .all(|j| (sample.position[a * ARM_JOINTS + j] - target[a][j]).abs() <= 0.05)
             });
             match (inside, inside_since) {
                 (true, None) => inside_since = Some(tick),
