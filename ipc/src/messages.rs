@@ -6,7 +6,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::vocab::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side};
 
 /// Version of the message layouts below; bumped on any change so a bridge or recorder can tell.
-pub const MESSAGE_VERSION: u16 = 1;
+pub const MESSAGE_VERSION: u16 = 2;
 
 /// Most timed waypoints one [`TrajectoryGoal`] can carry.
 pub const MAX_WAYPOINTS: usize = 64;
@@ -486,7 +486,14 @@ mod tests {
     fn messages_are_plain_fixed_size() {
         // Layout is part of the protocol: a change must bump MESSAGE_VERSION.
         assert_eq!(std::mem::size_of::<Stamp>(), 16);
-        assert_eq!(std::mem::size_of::<JointSample>(), 8 + 32 + 3 * 14 * 8 + 16);
+        assert_eq!(
+            std::mem::size_of::<JointSample>(),
+            8 + 8 + 32 + 3 * 14 * 8 + 16
+        );
+        assert_eq!(
+            std::mem::size_of::<BeatEvent>(),
+            8 + 16 + 3 * 8 + MAX_BEATS * 8
+        );
         assert_eq!(std::mem::size_of::<GoalWaypoint>(), 8 + 14 * 8);
         assert!(std::mem::size_of::<TrajectoryGoal>() < 8 * 1024);
     }
