@@ -189,7 +189,8 @@ impl DanceCmd {
         } else {
             run_realtime(self, conductor, &stack, recorder.as_mut())
         };
-        stack.stop();
+        // Stopping the stack (its Drop) before reporting: the robot's part is over.
+        drop(stack);
         let run = result?;
         if let Some(rec) = recorder {
             let messages = rec.messages();
@@ -238,14 +239,14 @@ impl DanceCmd {
         })
     }
 
-    fn say_move(&self, conductor: &Conductor, m: &MoveRecord, audio_zero: f64) {
+    fn say_move(&self, conductor: &Conductor, number: usize, m: &MoveRecord, audio_zero: f64) {
         if self.quiet {
             return;
         }
         let beat_s = (m.beat_tick - audio_zero) / 1000.0;
         println!(
             "move {:>3}: {:>22} → {:<22} on the beat at {:7.3} s ({:5.1} BPM{})",
-            conductor.moves().len(),
+            number,
             conductor.pose_name(m.from),
             conductor.pose_name(m.to),
             beat_s,
@@ -358,10 +359,6 @@ impl Stack {
             prefix: prefix.to_string(),
         })
     }
-
-    fn stop(self) {
-        drop(self);
-    }
 }
 
 impl Drop for Stack {
@@ -421,7 +418,7 @@ impl Log<'_> {
         let zero = self.run.audio_zero_tick;
         while self.reported_moves < conductor.moves().len() {
             let m = &conductor.moves()[self.reported_moves];
-            cmd.say_move(conductor, m, zero);
+            cmd.say_move(conductor, self.reported_moves + 1, m, zero);
             self.reported_moves += 1;
         }
         while self.arrivals_recorded < conductor.moves().len() {
