@@ -10,6 +10,18 @@ use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEven
 
 use crate::audio::{AudioSource, FileSource, RawFormat, RawSource};
 
+/// Settings read from a TOML file (every field optional), or the defaults without one.
+pub fn settings_or_default<T: serde::de::DeserializeOwned + Default>(
+    path: Option<&std::path::Path>,
+) -> Result<T> {
+    let Some(path) = path else {
+        return Ok(T::default());
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("in {}", path.display()))
+}
+
 /// Tracker settings a user may want to change.
 #[derive(Args, Debug, Clone, Default)]
 pub struct TrackerArgs {
@@ -34,14 +46,7 @@ pub struct TrackerArgs {
 impl TrackerArgs {
     /// The tracker configuration these arguments describe.
     pub fn config(&self) -> Result<TrackerConfig> {
-        let mut config = match &self.tracker_config {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
-            }
-            None => TrackerConfig::default(),
-        };
+        let mut config: TrackerConfig = settings_or_default(self.tracker_config.as_deref())?;
         if let Some(v) = self.min_bpm {
             config.tempo.min_bpm = v;
         }

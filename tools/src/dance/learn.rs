@@ -10,7 +10,7 @@ use tactus_learners::dance::{BeatSource, DancePolicy, QConfig, learn, policy_dur
 use super::{load_poses, move_table, write_atomically};
 use crate::ModelArgs;
 use crate::audio::FileSource;
-use crate::beats::{TrackerArgs, track};
+use crate::beats::{TrackerArgs, settings_or_default, track};
 
 /// Learn which moves between the dance poses fit the music: Q-learning with the thesis's
 /// rewards (+2 both arms reach the next pose within four beats, +1 one arm, −1 neither),
@@ -71,14 +71,7 @@ impl LearnDanceCmd {
             print!("{}", toml::to_string(&QConfig::default())?);
             return Ok(());
         }
-        let mut config = match &self.q_config {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
-            }
-            None => QConfig::default(),
-        };
+        let mut config: QConfig = settings_or_default(self.q_config.as_deref())?;
         if let Some(seed) = self.seed {
             config.seed = seed;
         }
