@@ -36,6 +36,19 @@ pub struct DiscreteHmm {
 }
 
 /// Normalises `v` to sum 1, leaving an all-zero vector as it is (as hmmlearn does).
+/// The range of `v` from its first to its last non-zero entry (empty when all are zero):
+/// transitions outside it are exact zeros and add nothing to the sums, so they are skipped (a
+/// Bakis model has three per row, and Baum–Welch keeps zeros zero).
+fn nonzero_span(v: &[f64]) -> (usize, usize) {
+    match v.iter().position(|x| *x != 0.0) {
+        Some(lo) => (
+            lo,
+            v.iter().rposition(|x| *x != 0.0).expect("one exists") + 1,
+        ),
+        None => (0, 0),
+    }
+}
+
 fn normalize(v: &mut [f64]) {
     let s: f64 = v.iter().sum();
     if s > 0.0 {
@@ -145,6 +158,7 @@ impl DiscreteHmm {
     /// Scaled forward pass: scaled α (T × N, flat, row = time) and scale factors (T).
     fn forward(&self, seq: &[usize], by_column: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let n = self.states();
+        let columns: Vec<(usize, usize)> = by_column.chunks_exact(n).map(nonzero_span).collect();
         let mut alpha = vec![0.0; seq.len() * n];
         let mut scale = vec![0.0; seq.len()];
         for (t, &o) in seq.iter().enumerate() {
@@ -154,8 +168,9 @@ impl DiscreteHmm {
                 let prior = if t == 0 {
                     self.start[j]
                 } else {
-                    let before = &done[(t - 1) * n..];
-                    by_column[j * n..(j + 1) * n]
+                    let (lo, hi) = columns[j];
+                    let before = &done[(t - 1) * n + lo..(t - 1) * n + hi];
+                    by_column[j * n + lo..j * n + hi]
                         .iter()
                         .zip(before)
                         .map(|(a, p)| a * p)
@@ -230,6 +245,7 @@ impl DiscreteHmm {
         let (n, m) = (self.states(), self.symbols());
         let by_column = self.trans_by_column();
         let flat_trans: Vec<f64> = self.trans.concat();
+        let rows: Vec<(usize, usize)> = self.trans.iter().map(|r| nonzero_span(r)).collect();
         let mut start = vec![0.0; n];
         let mut trans_acc = vec![0.0; n * n];
         let mut emit = vec![vec![0.0; m]; n];
@@ -252,14 +268,16 @@ impl DiscreteHmm {
                     weighted[j] = self.emit[j][o] * beta[(t + 1) * n + j] * inv;
                 }
                 for i in 0..n {
-                    let row = &flat_trans[i * n..(i + 1) * n];
-                    beta[t * n + i] = row.iter().zip(&weighted).map(|(a, w)| a * w).sum();
+                    let (lo, hi) = rows[i];
+                    let row = &flat_trans[i * n + lo..i * n + hi];
+                    let w_row = &weighted[lo..hi];
+                    beta[t * n + i] = row.iter().zip(w_row).map(|(a, w)| a * w).sum();
                     let ai = alpha[t * n + i];
                     if ai != 0.0 {
-                        for ((acc, a), w) in trans_acc[i * n..(i + 1) * n]
+                        for ((acc, a), w) in trans_acc[i * n + lo..i * n + hi]
                             .iter_mut()
                             .zip(row)
-                            .zip(&weighted)
+                            .zip(w_row)
                         {
                             *acc += ai * a * w;
                         }
@@ -363,6 +381,13 @@ mod tests {
             path.windows(2).all(|w| w[1] >= w[0]),
             "left-right path {path:?}"
         );
+    }
+
+    #[test]
+    fn spans_cover_every_non_zero_entry() {
+        assert_eq!(nonzero_span(&[0.0, 0.5, 0.0, 0.5, 0.0]), (1, 4));
+        assert_eq!(nonzero_span(&[0.2, 0.8]), (0, 2));
+        assert_eq!(nonzero_span(&[0.0, 0.0]), (0, 0));
     }
 
     #[test]
