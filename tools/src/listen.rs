@@ -85,12 +85,7 @@ impl ListenCmd {
             Some(path) => Box::new(PacedSource::new(FileSource::open(path)?)),
             None => {
                 let mic = MicSource::open(self.device.as_deref(), self.duration)?;
-                eprintln!(
-                    "tactus listen: capturing {} ({} Hz, {} ch); Ctrl-C stops",
-                    mic.device_id(),
-                    mic.spec().rate,
-                    mic.spec().channels
-                );
+                eprintln!("tactus listen: capturing {}; Ctrl-C stops", mic.describe());
                 Box::new(mic)
             }
         };

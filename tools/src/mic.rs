@@ -226,9 +226,13 @@ impl MicSource {
         })
     }
 
-    /// Identifier of the device being captured.
-    pub fn device_id(&self) -> &str {
-        &self.device_id
+    /// The device and its stream format, for "capturing …" messages.
+    pub fn describe(&self) -> String {
+        let spec = self.spec();
+        format!(
+            "{} ({} Hz, {} ch)",
+            self.device_id, spec.rate, spec.channels
+        )
     }
 
     /// Frames dropped because the analysis fell behind.

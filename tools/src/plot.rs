@@ -19,6 +19,52 @@ fn register_font() {
     });
 }
 
+/// A tempo-over-time panel: `curve` (time s, BPM) as a line, `marks` as dots in `mark_color`,
+/// the BPM axis fitted to the curve.
+fn tempo_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    time: std::ops::Range<f64>,
+    curve: &[(f64, f64)],
+    marks: &[(f64, f64)],
+    mark_color: RGBColor,
+) -> Result<()> {
+    let (lo, hi) = curve.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    let (lo, hi) = if lo <= hi {
+        (lo * 0.9, hi * 1.1)
+    } else {
+        (40.0, 240.0)
+    };
+    let mut tempo = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(time, lo..hi)
+        .context("setting up the tempo panel")?;
+    tempo
+        .configure_mesh()
+        .x_desc("audio time [s]")
+        .y_desc("tempo [BPM]")
+        .label_style(("sans-serif", 14))
+        .draw()
+        .context("drawing the axes")?;
+    tempo
+        .draw_series(LineSeries::new(
+            curve.iter().copied(),
+            RGBColor(120, 40, 160).stroke_width(2),
+        ))
+        .context("drawing the tempo")?;
+    tempo
+        .draw_series(
+            marks
+                .iter()
+                .map(|&p| Circle::new(p, 3, mark_color.filled())),
+        )
+        .context("drawing beat intervals")?;
+    Ok(())
+}
+
 /// One named series of (x, count) histogram buckets.
 pub struct HistogramSeries<'a> {
     /// Legend label.
@@ -179,49 +225,18 @@ pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> 
         .draw()
         .context("drawing the legend")?;
 
-    let (lo, hi) = run
+    let curve: Vec<(f64, f64)> = run
         .frames
         .iter()
         .filter(|f| f.bpm > 0.0)
-        .fold((f64::MAX, f64::MIN), |(lo, hi), f| {
-            (lo.min(f.bpm), hi.max(f.bpm))
-        });
-    let (lo, hi) = if lo <= hi {
-        (lo * 0.9, hi * 1.1)
-    } else {
-        (40.0, 240.0)
-    };
-    let mut tempo = ChartBuilder::on(&panels[2])
-        .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..end, lo..hi)
-        .context("setting up the tempo panel")?;
-    tempo
-        .configure_mesh()
-        .x_desc("audio time [s]")
-        .y_desc("tempo [BPM]")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .context("drawing the axes")?;
-    tempo
-        .draw_series(LineSeries::new(
-            run.frames
-                .iter()
-                .filter(|f| f.bpm > 0.0)
-                .map(|f| (f.time_s, f.bpm)),
-            RGBColor(120, 40, 160).stroke_width(2),
-        ))
-        .context("drawing the tempo")?;
-    tempo
-        .draw_series(run.beats.windows(2).map(|w| {
-            Circle::new(
-                (w[1].time_s, 60.0 / (w[1].time_s - w[0].time_s)),
-                3,
-                beat_color.filled(),
-            )
-        }))
-        .context("drawing beat intervals")?;
+        .map(|f| (f.time_s, f.bpm))
+        .collect();
+    let intervals: Vec<(f64, f64)> = run
+        .beats
+        .windows(2)
+        .map(|w| (w[1].time_s, 60.0 / (w[1].time_s - w[0].time_s)))
+        .collect();
+    tempo_panel(&panels[2], 0.0..end, &curve, &intervals, beat_color)?;
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
@@ -351,33 +366,8 @@ pub fn dance_timeline(
         .draw()
         .context("drawing the legend")?;
 
-    let (lo, hi) = run.beats.iter().fold((f64::MAX, f64::MIN), |(lo, hi), b| {
-        (lo.min(b.2), hi.max(b.2))
-    });
-    let (lo, hi) = if lo <= hi {
-        (lo * 0.9, hi * 1.1)
-    } else {
-        (40.0, 240.0)
-    };
-    let mut tempo = ChartBuilder::on(&bottom)
-        .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(start..end, lo..hi)
-        .context("setting up the tempo panel")?;
-    tempo
-        .configure_mesh()
-        .x_desc("audio time [s]")
-        .y_desc("tempo [BPM]")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .context("drawing the axes")?;
-    tempo
-        .draw_series(LineSeries::new(
-            run.beats.iter().map(|b| (b.0, b.2)),
-            RGBColor(120, 40, 160).stroke_width(2),
-        ))
-        .context("drawing the tempo")?;
+    let curve: Vec<(f64, f64)> = run.beats.iter().map(|b| (b.0, b.2)).collect();
+    tempo_panel(&bottom, start..end, &curve, &[], beat_color)?;
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())

@@ -221,10 +221,8 @@ impl DanceCmd {
         if self.mic {
             let mic = MicSource::open(self.device.as_deref(), self.duration)?;
             eprintln!(
-                "tactus dance: listening to {} ({} Hz, {} ch); Ctrl-C stops",
-                mic.device_id(),
-                mic.spec().rate,
-                mic.spec().channels
+                "tactus dance: listening to {}; Ctrl-C stops",
+                mic.describe()
             );
             return Ok(Box::new(mic));
         }
