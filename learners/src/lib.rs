@@ -8,4 +8,7 @@ pub mod dtw;
 pub mod hmm;
 pub mod keypoints;
 pub mod kmeans;
+pub mod lasa;
+pub mod lfd;
+pub mod metrics;
 pub mod spline;

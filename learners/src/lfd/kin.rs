@@ -1,0 +1,136 @@
+//! The kinematic ends of the pipeline: recorded joint angles → hand feature vectors (forward
+//! kinematics of the gripper tip, quaternion, gripper opening), and a generalised hand
+//! trajectory → joint angles the interpolator can execute (inverse kinematics, each sample
+//! seeded from the one before and pulled towards the demonstrations' start posture).
+
+use tactus_ipc::{ARM_JOINTS, NUM_JOINTS, Side};
+use tactus_sim::frame::canonical;
+use tactus_sim::ik::{IkError, IkOptions, IkTarget, solve};
+use tactus_sim::{BaxterModel, Tool};
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use super::Layout;
+
+/// The layout of hand features for these arms.
+pub fn hand_layout(sides: &[Side]) -> Layout {
+    Layout {
+        arms: sides.len(),
+        ..Layout::HAND
+    }
+}
+
+/// Feature vectors of one recorded sample: per arm in `sides`, the FK pose of `tool`
+/// (position [m], quaternion w, x, y, z) and the gripper opening (percent → 0 … 1).
+pub fn hand_features(
+    model: &BaxterModel,
+    sides: &[Side],
+    tool: Tool,
+    joints: &[f64; NUM_JOINTS],
+    gripper_percent: &[f64; 2],
+) -> Vec<f64> {
+    let mut out = Vec::with_capacity(8 * sides.len());
+    for &side in sides {
+        let o = side.joint_offset();
+        let q: [f64; ARM_JOINTS] = std::array::from_fn(|j| joints[o + j]);
+        let f = model.arm(side).fk(&q, tool);
+        let r = canonical(f.quaternion());
+        out.extend([f.pos.x, f.pos.y, f.pos.z, r.w, r.i, r.j, r.k]);
+        out.push((gripper_percent[side.index()] / 100.0).clamp(0.0, 1.0));
+    }
+    out
+}
+
+/// Why a trajectory has no joint-space solution.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KinError {
+    /// A trajectory sample has no IK solution.
+    #[error(
+        "the {side} hand's pose at {time:.3} s (sample {sample}) has no joint solution: {source}"
+    )]
+    Unreachable {
+        /// Arm.
+        side: Side,
+        /// Sample index.
+        sample: usize,
+        /// Its time [s].
+        time: f64,
+        /// The solver's reason.
+        source: IkError,
+    },
+    /// The trajectory's vectors do not match the arms.
+    #[error("trajectory vectors have {got} values; {arms} arm(s) need {need}")]
+    Shape {
+        /// Values per vector.
+        got: usize,
+        /// Arms.
+        arms: usize,
+        /// Values needed.
+        need: usize,
+    },
+}
+
+/// Joint angles of both arms for every sample of `trajectory` (hand features of `sides`, at
+/// `times`); arms not in `sides` keep their angles from `start`. Each solution seeds the next,
+/// so the arm follows one continuous branch; the null-space pull towards `start` keeps the
+/// elbow where the demonstrations had it.
+pub fn joint_trajectory(
+    model: &BaxterModel,
+    sides: &[Side],
+    tool: Tool,
+    times: &[f64],
+    trajectory: &[Vec<f64>],
+    start: &[f64; NUM_JOINTS],
+) -> Result<Vec<[f64; NUM_JOINTS]>, KinError> {
+    let layout = hand_layout(sides);
+    if let Some(row) = trajectory.iter().find(|r| r.len() != layout.dim()) {
+        return Err(KinError::Shape {
+            got: row.len(),
+            arms: sides.len(),
+            need: layout.dim(),
+        });
+    }
+    let mut current = *start;
+    let mut out = Vec::with_capacity(trajectory.len());
+    for (sample, row) in trajectory.iter().enumerate() {
+        for (a, &side) in sides.iter().enumerate() {
+            let p = layout.position_range(a);
+            let r = layout
+                .orientation_range(a)
+                .expect("hand layouts have orientation");
+            let target = IkTarget {
+                position: Vector3::new(row[p.start], row[p.start + 1], row[p.start + 2]),
+                orientation: UnitQuaternion::from_quaternion(Quaternion::new(
+                    row[r.start],
+                    row[r.start + 1],
+                    row[r.start + 2],
+                    row[r.start + 3],
+                )),
+            };
+            let o = side.joint_offset();
+            let seed: [f64; ARM_JOINTS] = std::array::from_fn(|j| current[o + j]);
+            let rest: [f64; ARM_JOINTS] = std::array::from_fn(|j| start[o + j]);
+            let opts = IkOptions {
+                tool,
+                rest: Some(rest),
+                rest_gain: 0.02,
+                max_iterations: 200,
+                restarts: 8,
+                position_tolerance: 1e-5,
+                orientation_tolerance: 1e-4,
+                ..IkOptions::default()
+            };
+            let sol = solve(model.arm(side), &target, &seed, &opts).map_err(|source| {
+                KinError::Unreachable {
+                    side,
+                    sample,
+                    time: times.get(sample).copied().unwrap_or(f64::NAN),
+                    source,
+                }
+            })?;
+            current[o..o + ARM_JOINTS].copy_from_slice(&sol.q);
+        }
+        out.push(current);
+    }
+    Ok(out)
+}
