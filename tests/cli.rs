@@ -49,6 +49,8 @@ fn every_subcommand_has_help() {
         vec!["learn-dance", "--help"],
         vec!["capture", "--help"],
         vec!["inspect", "--help"],
+        vec!["learn", "--help"],
+        vec!["replay", "--help"],
     ] {
         let o = tactus(&args);
         assert!(o.status.success(), "{args:?}: {}", stderr(&o));

@@ -112,7 +112,7 @@ fn reproduces(task: Task, sides: &[Side], seeds: std::ops::Range<u64>) -> f64 {
     let step = 20;
     let times: Vec<f64> = learned.times.iter().step_by(step).copied().collect();
     let rows: Vec<Vec<f64>> = learned.trajectory.iter().step_by(step).cloned().collect();
-    let joints = joint_trajectory(&model, sides, Tool::Gripper, &times, &rows, &start).unwrap();
+    let joints = joint_trajectory(&model, sides, Tool::Gripper, &times, &rows, &|_| start).unwrap();
     for (q, row) in joints.iter().zip(&rows) {
         let f = hand_features(&model, sides, Tool::Gripper, q, &[100.0, 100.0]);
         for a in 0..sides.len() {

@@ -134,6 +134,7 @@ impl Arm {
         &mut self,
         target: &[f64; ARM_JOINTS],
         target_velocity: &[f64; ARM_JOINTS],
+        target_acceleration: &[f64; ARM_JOINTS],
         min_duration: Option<f64>,
         check_only: bool,
     ) -> Result<f64, ()> {
@@ -144,7 +145,7 @@ impl Arm {
             self.input.current_acceleration[j] = self.a[j];
             self.input.target_position[j] = target[j];
             self.input.target_velocity[j] = target_velocity[j];
-            self.input.target_acceleration[j] = 0.0;
+            self.input.target_acceleration[j] = target_acceleration[j];
         }
         self.input.minimum_duration = min_duration;
         let traj = if check_only {
@@ -606,8 +607,13 @@ impl Interpolator {
                 continue;
             }
             let requested = (goal.arrival_tick[a] - self.now) as f64 * TICK_S;
-            let Ok(optimal) = self.arms[a].plan(&goal.target[a], &[0.0; ARM_JOINTS], None, true)
-            else {
+            let Ok(optimal) = self.arms[a].plan(
+                &goal.target[a],
+                &[0.0; ARM_JOINTS],
+                &[0.0; ARM_JOINTS],
+                None,
+                true,
+            ) else {
                 let _ = write!(text, "no trajectory for the {side} arm within its limits");
                 return self.reject(id, GoalReason::Planner, &text);
             };
@@ -628,7 +634,13 @@ impl Interpolator {
             }
             let target = goal.target[a];
             if self.arms[a]
-                .plan(&target, &[0.0; ARM_JOINTS], Some(duration[a]), false)
+                .plan(
+                    &target,
+                    &[0.0; ARM_JOINTS],
+                    &[0.0; ARM_JOINTS],
+                    Some(duration[a]),
+                    false,
+                )
                 .is_err()
             {
                 let _ = write!(text, "no trajectory for the {side} arm within its limits");
@@ -759,31 +771,61 @@ impl Interpolator {
         let arm = &mut self.arms[a];
         let target = plan.position[k];
         let mut through = [0.0; ARM_JOINTS];
+        let mut bend = [0.0; ARM_JOINTS];
         if k + 1 < plan.count {
             let (p0, t0) = if k == 0 {
                 (arm.p, from)
             } else {
                 (plan.position[k - 1], plan.ticks[k - 1])
             };
+            let t1 = plan.ticks[k];
             let (p2, t2) = (plan.position[k + 1], plan.ticks[k + 1]);
             let span = (t2 - t0.min(t2 - 1)) as f64 * TICK_S;
+            let (before, after) = (
+                (t1 - t0.min(t1 - 1)) as f64 * TICK_S,
+                (t2 - t1) as f64 * TICK_S,
+            );
             for j in 0..ARM_JOINTS {
                 let v = (p2[j] - p0[j]) / span;
                 // Keep headroom: a waypoint passed at full speed leaves no room to turn.
                 through[j] = v.clamp(-0.8 * arm.limits.velocity[j], 0.8 * arm.limits.velocity[j]);
+                // The path's curvature at the waypoint (second difference), so a densely
+                // sampled smooth path is followed without braking to zero acceleration at
+                // every point.
+                let a = 2.0 * ((p2[j] - target[j]) / after - (target[j] - p0[j]) / before) / span;
+                bend[j] = a.clamp(
+                    -0.5 * arm.limits.acceleration[j],
+                    0.5 * arm.limits.acceleration[j],
+                );
             }
         }
         let requested = plan.ticks[k].saturating_sub(from).max(1) as f64 * TICK_S;
         // A pass-through velocity can make the point unreachable in time (a reversal needs room
-        // to brake); then try half of it, then stopping at the point, before arriving late.
-        let mut planned = Err(());
-        for scale in [1.0, 0.5, 0.0] {
-            let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * scale);
-            planned = arm.plan(&target, &v, Some(requested), false);
-            if planned.is_ok_and(|d| d <= requested + 0.5 * TICK_S) {
-                break;
+        // to brake); then try half of it, then stopping at the point. If none is in time (the
+        // arm is behind), take the quickest, so a late arm catches up instead of falling
+        // further behind by stopping at every point.
+        let mut best: Option<((f64, f64), f64)> = None;
+        for (sv, sa) in [(1.0, 1.0), (1.0, 0.0), (0.5, 0.0), (0.0, 0.0)] {
+            let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * sv);
+            let a: [f64; ARM_JOINTS] = core::array::from_fn(|j| bend[j] * sa);
+            if let Ok(d) = arm.plan(&target, &v, &a, Some(requested), true) {
+                if d <= requested + 0.5 * TICK_S {
+                    best = Some(((sv, sa), d));
+                    break;
+                }
+                if best.is_none_or(|(_, b)| d < b) {
+                    best = Some(((sv, sa), d));
+                }
             }
         }
+        let planned = match best {
+            Some(((sv, sa), _)) => {
+                let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * sv);
+                let a: [f64; ARM_JOINTS] = core::array::from_fn(|j| bend[j] * sa);
+                arm.plan(&target, &v, &a, Some(requested), false)
+            }
+            None => Err(()),
+        };
         if planned.is_ok() {
             arm.start(from);
         } else {

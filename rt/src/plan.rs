@@ -197,6 +197,49 @@ impl MovePlanner {
     }
 }
 
+/// How much slower than recorded a joint path sampled every `dt` [s] must run so that its
+/// velocity, acceleration and jerk (finite differences) stay within `share` (0..1] of the
+/// limits: 1 when it already fits, 2 when it must take twice as long. Time scaling by s
+/// divides velocity by s, acceleration by s², jerk by s³. Sample the path coarsely (tens of
+/// milliseconds): finite differences amplify noise by 1/dt³.
+pub fn slowdown_to_fit(path: &[[f64; ARM_JOINTS]], dt: f64, limits: &ArmLimits, share: f64) -> f64 {
+    let mut s: f64 = 1.0;
+    if !(dt > 0.0 && share > 0.0) {
+        return s;
+    }
+    let d = |k: usize, i: usize, j: usize| -> f64 {
+        // k-th forward difference at sample i, joint j.
+        match k {
+            1 => (path[i + 1][j] - path[i][j]) / dt,
+            2 => (path[i + 2][j] - 2.0 * path[i + 1][j] + path[i][j]) / (dt * dt),
+            _ => {
+                (path[i + 3][j] - 3.0 * path[i + 2][j] + 3.0 * path[i + 1][j] - path[i][j])
+                    / (dt * dt * dt)
+            }
+        }
+    };
+    for (k, root) in [(1usize, 1.0f64), (2, 2.0), (3, 3.0)] {
+        if path.len() <= k {
+            continue;
+        }
+        for i in 0..path.len() - k {
+            for j in 0..ARM_JOINTS {
+                let limit = share
+                    * match k {
+                        1 => limits.velocity[j],
+                        2 => limits.acceleration[j],
+                        _ => limits.jerk[j],
+                    };
+                let ratio = d(k, i, j).abs() / limit;
+                if ratio > 1.0 {
+                    s = s.max(ratio.powf(1.0 / root));
+                }
+            }
+        }
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,5 +297,32 @@ mod tests {
         to[0] = 2.0;
         let err = p.optimal_duration(&from, &to).unwrap_err().to_string();
         assert!(err.contains("joint 0 position 2"), "{err}");
+    }
+
+    #[test]
+    fn a_sine_too_fast_for_the_jerk_limit_is_slowed_by_the_cube_root() {
+        let l = limits();
+        // q = A sin(ω t): |v| ≤ Aω, |a| ≤ Aω², |j| ≤ Aω³.
+        let (amp, w, dt) = (0.2, 5.0, 0.002);
+        let path: Vec<[f64; ARM_JOINTS]> = (0..5000)
+            .map(|i| {
+                let mut q = [0.0; ARM_JOINTS];
+                q[0] = amp * (w * i as f64 * dt).sin();
+                q
+            })
+            .collect();
+        let s = slowdown_to_fit(&path, dt, &l, 1.0);
+        let want = [
+            amp * w / l.velocity[0],
+            (amp * w * w / l.acceleration[0]).sqrt(),
+            (amp * w.powi(3) / l.jerk[0]).cbrt(),
+        ]
+        .into_iter()
+        .fold(1.0, f64::max);
+        assert!((s - want).abs() < 0.01 * want, "{s} vs {want}");
+        assert!(s > 1.0);
+        let slow: Vec<[f64; ARM_JOINTS]> = path.iter().step_by(1).copied().collect();
+        assert!((slowdown_to_fit(&slow, dt * s, &l, 1.0) - 1.0).abs() < 0.02);
+        assert_eq!(slowdown_to_fit(&path[..1], dt, &l, 1.0), 1.0);
     }
 }

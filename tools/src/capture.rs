@@ -92,7 +92,7 @@ fn parse_task(s: &str) -> Result<Task, String> {
 }
 
 /// The two hand poses of a sample.
-fn hand_poses(model: &BaxterModel, sample: &JointSample) -> [HandPose; 2] {
+pub(crate) fn hand_poses(model: &BaxterModel, sample: &JointSample) -> [HandPose; 2] {
     Side::BOTH.map(|side| {
         let frame = model.arm(side).fk(&sample.arm_position(side), Tool::Hand);
         let q = canonical(frame.quaternion());

@@ -9,11 +9,13 @@ mod dance;
 mod demo;
 mod jitter;
 mod kin;
+mod learn;
 mod listen;
 mod mic;
 mod model_cmd;
 mod plot;
 mod record;
+mod replay;
 mod stack;
 mod teach_sim;
 
@@ -102,6 +104,10 @@ enum Command {
     Dance(dance::run::DanceCmd),
     /// Learn dance moves for a tempo or a song by Q-learning (writes a policy).
     LearnDance(dance::learn::LearnDanceCmd),
+    /// Learn a task from recorded demonstrations (or a LASA shape) into a model folder.
+    Learn(learn::LearnCmd),
+    /// Execute a learned task (a `tactus learn` model folder) on the simulated robot.
+    Replay(replay::ReplayCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
 }
@@ -128,6 +134,8 @@ fn main() -> ExitCode {
         Command::Inspect(cmd) => cmd.run(),
         Command::Dance(cmd) => cmd.run(),
         Command::LearnDance(cmd) => cmd.run(),
+        Command::Learn(cmd) => cmd.run(),
+        Command::Replay(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };
     match result {

@@ -71,16 +71,18 @@ pub enum KinError {
 }
 
 /// Joint angles of both arms for every sample of `trajectory` (hand features of `sides`, at
-/// `times`); arms not in `sides` keep their angles from `start`. Each solution seeds the next,
-/// so the arm follows one continuous branch; the null-space pull towards `start` keeps the
-/// elbow where the demonstrations had it.
+/// `times`). `posture(i)` is the posture the demonstrations had at sample `i`: the first one
+/// seeds the solver, arms not in `sides` keep it, and the null-space pull towards it keeps
+/// the elbow and wrist where the teacher had them (a 7-DoF arm has a whole family of solutions
+/// for one hand pose; away from the demonstrated one it may run into a joint limit). Each
+/// solution seeds the next, so the arm follows one continuous branch.
 pub fn joint_trajectory(
     model: &BaxterModel,
     sides: &[Side],
     tool: Tool,
     times: &[f64],
     trajectory: &[Vec<f64>],
-    start: &[f64; NUM_JOINTS],
+    posture: &dyn Fn(usize) -> [f64; NUM_JOINTS],
 ) -> Result<Vec<[f64; NUM_JOINTS]>, KinError> {
     let layout = hand_layout(sides);
     if let Some(row) = trajectory.iter().find(|r| r.len() != layout.dim()) {
@@ -90,9 +92,10 @@ pub fn joint_trajectory(
             need: layout.dim(),
         });
     }
-    let mut current = *start;
+    let mut current = posture(0);
     let mut out = Vec::with_capacity(trajectory.len());
     for (sample, row) in trajectory.iter().enumerate() {
+        let rest_posture = posture(sample);
         for (a, &side) in sides.iter().enumerate() {
             let p = layout.position_range(a);
             let r = layout
@@ -109,7 +112,7 @@ pub fn joint_trajectory(
             };
             let o = side.joint_offset();
             let seed: [f64; ARM_JOINTS] = std::array::from_fn(|j| current[o + j]);
-            let rest: [f64; ARM_JOINTS] = std::array::from_fn(|j| start[o + j]);
+            let rest: [f64; ARM_JOINTS] = std::array::from_fn(|j| rest_posture[o + j]);
             let opts = IkOptions {
                 tool,
                 rest: Some(rest),

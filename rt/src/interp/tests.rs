@@ -248,6 +248,50 @@ fn waypoints_are_passed_at_their_ticks() {
     assert_within_limits(&cmds);
 }
 
+#[test]
+fn a_densely_sampled_smooth_path_is_followed_on_time() {
+    // 40 waypoints 200 ms apart on two slow sines (well inside the limits): every waypoint
+    // but the final stop is passed at its tick, not merely in order, thanks to the
+    // pass-through velocity and curvature at each point.
+    let mut goal = TrajectoryGoal::empty(GoalKind::Waypoints, 21);
+    goal.arms = arm_bits::LEFT;
+    let wanted = |tick: u64| {
+        // Sines faded in by a minimum-jerk ramp over the first 2 s: the path starts at rest.
+        let t = (tick as f64 * 1e-3 - 0.3).max(0.0);
+        let r = (t / 2.0).min(1.0);
+        let ramp = r * r * r * (10.0 - 15.0 * r + 6.0 * r * r);
+        let mut q = neutral14();
+        q[0] += 0.3 * ramp * (std::f64::consts::TAU * t / 4.0).sin();
+        q[3] += 0.2 * ramp * (1.0 - (std::f64::consts::TAU * t / 3.0).cos());
+        q
+    };
+    for k in 0..40u64 {
+        let tick = 500 + 200 * k;
+        goal.waypoints[k as usize] = GoalWaypoint {
+            tick,
+            position: wanted(tick),
+        };
+    }
+    goal.waypoint_count = 40;
+    let (cmds, statuses) = run(9000, &[(300, goal)]);
+    let mut worst: f64 = 0.0;
+    // The last point is a stop reached from speed: it comes when braking allows.
+    for k in 0..39u64 {
+        let tick = 500 + 200 * k;
+        let c = &cmds[tick as usize - 1];
+        let w = wanted(tick);
+        worst = worst
+            .max((c.position[0] - w[0]).abs())
+            .max((c.position[3] - w[3]).abs());
+    }
+    assert_eq!(
+        *states_of(&statuses, 21).last().unwrap(),
+        GoalState::Reached
+    );
+    assert!(worst < 1e-3, "{worst} rad off at a waypoint tick");
+    assert_within_limits(&cmds);
+}
+
 fn rejected_reason(statuses: &[GoalStatus], id: u64) -> (GoalReason, String) {
     let s = statuses.iter().find(|s| s.goal_id == id).unwrap();
     assert_eq!(s.goal_state(), GoalState::Rejected, "{}", s.text());

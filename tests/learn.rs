@@ -1,0 +1,206 @@
+//! `tactus learn` and `tactus replay` end to end: the simulated teacher's demonstrations
+//! through the learning pipeline into a model folder, replayed on the simulated robot; LASA
+//! shapes; and bad input named clearly.
+
+use std::path::{Path, PathBuf};
+
+mod common;
+
+use common::text;
+
+fn tactus(dir: &Path, args: &[&str]) -> std::process::Output {
+    common::tactus_in(dir, args)
+}
+
+fn scratch(name: &str) -> PathBuf {
+    common::scratch("learn", name)
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn teacher_demos(dir: &Path, task: &str, n: &str) {
+    let out = tactus(
+        dir,
+        &["capture", "--teacher", task, "--demos", n, "--out", "demos"],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+#[test]
+fn teacher_demonstrations_are_learned_and_replayed() {
+    let dir = scratch("teacher");
+    teacher_demos(&dir, "pick-and-place", "4");
+    let out = tactus(
+        &dir,
+        &["learn", "demos", "--out", "model", "--report", "learn.json"],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let summary = text(&out);
+    assert!(summary.contains("from 4 demonstrations"), "{summary}");
+    assert!(
+        summary.contains("vs the teacher's intended pick-and-place path"),
+        "{summary}"
+    );
+
+    let model = json(&dir.join("model/model.json"));
+    assert_eq!(model, json(&dir.join("learn.json")));
+    assert_eq!(model["schema"], "tactus-lfd-model-v1");
+    assert_eq!(model["arms"], serde_json::json!(["left"]));
+    assert_eq!(model["demos"].as_array().unwrap().len(), 4);
+    let events: Vec<&str> = model["gripper_events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["event"].as_str().unwrap())
+        .collect();
+    assert_eq!(events, ["grasp", "release"]);
+    let arm = &model["teacher_quality"]["arms"][0];
+    assert!(arm["path_rmse_m"].as_f64().unwrap() <= 0.005, "{arm}");
+    assert_eq!(arm["events_in_order"], true);
+    for p in arm["grasp_release"].as_array().unwrap() {
+        assert!(p["error_m"].as_f64().unwrap() <= 0.005, "{p}");
+    }
+    let csv = std::fs::read_to_string(dir.join("model/trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    assert!(
+        header.starts_with("t,left_x,left_y,left_z,left_qw"),
+        "{header}"
+    );
+    assert_eq!(header.split(',').count(), 1 + 8 + 14);
+    let rows = lines.count() as u64;
+    assert_eq!(rows, model["samples"].as_u64().unwrap());
+    let png = std::fs::read(dir.join("model/learned.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+
+    let out = tactus(
+        &dir,
+        &[
+            "replay",
+            "model",
+            "--report",
+            "replay.json",
+            "--record",
+            "replay.mcap",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let r = json(&dir.join("replay.json"));
+    assert!(r["slowdown"].as_f64().unwrap() >= 1.0);
+    let arm = &r["arms"][0];
+    assert!(
+        arm["vs_learned_path_rmse_m"].as_f64().unwrap() < 0.003,
+        "{arm}"
+    );
+    let intended = &arm["vs_intended"];
+    assert_eq!(intended["events_in_order"], true, "{arm}");
+    assert!(intended["path_rmse_m"].as_f64().unwrap() < 0.006, "{arm}");
+    let out = tactus(&dir, &["inspect", "replay.mcap"]);
+    assert!(text(&out).contains("0 lost"), "{}", text(&out));
+
+    // Learning again replaces the model; a folder that is not a model is never overwritten.
+    let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let out = tactus(&dir, &["learn", "demos", "--out", "demos"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("is not a tactus model folder"),
+        "{}",
+        text(&out)
+    );
+    assert!(dir.join("demos/demo_01.mcap").exists());
+}
+
+#[test]
+fn both_arms_are_learned_when_both_move() {
+    let dir = scratch("both");
+    teacher_demos(&dir, "stack-cups", "3");
+    let out = tactus(&dir, &["learn", "demos", "--out", "cups", "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let model: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(model["arms"], serde_json::json!(["left", "right"]));
+    assert_eq!(model["gripper_events"].as_array().unwrap().len(), 4);
+    for arm in model["teacher_quality"]["arms"].as_array().unwrap() {
+        assert!(arm["path_rmse_m"].as_f64().unwrap() <= 0.005, "{arm}");
+    }
+}
+
+#[test]
+fn a_lasa_shape_is_reported_with_rmse_dtw_and_swept_area() {
+    let csv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/learners/lasa/Sine.csv");
+    assert!(csv.exists(), "{} is missing", csv.display());
+    let dir = scratch("lasa");
+    let out = tactus(
+        &dir,
+        &[
+            "learn",
+            "--lasa",
+            csv.to_str().unwrap(),
+            "--report",
+            "sine.json",
+            "--plot",
+            "sine.png",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let r = json(&dir.join("sine.json"));
+    for key in ["rmse", "dtw", "swept_area"] {
+        assert!(
+            r[key].as_f64().is_some_and(|v| v.is_finite() && v >= 0.0),
+            "{key}: {r}"
+        );
+    }
+    assert!(r["rmse"].as_f64().unwrap() < r["demo_spread_rmse"].as_f64().unwrap());
+    assert!(text(&out).contains("rmse"), "{}", text(&out));
+    assert!(dir.join("sine.png").exists());
+}
+
+#[test]
+fn bad_input_is_named() {
+    let dir = scratch("bad");
+    std::fs::write(dir.join("junk.mcap"), b"not an mcap file at all").unwrap();
+    let out = tactus(&dir, &["learn", "junk.mcap"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("junk.mcap"), "{}", text(&out));
+    std::fs::create_dir_all(dir.join("empty")).unwrap();
+    let out = tactus(&dir, &["learn", "empty"]);
+    assert!(
+        text(&out).contains("holds no .mcap demonstrations"),
+        "{}",
+        text(&out)
+    );
+    let out = tactus(&dir, &["learn", "missing.mcap"]);
+    assert!(
+        text(&out).contains("missing.mcap does not exist"),
+        "{}",
+        text(&out)
+    );
+    let out = tactus(&dir, &["replay", "empty"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("model.json"), "{}", text(&out));
+    std::fs::write(dir.join("bad.csv"), "demo,t,x,y\n0,0,1,nope\n").unwrap();
+    let out = tactus(&dir, &["learn", "--lasa", "bad.csv"]);
+    assert!(
+        text(&out).contains("line 2: `y` is missing or not a number"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn a_truncated_demonstration_still_teaches_what_it_holds() {
+    let dir = scratch("truncated");
+    teacher_demos(&dir, "pick-and-place", "3");
+    let file = dir.join("demos/demo_02.mcap");
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() * 9 / 10]).unwrap();
+    let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("demo_02.mcap is damaged"),
+        "{}",
+        text(&out)
+    );
+}

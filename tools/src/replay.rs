@@ -1,0 +1,515 @@
+//! `tactus replay MODEL_DIR`: executes a learned task on the simulated Baxter. The joint
+//! trajectory of `tactus learn` goes to the trajectory interpolator as timed waypoint goals
+//! (64 waypoints each, renewed before they run out) and the gripper events as gripper
+//! commands; the interpolator and the robot step in lockstep, so a replay is deterministic.
+//! It reports how closely the executed hand followed the learned path (and, for a model
+//! learned from the simulated teacher, the teacher's intended path).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde_json::json;
+use tactus_ipc::{
+    ARM_JOINTS, GoalKind, GoalWaypoint, MAX_WAYPOINTS, NUM_JOINTS, Side, TrajectoryGoal, arm_bits,
+};
+use tactus_learners::metrics::{distance_to_path, path_rmse};
+use tactus_rt::Interpolator;
+use tactus_rt::plan::slowdown_to_fit;
+use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
+use tactus_sim::{NEUTRAL, SimBaxter, Tool};
+
+use crate::ModelArgs;
+use crate::record::{RecordedSample, Recorder};
+
+/// Execute a learned task (a `tactus learn` model folder) on the simulated robot.
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Examples:\n  \
+    tactus learn demos/ --out model/ && tactus replay model/\n  \
+    tactus replay model/ --record replay.mcap --report replay.json\n\n\
+The robot starts in its neutral pose, moves to the learned start posture at its limits, \
+waits 0.5 s, then follows the learned trajectory; the report compares the executed gripper \
+tip with the learned path (same time and whole path) and, for demonstrations of the \
+simulated teacher, with the teacher's intended path and grasp/release points.")]
+pub struct ReplayCmd {
+    /// The model folder written by `tactus learn`.
+    #[arg(value_name = "MODEL_DIR")]
+    pub model_dir: PathBuf,
+    /// Record every sample of the replay (MCAP, as `tactus capture` writes).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Write the figures as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
+    /// Time between the waypoints sent to the interpolator [ms]. Below ~150 ms some segments
+    /// fall into durations the jerk-limited planner cannot hit and the arm falls behind.
+    #[arg(long, value_name = "MS", default_value_t = 200)]
+    pub waypoint_ms: u64,
+    /// Run this many times slower than demonstrated; default: as fast as the joint
+    /// velocity, acceleration and jerk limits allow with 30 % to spare (never faster than
+    /// demonstrated). A person moving the arm in zero-gravity mode is not bound by them.
+    #[arg(long, value_name = "S")]
+    pub slowdown: Option<f64>,
+    /// Seed of the simulated sensors.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print the report as JSON instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub model: ModelArgs,
+}
+
+/// A model as read back from its folder.
+struct Model {
+    arms: Vec<Side>,
+    times: Vec<f64>,
+    hands: Vec<Vec<f64>>,
+    joints: Vec<[f64; NUM_JOINTS]>,
+    events: Vec<(f64, Side, bool)>,
+    task: Option<Task>,
+}
+
+fn read_model(dir: &Path) -> Result<Model> {
+    let json_path = dir.join("model.json");
+    let text = std::fs::read_to_string(&json_path).with_context(|| {
+        format!(
+            "reading {} (is {} a model folder written by `tactus learn`?)",
+            json_path.display(),
+            dir.display()
+        )
+    })?;
+    let meta: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", json_path.display()))?;
+    if meta["schema"] != "tactus-lfd-model-v1" {
+        bail!(
+            "{}: schema {} is not tactus-lfd-model-v1",
+            json_path.display(),
+            meta["schema"]
+        );
+    }
+    let side = |v: &serde_json::Value| -> Result<Side> {
+        match v.as_str() {
+            Some("left") => Ok(Side::Left),
+            Some("right") => Ok(Side::Right),
+            _ => bail!("{}: arm {v} is neither left nor right", json_path.display()),
+        }
+    };
+    let arms = meta["arms"]
+        .as_array()
+        .context("model.json has no `arms` list")?
+        .iter()
+        .map(side)
+        .collect::<Result<Vec<_>>>()?;
+    let mut events = Vec::new();
+    for e in meta["gripper_events"].as_array().into_iter().flatten() {
+        let time = e["time_s"]
+            .as_f64()
+            .context("a gripper event has no time_s")?;
+        let closes = match e["event"].as_str() {
+            Some("grasp") => true,
+            Some("release") => false,
+            other => bail!("gripper event {other:?} is neither grasp nor release"),
+        };
+        events.push((time, side(&e["arm"])?, closes));
+    }
+    let task = meta["teacher_quality"]["task"]
+        .as_str()
+        .and_then(|t| t.parse().ok());
+    let csv_path = dir.join("trajectory.csv");
+    let mut reader = csv::Reader::from_path(&csv_path)
+        .with_context(|| format!("opening {}", csv_path.display()))?;
+    let width = 1 + 8 * arms.len() + NUM_JOINTS;
+    let (mut times, mut hands, mut joints) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, rec) in reader.records().enumerate() {
+        let rec = rec.with_context(|| format!("{} row {}", csv_path.display(), i + 2))?;
+        if rec.len() != width {
+            bail!(
+                "{} row {}: {} columns, expected {width}",
+                csv_path.display(),
+                i + 2,
+                rec.len()
+            );
+        }
+        let values: Vec<f64> = rec
+            .iter()
+            .map(|f| f.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("{} row {}: not a number", csv_path.display(), i + 2))?;
+        if let Some(c) = values.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "{} row {} column {}: not finite",
+                csv_path.display(),
+                i + 2,
+                c + 1
+            );
+        }
+        times.push(values[0]);
+        hands.push(values[1..1 + 8 * arms.len()].to_vec());
+        joints.push(std::array::from_fn(|j| values[1 + 8 * arms.len() + j]));
+    }
+    if times.len() < 2 {
+        bail!("{} holds no trajectory", csv_path.display());
+    }
+    Ok(Model {
+        arms,
+        times,
+        hands,
+        joints,
+        events,
+        task,
+    })
+}
+
+/// What one replay did: the executed gripper-tip positions per learned arm and the ticks of
+/// the trajectory's start.
+struct Executed {
+    start_tick: u64,
+    tips: Vec<Vec<Vec<f64>>>,
+    /// Onsets of gripper motion: arm, closing, index into `tips`.
+    gripper_onsets: Vec<(Side, bool, usize)>,
+    /// For each executed tick, the learned sample it should match.
+    learned_index: Vec<usize>,
+    slowdown: f64,
+    goals_rejected: Vec<String>,
+}
+
+impl ReplayCmd {
+    /// Runs the command.
+    pub fn run(&self) -> Result<()> {
+        anyhow::ensure!(
+            (1..=1000).contains(&self.waypoint_ms),
+            "--waypoint-ms {} must be 1 … 1000",
+            self.waypoint_ms
+        );
+        let m = read_model(&self.model_dir)?;
+        let model = self.model.model()?;
+        let robot = self.model.config()?;
+        let interp_config = crate::stack::interp_config(&model, &robot);
+        let rate = (m.times.len() - 1) as f64 / m.times[m.times.len() - 1];
+        let every = ((0.05 * rate).round() as usize).max(1);
+        let needed = m
+            .arms
+            .iter()
+            .map(|side| {
+                let o = side.joint_offset();
+                let path: Vec<[f64; ARM_JOINTS]> = m
+                    .joints
+                    .iter()
+                    .step_by(every)
+                    .map(|q| std::array::from_fn(|j| q[o + j]))
+                    .collect();
+                slowdown_to_fit(
+                    &path,
+                    every as f64 / rate,
+                    &interp_config.limits[side.index()],
+                    0.7,
+                )
+            })
+            .fold(1.0, f64::max);
+        let slowdown = match self.slowdown {
+            Some(s) if s.is_finite() && s > 0.0 => {
+                if s < needed {
+                    eprintln!(
+                        "tactus: warning: --slowdown {s} is below the {needed:.2} the limits need; \
+                         the robot will lag behind the learned timing"
+                    );
+                }
+                s
+            }
+            Some(s) => bail!("--slowdown {s} must be a positive number"),
+            None => needed,
+        };
+        let mut recorder = match &self.record {
+            Some(path) => {
+                let info = BTreeMap::from([
+                    (
+                        "source".to_string(),
+                        format!("tactus replay {}", self.model_dir.display()),
+                    ),
+                    ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ]);
+                Some(
+                    Recorder::create(path, tactus_ipc::joint_names().to_vec(), &[])?
+                        .with_samples(&info)?,
+                )
+            }
+            None => None,
+        };
+        let mut interp = Interpolator::new(interp_config);
+        let mut sim = SimBaxter::with_pose(model.clone(), robot, self.seed, [NEUTRAL, NEUTRAL]);
+        let arms_bits = m.arms.iter().fold(0u8, |b, s| b | arm_bits::of(*s));
+        let start = m.joints[0];
+        let mut goal_id = 1u64;
+        let mut exec = Executed {
+            start_tick: 0,
+            tips: vec![Vec::new(); m.arms.len()],
+            gripper_onsets: Vec::new(),
+            learned_index: Vec::new(),
+            slowdown,
+            goals_rejected: Vec::new(),
+        };
+        let step_ticks = self.waypoint_ms;
+        // Execution time = learned time × slowdown.
+        let duration_ticks = (m.times[m.times.len() - 1] * slowdown * 1000.0).round() as u64;
+        let learned_index = |t_ticks: u64| -> usize {
+            (((t_ticks as f64 / 1000.0 / slowdown) * rate).round() as usize).min(m.times.len() - 1)
+        };
+        let joints_at = |t_ticks: u64| -> [f64; NUM_JOINTS] { m.joints[learned_index(t_ticks)] };
+        let mut phase_start: Option<u64> = None;
+        let mut next_chunk = 0u64;
+        let mut settled_since: Option<u64> = None;
+        let mut last_gripper = [sim.sensed().gripper[0], sim.sensed().gripper[1]];
+        let mut moving_gripper = [false; 2];
+        let limit = 30_000 + duration_ticks + 2000;
+        for tick in 0..limit {
+            let state = *sim.sensed();
+            let sample = crate::stack::state_message(&state, 0);
+            let mut goals: Vec<TrajectoryGoal> = Vec::new();
+            match phase_start {
+                None if tick == 0 => {
+                    let mut g = TrajectoryGoal::empty(GoalKind::Target, goal_id);
+                    for side in Side::BOTH {
+                        let o = side.joint_offset();
+                        g.add_target(side, std::array::from_fn(|j| start[o + j]), 1);
+                    }
+                    goals.push(g);
+                    goal_id += 1;
+                }
+                None => {
+                    let close = (0..NUM_JOINTS).all(|j| {
+                        (state.position[j] - start[j]).abs() < 0.01
+                            && state.velocity[j].abs() < 0.02
+                    });
+                    settled_since = match (close, settled_since) {
+                        (true, None) => Some(tick),
+                        (true, s) => s,
+                        (false, _) => None,
+                    };
+                    if settled_since.is_some_and(|s| tick >= s + 500) {
+                        phase_start = Some(tick);
+                        exec.start_tick = tick;
+                    } else if tick > 30_000 {
+                        bail!("the robot did not reach the learned start posture within 30 s");
+                    }
+                }
+                Some(_) => {}
+            }
+            if let Some(t0) = phase_start {
+                let elapsed = tick - t0;
+                if elapsed >= next_chunk && next_chunk <= duration_ticks {
+                    // Waypoints from the next step on, through at most 64 steps; renewed
+                    // half-way so the interpolator never runs out.
+                    let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, goal_id);
+                    goal_id += 1;
+                    g.arms = arms_bits;
+                    let mut count = 0;
+                    let mut at = (elapsed / step_ticks + 1) * step_ticks;
+                    while count < MAX_WAYPOINTS && at <= duration_ticks + step_ticks {
+                        let clamped = at.min(duration_ticks);
+                        g.waypoints[count] = GoalWaypoint {
+                            tick: t0 + clamped,
+                            position: joints_at(clamped),
+                        };
+                        count += 1;
+                        if clamped == duration_ticks {
+                            break;
+                        }
+                        at += step_ticks;
+                    }
+                    g.waypoint_count = count as u32;
+                    goals.push(g);
+                    next_chunk = elapsed + step_ticks * (MAX_WAYPOINTS as u64 / 2);
+                }
+                for (a, side) in m.arms.iter().enumerate() {
+                    let q: [f64; ARM_JOINTS] = state.arm_position(*side);
+                    let f = model.arm(*side).fk(&q, Tool::Gripper);
+                    if elapsed <= duration_ticks {
+                        exec.tips[a].push(vec![f.pos.x, f.pos.y, f.pos.z]);
+                    }
+                }
+            }
+            if let Some(rec) = recorder.as_mut() {
+                rec.sample(
+                    &RecordedSample {
+                        sample,
+                        hands: crate::capture::hand_poses(&model, &sample),
+                    },
+                    tick * 1_000_000,
+                )?;
+            }
+            let mut command = interp
+                .step(Some(&sample), &goals)
+                .map(|c| crate::stack::robot_command(&c))
+                .unwrap_or_default();
+            while let Some(status) = interp.pop_status() {
+                let replaced = status.reason == tactus_ipc::GoalReason::Replaced as u16;
+                if status.state == tactus_ipc::GoalState::Rejected as u8
+                    || (status.state == tactus_ipc::GoalState::Aborted as u8 && !replaced)
+                {
+                    exec.goals_rejected
+                        .push(format!("goal {}: {}", status.goal_id, status.text()));
+                }
+            }
+            if let Some(t0) = phase_start {
+                let now_s = (tick - t0) as f64 / 1000.0;
+                exec.learned_index.push(learned_index(tick - t0));
+                for &(time, side, closes) in &m.events {
+                    if ((time * slowdown * 1000.0).round() as u64) == tick - t0 {
+                        command.grippers[side.index()] = Some(if closes { 0.0 } else { 100.0 });
+                    }
+                }
+                for side in Side::BOTH {
+                    let g = state.gripper[side.index()];
+                    let moving = (g - last_gripper[side.index()]).abs() > 1e-6;
+                    if moving && !moving_gripper[side.index()] {
+                        let closes = g < last_gripper[side.index()];
+                        exec.gripper_onsets
+                            .push((side, closes, (now_s * 1000.0) as usize));
+                    }
+                    moving_gripper[side.index()] = moving;
+                    last_gripper[side.index()] = g;
+                }
+                if tick - t0 > duration_ticks + 1000 {
+                    break;
+                }
+            }
+            sim.command(&command)
+                .context("commanding the simulated robot")?;
+            sim.step();
+        }
+        if let Some(rec) = recorder {
+            rec.finish()?;
+        }
+        let report = self.report_of(&m, &exec);
+        if let Some(path) = &self.report {
+            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&report)?)?;
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        } else {
+            print_report(&report);
+        }
+        if !exec.goals_rejected.is_empty() {
+            bail!(
+                "the interpolator rejected goals: {}",
+                exec.goals_rejected.join("; ")
+            );
+        }
+        Ok(())
+    }
+
+    fn report_of(&self, m: &Model, exec: &Executed) -> serde_json::Value {
+        let arms: Vec<serde_json::Value> = m
+            .arms
+            .iter()
+            .enumerate()
+            .map(|(a, side)| {
+                let learned: Vec<Vec<f64>> =
+                    m.hands.iter().map(|h| h[8 * a..8 * a + 3].to_vec()).collect();
+                let tips = &exec.tips[a];
+                let matched: Vec<Vec<f64>> = exec.learned_index[..tips.len()]
+                    .iter()
+                    .map(|&i| learned[i].clone())
+                    .collect();
+                let same_time = tactus_learners::metrics::rmse(tips, &matched);
+                let coarse: Vec<Vec<f64>> = learned.iter().step_by(10).cloned().collect();
+                let along = path_rmse(tips, &coarse);
+                let mut arm = json!({
+                    "arm": side.name(),
+                    "samples": tips.len(),
+                    "vs_learned_same_time_rmse_m": same_time,
+                    "vs_learned_path_rmse_m": along,
+                });
+                if let Some(task) = m.task {
+                    let path = TaskPath::of(task);
+                    let intended: Vec<Vec<f64>> = path.waypoints[side.index()]
+                        .iter()
+                        .map(|w| w.position.iter().copied().collect())
+                        .collect();
+                    if !intended.is_empty() {
+                        let events: Vec<_> = path.waypoints[side.index()]
+                            .iter()
+                            .filter(|w| w.event != TeacherEvent::None)
+                            .collect();
+                        let onsets: Vec<_> =
+                            exec.gripper_onsets.iter().filter(|o| o.0 == *side).collect();
+                        let points: Vec<serde_json::Value> = onsets
+                            .iter()
+                            .zip(&events)
+                            .map(|(o, w)| {
+                                let q = &tips[o.2.min(tips.len() - 1)];
+                                let err = (0..3)
+                                    .map(|k| (q[k] - w.position[k]).powi(2))
+                                    .sum::<f64>()
+                                    .sqrt();
+                                json!({"event": if o.1 { "grasp" } else { "release" }, "error_m": err})
+                            })
+                            .collect();
+                        arm["vs_intended"] = json!({
+                            "task": task.name(),
+                            "path_rmse_m": path_rmse(tips, &intended),
+                            "path_max_m": tips.iter().map(|q| distance_to_path(q, &intended)).fold(0.0, f64::max),
+                            "events_in_order": onsets.len() == events.len()
+                                && onsets.iter().zip(&events).all(|(o, w)| o.1 == (w.event == TeacherEvent::Grasp)),
+                            "grasp_release": points,
+                        });
+                    }
+                }
+                arm
+            })
+            .collect();
+        json!({
+            "model": self.model_dir.display().to_string(),
+            "duration_s": m.times[m.times.len() - 1],
+            "waypoint_ms": self.waypoint_ms,
+            "slowdown": exec.slowdown,
+            "executed_s": m.times[m.times.len() - 1] * exec.slowdown,
+            "start_tick": exec.start_tick,
+            "gripper_commands": m.events.len(),
+            "goals_rejected": exec.goals_rejected,
+            "arms": arms,
+        })
+    }
+}
+
+fn print_report(r: &serde_json::Value) {
+    let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
+    println!(
+        "replayed {} ({:.2} s learned, executed {:.2}× slower within the joint limits, waypoints every {} ms, {} gripper commands)",
+        r["model"].as_str().unwrap_or("?"),
+        r["duration_s"].as_f64().unwrap_or(0.0),
+        r["slowdown"].as_f64().unwrap_or(1.0),
+        r["waypoint_ms"],
+        r["gripper_commands"]
+    );
+    for arm in r["arms"].as_array().into_iter().flatten() {
+        print!(
+            "  {} gripper tip vs the learned path: {:.1} mm at the same time, {:.1} mm from the path",
+            arm["arm"].as_str().unwrap_or("?"),
+            mm(&arm["vs_learned_same_time_rmse_m"]),
+            mm(&arm["vs_learned_path_rmse_m"])
+        );
+        if let Some(v) = arm.get("vs_intended") {
+            let points: Vec<String> = v["grasp_release"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|p| {
+                    format!(
+                        "{} {:.1} mm",
+                        p["event"].as_str().unwrap_or("?"),
+                        mm(&p["error_m"])
+                    )
+                })
+                .collect();
+            print!(
+                "; vs the teacher's intended path {:.1} mm RMSE (max {:.1}), {}",
+                mm(&v["path_rmse_m"]),
+                mm(&v["path_max_m"]),
+                points.join(", ")
+            );
+        }
+        println!();
+    }
+}
