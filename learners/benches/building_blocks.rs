@@ -68,6 +68,18 @@ fn benches(c: &mut Criterion) {
             black_box(sum)
         })
     });
+    let columns: Vec<Vec<f64>> = (0..8).map(|k| ys.iter().map(|r| r[k]).collect()).collect();
+    group.bench_function("spline_1000x8_10k_queries_shared_factorisation", |bench| {
+        let mut out = Vec::with_capacity(queries.len());
+        bench.iter(|| {
+            let mut sum = 0.0;
+            for s in SmoothingSpline::fit_columns(&x, &columns, None, 1e-3).unwrap() {
+                s.eval_sorted(&queries, &mut out);
+                sum += out.iter().sum::<f64>();
+            }
+            black_box(sum)
+        })
+    });
     group.finish();
 }
 

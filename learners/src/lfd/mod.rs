@@ -751,9 +751,11 @@ pub fn learn(
         .collect();
     let mut trajectory = vec![vec![0.0; layout.dim()]; samples];
     let mut column = Vec::with_capacity(samples);
-    for dim in 0..layout.dim() {
-        let y: Vec<f64> = anchors.iter().map(|a| a.value[dim]).collect();
-        let s = SmoothingSpline::fit(&x, &y, Some(&wt), cfg.smoothing)?;
+    let columns: Vec<Vec<f64>> = (0..layout.dim())
+        .map(|dim| anchors.iter().map(|a| a.value[dim]).collect())
+        .collect();
+    let splines = SmoothingSpline::fit_columns(&x, &columns, Some(&wt), cfg.smoothing)?;
+    for (dim, s) in splines.iter().enumerate() {
         s.eval_sorted(&times, &mut column);
         for (row, v) in trajectory.iter_mut().zip(&column) {
             row[dim] = *v;
