@@ -6,8 +6,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Debian packages the build links against (ALSA for live audio input, found through pkg-config).
-packages=(build-essential pkg-config libasound2-dev)
+# Debian packages the build links against (ALSA for live audio input, found through pkg-config),
+# and tmux, which the BLInK terminal-UI test drives `tactus teach` through.
+packages=(build-essential pkg-config libasound2-dev tmux)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

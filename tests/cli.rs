@@ -51,6 +51,7 @@ fn every_subcommand_has_help() {
         vec!["inspect", "--help"],
         vec!["learn", "--help"],
         vec!["replay", "--help"],
+        vec!["teach", "--help"],
     ] {
         let o = tactus(&args);
         assert!(o.status.success(), "{args:?}: {}", stderr(&o));

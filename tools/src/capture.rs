@@ -77,6 +77,10 @@ pub struct CaptureCmd {
     /// With --teacher: how many demonstrations.
     #[arg(long, default_value_t = 5)]
     pub demos: u32,
+    /// With --teacher: every demonstration lasts this long [s] instead of the teacher's
+    /// random 5–15 s.
+    #[arg(long, value_name = "S", requires = "teacher")]
+    pub demo_seconds: Option<f64>,
     /// With --teacher: seed of the first demonstration (demonstration k uses seed + k).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -259,11 +263,19 @@ impl CaptureCmd {
     fn capture_teacher(&self, model: &BaxterModel, task: Task) -> Result<()> {
         anyhow::ensure!(self.demos > 0, "--demos must be at least 1");
         let robot = self.model.config()?;
+        let mut teacher = TeacherConfig::default();
+        if let Some(s) = self.demo_seconds {
+            anyhow::ensure!(
+                s.is_finite() && (2.0..=600.0).contains(&s),
+                "--demo-seconds {s} must be 2 … 600"
+            );
+            teacher.duration_s = (s, s + 1e-6);
+        }
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
         for k in 0..self.demos {
             let seed = self.seed + u64::from(k);
-            let demo = demonstrate(model, &robot, task, seed, &TeacherConfig::default())
+            let demo = demonstrate(model, &robot, task, seed, &teacher)
                 .with_context(|| format!("demonstration {} (seed {seed})", k + 1))?;
             let path = self.out.join(format!("demo_{:02}.mcap", k + 1));
             let partial = path.with_extension("mcap.partial");
@@ -322,7 +334,7 @@ const GRIPPER_EVENT_SCHEMA: &str = r#"{"type":"object","properties":{"tick":{"ty
 
 /// The reader thread: drains the sample subscriber into `tx` until `ticks` samples, `stop`, or
 /// termination; in lockstep it grants the robot its ticks as the samples come.
-fn read_samples(
+pub(crate) fn read_samples(
     prefix: &str,
     lockstep: bool,
     ticks: Option<u64>,

@@ -198,20 +198,35 @@ fn progress_bar(len: u64) -> ProgressBar {
     bar
 }
 
-/// Reports pipeline stages on a progress bar of `demos × 3 + iterations + 2` steps.
+/// What a pipeline stage is called on a progress display.
+fn stage_text(stage: Stage) -> String {
+    match stage {
+        Stage::Keypoints(d) => format!("key-points of demonstration {}", d + 1),
+        Stage::Clustered(k) => format!("k-means: {k} clusters"),
+        Stage::Hmm(i, ll) => format!("Baum–Welch {} (log L {ll:.1})", i + 1),
+        Stage::Aligned(d) => format!("DTW: demonstration {}", d + 1),
+        Stage::Fitted => "smoothing spline".into(),
+    }
+}
+
+/// Reports pipeline stages on a progress bar, one step each.
 fn stage_reporter(bar: &ProgressBar) -> impl FnMut(Stage) + '_ {
     move |stage| {
-        match stage {
-            Stage::Keypoints(d) => {
-                bar.set_message(format!("key-points of demonstration {}", d + 1))
-            }
-            Stage::Clustered(k) => bar.set_message(format!("k-means: {k} clusters")),
-            Stage::Hmm(i, ll) => bar.set_message(format!("Baum–Welch {} (log L {ll:.1})", i + 1)),
-            Stage::Aligned(d) => bar.set_message(format!("DTW: demonstration {}", d + 1)),
-            Stage::Fitted => bar.set_message("smoothing spline"),
-        }
+        bar.set_message(stage_text(stage));
         bar.inc(1);
     }
+}
+
+/// What `tactus learn` produced from demonstrations, for callers that show it themselves.
+pub struct Learned {
+    /// model.json's content.
+    pub summary: serde_json::Value,
+    /// The pipeline's result.
+    pub task: LearnedTask,
+    /// The demonstrations as learned from (hand features).
+    pub demos: Vec<Demo>,
+    /// The learned arms.
+    pub sides: Vec<Side>,
 }
 
 impl LearnCmd {
@@ -335,19 +350,41 @@ impl LearnCmd {
     }
 
     fn run_demos(&self) -> Result<()> {
-        let started = Instant::now();
         let files = expand(&self.demos)?;
+        let iterations = self.config(LfdConfig::default())?.hmm_iterations;
+        let bar = progress_bar((files.len() * 4 + iterations + 3) as u64);
+        let learned = self.learn_files(&files, &mut |step: &str| {
+            bar.set_message(step.to_string());
+            bar.inc(1);
+        })?;
+        bar.finish_and_clear();
+        if let Some(path) = &self.report {
+            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&learned.summary)?)?;
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&learned.summary)?);
+        } else {
+            print_summary(&self.out, &files, &learned);
+        }
+        Ok(())
+    }
+
+    /// Learns from `files` and writes the model folder, reporting each step to `progress`.
+    pub fn learn_files(
+        &self,
+        files: &[PathBuf],
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Learned> {
+        let started = Instant::now();
         let model = self.model.model()?;
         let cfg = self.config(LfdConfig::default())?;
-        let bar = progress_bar((files.len() * 4 + cfg.hmm_iterations + 3) as u64);
         let mut loaded = Vec::with_capacity(files.len());
-        for f in &files {
-            bar.set_message(format!(
+        for f in files {
+            progress(&format!(
                 "reading {}",
                 f.file_name().unwrap_or_default().to_string_lossy()
             ));
             loaded.push(load(f)?);
-            bar.inc(1);
         }
         let read_s = started.elapsed().as_secs_f64();
         let sides = match self.arm {
@@ -377,10 +414,12 @@ impl LearnCmd {
             );
         }
         let learn_started = Instant::now();
-        let task = learn(&layout, &demos, &cfg, &mut stage_reporter(&bar))
-            .context("learning from the demonstrations")?;
+        let task = learn(&layout, &demos, &cfg, &mut |stage| {
+            progress(&stage_text(stage))
+        })
+        .context("learning from the demonstrations")?;
         let learn_s = learn_started.elapsed().as_secs_f64();
-        bar.set_message("inverse kinematics");
+        progress("inverse kinematics");
         let ik_started = Instant::now();
         // The reference demonstration's posture at the same fraction of the way through.
         let reference = &loaded[task.reference];
@@ -399,8 +438,7 @@ impl LearnCmd {
         )
         .context("turning the learned hand path into joint angles")?;
         let ik_s = ik_started.elapsed().as_secs_f64();
-        bar.inc(1);
-        bar.set_message("writing the model");
+        progress("writing the model");
         let quality = teacher_task(&loaded).map(|t| teacher_quality(t, &sides, &task));
         let timing = json!({
             "read_s": read_s,
@@ -408,22 +446,18 @@ impl LearnCmd {
             "ik_s": ik_s,
             "total_s": started.elapsed().as_secs_f64(),
         });
-        let summary = model_json(&files, &loaded, &sides, &task, &cfg, &quality, &timing);
+        let summary = model_json(files, &loaded, &sides, &task, &cfg, &quality, &timing);
         let plot = self.plot.clone();
         write_model(&self.out, &summary, &task, &sides, &joints, |dir| {
             let png = plot.clone().unwrap_or_else(|| dir.join("learned.png"));
             figure(&png, &demos, &sides, &task)
         })?;
-        bar.finish_and_clear();
-        if let Some(path) = &self.report {
-            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&summary)?)?;
-        }
-        if self.json {
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-        } else {
-            print_summary(&self.out, &files, &sides, &task, &quality, &timing);
-        }
-        Ok(())
+        Ok(Learned {
+            summary,
+            task,
+            demos,
+            sides,
+        })
     }
 }
 
@@ -648,14 +682,10 @@ fn figure(png: &Path, demos: &[Demo], sides: &[Side], task: &LearnedTask) -> Res
     )
 }
 
-fn print_summary(
-    out: &Path,
-    files: &[PathBuf],
-    sides: &[Side],
-    task: &LearnedTask,
-    quality: &Option<serde_json::Value>,
-    timing: &serde_json::Value,
-) {
+fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
+    let (task, sides, summary) = (&learned.task, &learned.sides, &learned.summary);
+    let quality = &summary["teacher_quality"];
+    let timing = &summary["timing"];
     let keys: Vec<String> = task.keypoints.iter().map(|k| k.len().to_string()).collect();
     println!(
         "learned {} arm(s) ({}) from {} demonstrations: key-points {} → k = {}, {} of {} HMM states \
@@ -676,38 +706,36 @@ fn print_summary(
         task.duration(),
         task.gripper_events.len()
     );
-    if let Some(q) = quality {
-        for arm in q["arms"].as_array().into_iter().flatten() {
-            if arm["used_by_task"] == json!(false) {
-                continue;
-            }
-            let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
-            let points: Vec<String> = arm["grasp_release"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .map(|p| {
-                    format!(
-                        "{} {:.1} mm",
-                        p["event"].as_str().unwrap_or("?"),
-                        mm(&p["error_m"])
-                    )
-                })
-                .collect();
-            println!(
-                "  vs the teacher's intended {} path, {} arm: RMSE {:.1} mm (max {:.1}); {}{}",
-                q["task"].as_str().unwrap_or("?"),
-                arm["arm"].as_str().unwrap_or("?"),
-                mm(&arm["path_rmse_m"]),
-                mm(&arm["path_max_m"]),
-                points.join(", "),
-                if arm["events_in_order"] == json!(true) {
-                    ""
-                } else {
-                    " — gripper events differ from the task's"
-                }
-            );
+    for arm in quality["arms"].as_array().into_iter().flatten() {
+        if arm["used_by_task"] == json!(false) {
+            continue;
         }
+        let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
+        let points: Vec<String> = arm["grasp_release"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|p| {
+                format!(
+                    "{} {:.1} mm",
+                    p["event"].as_str().unwrap_or("?"),
+                    mm(&p["error_m"])
+                )
+            })
+            .collect();
+        println!(
+            "  vs the teacher's intended {} path, {} arm: RMSE {:.1} mm (max {:.1}); {}{}",
+            quality["task"].as_str().unwrap_or("?"),
+            arm["arm"].as_str().unwrap_or("?"),
+            mm(&arm["path_rmse_m"]),
+            mm(&arm["path_max_m"]),
+            points.join(", "),
+            if arm["events_in_order"] == json!(true) {
+                ""
+            } else {
+                " — gripper events differ from the task's"
+            }
+        );
     }
     println!(
         "  read {:.3} s, learn {:.3} s, IK {:.3} s → {}",

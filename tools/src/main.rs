@@ -17,6 +17,7 @@ mod plot;
 mod record;
 mod replay;
 mod stack;
+mod teach;
 mod teach_sim;
 
 use std::path::PathBuf;
@@ -108,6 +109,8 @@ enum Command {
     Learn(learn::LearnCmd),
     /// Execute a learned task (a `tactus learn` model folder) on the simulated robot.
     Replay(replay::ReplayCmd),
+    /// BLInK: record, list, delete, learn, preview and replay demonstrations in a terminal UI.
+    Teach(teach::TeachCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
 }
@@ -136,6 +139,7 @@ fn main() -> ExitCode {
         Command::LearnDance(cmd) => cmd.run(),
         Command::Learn(cmd) => cmd.run(),
         Command::Replay(cmd) => cmd.run(),
+        Command::Teach(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
     };
     match result {

@@ -177,6 +177,28 @@ struct Executed {
 impl ReplayCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
+        let report = self.execute()?;
+        if let Some(path) = &self.report {
+            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&report)?)?;
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        } else {
+            print_report(&report);
+        }
+        let rejected = report["goals_rejected"].as_array().map_or(0, Vec::len);
+        if rejected > 0 {
+            bail!(
+                "the interpolator rejected goals: {}",
+                report["goals_rejected"]
+            );
+        }
+        Ok(())
+    }
+
+    /// Replays the model and returns the report (also when the interpolator rejected goals:
+    /// they are listed in it).
+    pub fn execute(&self) -> Result<serde_json::Value> {
         anyhow::ensure!(
             (1..=1000).contains(&self.waypoint_ms),
             "--waypoint-ms {} must be 1 … 1000",
@@ -381,22 +403,7 @@ impl ReplayCmd {
         if let Some(rec) = recorder {
             rec.finish()?;
         }
-        let report = self.report_of(&m, &exec);
-        if let Some(path) = &self.report {
-            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&report)?)?;
-        }
-        if self.json {
-            println!("{}", serde_json::to_string_pretty(&report)?);
-        } else {
-            print_report(&report);
-        }
-        if !exec.goals_rejected.is_empty() {
-            bail!(
-                "the interpolator rejected goals: {}",
-                exec.goals_rejected.join("; ")
-            );
-        }
-        Ok(())
+        Ok(self.report_of(&m, &exec))
     }
 
     fn report_of(&self, m: &Model, exec: &Executed) -> serde_json::Value {
