@@ -71,161 +71,168 @@ const DIAG: u8 = 0;
 const UP: u8 = 1;
 const LEFT: u8 = 2;
 
-/// One cell of the table from its three predecessors; ties prefer the diagonal, then a step
-/// in `a`, then in `b`.
+/// One anti-diagonal of the table (cells with i + j = k, i in `lo..=hi`): local costs, then
+/// the recurrence, both straight loops over contiguous memory the compiler vectorises.
+/// `up_left` holds diagonal k−1 and `diagonal` k−2, both indexed by i + 1 (slot 0 and the
+/// slots outside a diagonal's range stay infinite); the result goes to `out`.
 #[inline(always)]
-fn best_of(diag_above: f64, up_above: f64, left: f64, c: f64, diag: f64) -> (f64, u8) {
-    let (d, u, l) = (diag_above + diag * c, up_above + c, left + c);
-    let (mut best, mut dir) = (d, DIAG);
-    if u < best {
-        best = u;
-        dir = UP;
-    }
-    if l < best {
-        best = l;
-        dir = LEFT;
-    }
-    (best, dir)
-}
-
-/// Cell `j` of row `cur` below row `above`, at the table's edges too.
-#[inline(always)]
-fn cell(above: &[f64], cur: &mut [f64], c: f64, diag: f64, j: usize) -> u8 {
-    let inf = f64::INFINITY;
-    let (left, diag_above) = if j > 0 {
-        (cur[j - 1], above[j - 1])
-    } else {
-        (inf, inf)
-    };
-    let (b, d) = best_of(diag_above, above[j], left, c, diag);
-    cur[j] = b;
-    d
-}
-
-/// Rows i0 … i0+3 below `prev`, skewed by one cell each (see [`dtw`]).
-fn fill_four_rows(
-    prev: &[f64],
-    rows: &mut [Vec<f64>; 4],
-    local: &[Vec<f64>; 4],
-    diag: f64,
-    dirs: &mut [u8],
+#[allow(clippy::too_many_arguments)]
+fn anti_diagonal<const ROOT: bool>(
+    at: &[f64],
+    br: &[f64],
+    n: usize,
     m: usize,
+    k: usize,
+    diag: f64,
+    up_left: &[f64],
+    diagonal: &[f64],
+    out: &mut [f64],
+    costs: &mut [f64],
+    dirs: &mut [u8],
 ) {
-    let [r0, r1, r2, r3] = rows;
-    let (d0, rest) = dirs.split_at_mut(m);
-    let (d1, rest) = rest.split_at_mut(m);
-    let (d2, d3) = rest.split_at_mut(m);
-    let (l0, l1, l2, l3) = (
-        &local[0][..m],
-        &local[1][..m],
-        &local[2][..m],
-        &local[3][..m],
-    );
-    let edge = |step: usize,
-                r0: &mut [f64],
-                r1: &mut [f64],
-                r2: &mut [f64],
-                r3: &mut [f64],
-                d0: &mut [u8],
-                d1: &mut [u8],
-                d2: &mut [u8],
-                d3: &mut [u8]| {
-        if step < m {
-            d0[step] = cell(prev, r0, l0[step], diag, step);
-        }
-        if (1..m + 1).contains(&step) {
-            d1[step - 1] = cell(r0, r1, l1[step - 1], diag, step - 1);
-        }
-        if (2..m + 2).contains(&step) {
-            d2[step - 2] = cell(r1, r2, l2[step - 2], diag, step - 2);
-        }
-        if (3..m + 3).contains(&step) {
-            d3[step - 3] = cell(r2, r3, l3[step - 3], diag, step - 3);
-        }
-    };
-    let body_end = m.max(4);
-    for step in 0..4.min(m + 3) {
-        edge(step, r0, r1, r2, r3, d0, d1, d2, d3);
-    }
-    for j in 4..m {
-        let (b, d) = best_of(prev[j - 1], prev[j], r0[j - 1], l0[j], diag);
-        r0[j] = b;
-        d0[j] = d;
-        let k = j - 1;
-        let (b, d) = best_of(r0[k - 1], r0[k], r1[k - 1], l1[k], diag);
-        r1[k] = b;
-        d1[k] = d;
-        let k = j - 2;
-        let (b, d) = best_of(r1[k - 1], r1[k], r2[k - 1], l2[k], diag);
-        r2[k] = b;
-        d2[k] = d;
-        let k = j - 3;
-        let (b, d) = best_of(r2[k - 1], r2[k], r3[k - 1], l3[k], diag);
-        r3[k] = b;
-        d3[k] = d;
-    }
-    for step in body_end..m + 3 {
-        edge(step, r0, r1, r2, r3, d0, d1, d2, d3);
-    }
-}
-
-/// Local costs of `x` against every column of `bt` (b stored coordinate by coordinate):
-/// squared distances, or distances when `root`. Sixteen columns at a time stay in registers
-/// across the coordinates.
-#[inline(always)]
-fn local_costs_kernel<const ROOT: bool>(x: &[f64], bt: &[f64], m: usize, out: &mut [f64]) {
-    let root = ROOT;
+    let lo = k.saturating_sub(m - 1);
+    let hi = k.min(n - 1);
+    let len = hi + 1 - lo;
+    let costs = &mut costs[..len];
+    // b reversed: b_{k−i} = br[m−1−k+i], contiguous in i like a_i.
+    let first_b = m - 1 + lo - k;
+    let dims = at.len() / n;
+    // Sixteen cells at a time, their sums kept in registers across the coordinates.
     const W: usize = 16;
-    let mut j = 0;
-    while j + W <= m {
+    let mut idx = 0;
+    while idx + W <= len {
         let mut acc = [0.0f64; W];
-        for (k, &xk) in x.iter().enumerate() {
-            let col = &bt[k * m + j..k * m + j + W];
+        for dim in 0..dims {
+            let xa = &at[dim * n + lo + idx..dim * n + lo + idx + W];
+            let xb = &br[dim * m + first_b + idx..dim * m + first_b + idx + W];
             for l in 0..W {
-                let e = xk - col[l];
+                let e = xa[l] - xb[l];
                 acc[l] += e * e;
             }
         }
-        let dst = &mut out[j..j + W];
+        let dst = &mut costs[idx..idx + W];
         for l in 0..W {
-            dst[l] = if root { acc[l].sqrt() } else { acc[l] };
+            dst[l] = if ROOT { acc[l].sqrt() } else { acc[l] };
         }
-        j += W;
+        idx += W;
     }
-    for (jj, o) in out.iter_mut().enumerate().take(m).skip(j) {
-        let sq: f64 = x
-            .iter()
-            .enumerate()
-            .map(|(k, &xk)| (xk - bt[k * m + jj]) * (xk - bt[k * m + jj]))
+    for (t, c) in costs.iter_mut().enumerate().skip(idx) {
+        let sq: f64 = (0..dims)
+            .map(|dim| (at[dim * n + lo + t] - br[dim * m + first_b + t]).powi(2))
             .sum();
-        *o = if root { sq.sqrt() } else { sq };
+        *c = if ROOT { sq.sqrt() } else { sq };
+    }
+    // Cell i: diagonal predecessor (i−1, j−1) at diagonal[i], up (i−1, j) at up_left[i],
+    // left (i, j−1) at up_left[i + 1]; the result at out[i + 1].
+    let dg = &diagonal[lo..lo + len];
+    let up = &up_left[lo..lo + len];
+    let left = &up_left[lo + 1..lo + 1 + len];
+    let dst = &mut out[lo + 1..lo + 1 + len];
+    let dirs = &mut dirs[..len];
+    for idx in 0..len {
+        let c = costs[idx];
+        let (d, u, l) = (dg[idx] + diag * c, up[idx] + c, left[idx] + c);
+        // Ties prefer the diagonal, then a step in a, then in b.
+        let take_up = u < d;
+        let above = if take_up { u } else { d };
+        let take_left = l < above;
+        dst[idx] = if take_left { l } else { above };
+        dirs[idx] = if take_left { LEFT } else { u8::from(take_up) };
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn local_costs_avx2(x: &[f64], bt: &[f64], m: usize, root: bool, out: &mut [f64]) {
-    if root {
-        local_costs_kernel::<true>(x, bt, m, out);
-    } else {
-        local_costs_kernel::<false>(x, bt, m, out);
-    }
+#[allow(clippy::too_many_arguments)]
+fn anti_diagonal_avx2<const ROOT: bool>(
+    at: &[f64],
+    br: &[f64],
+    n: usize,
+    m: usize,
+    k: usize,
+    diag: f64,
+    up_left: &[f64],
+    diagonal: &[f64],
+    out: &mut [f64],
+    costs: &mut [f64],
+    dirs: &mut [u8],
+) {
+    anti_diagonal::<ROOT>(at, br, n, m, k, diag, up_left, diagonal, out, costs, dirs);
 }
 
-/// [`local_costs_kernel`], compiled for AVX2 when the processor has it (the same arithmetic
-/// in the same order, four lanes instead of two: results are bit-identical).
-fn local_costs(x: &[f64], bt: &[f64], m: usize, root: bool, out: &mut [f64]) {
+/// The table diagonal by diagonal; returns the total cost and the directions, diagonal k
+/// starting at `offsets[k]`.
+fn fill_by_anti_diagonals(
+    at: &[f64],
+    br: &[f64],
+    n: usize,
+    m: usize,
+    root: bool,
+    diag: f64,
+) -> (f64, Vec<u8>, Vec<usize>) {
+    let diagonals = n + m - 1;
+    let mut offsets = Vec::with_capacity(diagonals + 1);
+    let mut total = 0;
+    for k in 0..diagonals {
+        offsets.push(total);
+        total += k.min(n - 1) + 1 - k.saturating_sub(m - 1);
+    }
+    offsets.push(total);
+    let mut from = vec![DIAG; total];
+    let mut bufs = [
+        vec![f64::INFINITY; n + 1],
+        vec![f64::INFINITY; n + 1],
+        vec![f64::INFINITY; n + 1],
+    ];
+    let mut costs = vec![0.0; n.min(m)];
+    // The start cell has no predecessor.
+    let c00 = {
+        let d = at.len() / n;
+        let sq: f64 = (0..d)
+            .map(|dim| (at[dim * n] - br[dim * m + m - 1]).powi(2))
+            .sum();
+        if root { sq.sqrt() } else { sq }
+    };
+    bufs[0][1] = c00;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the processor supports AVX2, checked just above.
-        unsafe { local_costs_avx2(x, bt, m, root, out) };
-        return;
+    let avx2 = std::arch::is_x86_feature_detected!("avx2");
+    for k in 1..diagonals {
+        let [b0, b1, b2] = &mut bufs;
+        // Diagonal k goes to the buffer of k−3 (unused now); k−1 and k−2 are the others.
+        let (out, up_left, diagonal) = match k % 3 {
+            0 => (b0, &*b2, &*b1),
+            1 => (b1, &*b0, &*b2),
+            _ => (b2, &*b1, &*b0),
+        };
+        let dirs = &mut from[offsets[k]..offsets[k + 1]];
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: the processor supports AVX2, checked above.
+            unsafe {
+                if root {
+                    anti_diagonal_avx2::<true>(
+                        at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
+                    );
+                } else {
+                    anti_diagonal_avx2::<false>(
+                        at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
+                    );
+                }
+            }
+            continue;
+        }
+        if root {
+            anti_diagonal::<true>(
+                at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
+            );
+        } else {
+            anti_diagonal::<false>(
+                at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
+            );
+        }
     }
-    if root {
-        local_costs_kernel::<true>(x, bt, m, out);
-    } else {
-        local_costs_kernel::<false>(x, bt, m, out);
-    }
+    let last = &bufs[(diagonals - 1) % 3];
+    (last[n], from, offsets)
 }
 
 /// Aligns `a` (n × d) and `b` (m × d). O(n·m) time and memory.
@@ -242,62 +249,32 @@ pub fn dtw(a: &[Vec<f64>], b: &[Vec<f64>], cost: DtwCost) -> Result<Alignment, D
     } else {
         1.0
     };
-    // `b` column by column, so the local costs of one row of the table are computed for all j
-    // at once in loops the compiler vectorises; the recurrence itself (each cell needs its
-    // left neighbour) is then one serial pass of additions and comparisons.
-    let mut bt = vec![0.0; d * m];
+    // a and b coordinate by coordinate, b reversed: along an anti-diagonal (i + j = k) both
+    // a_i and b_{k−i} are then contiguous in i. The cells of one anti-diagonal depend only on
+    // the two before it, so each is a straight loop the compiler vectorises, local costs and
+    // recurrence alike; a row-by-row fill waits on every cell's left neighbour.
+    let mut at = vec![0.0; d * n];
+    for (i, v) in a.iter().enumerate() {
+        for (k, x) in v.iter().enumerate() {
+            at[k * n + i] = *x;
+        }
+    }
+    let mut br = vec![0.0; d * m];
     for (j, v) in b.iter().enumerate() {
         for (k, x) in v.iter().enumerate() {
-            bt[k * m + j] = *x;
+            br[k * m + (m - 1 - j)] = *x;
         }
     }
-    // One byte per cell saying where the best path came from (0 diagonal, 1 from i−1, 2 from
-    // j−1): n·m bytes instead of n·m floats. Rows are filled four at a time, row r one cell
-    // behind row r−1, so the processor works on four chains of add-and-compare at once
-    // instead of waiting on each cell's left neighbour.
-    let mut from = vec![DIAG; n * m];
-    let mut rows: [Vec<f64>; 4] = std::array::from_fn(|_| vec![f64::INFINITY; m]);
-    let mut local: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; m]);
     let root = cost != DtwCost::SquaredEuclideanSqrt;
-    // Row 0: the path starts at (0, 0) and can only come from the left.
-    local_costs(&a[0], &bt, m, root, &mut local[0]);
-    let mut prev = local[0].clone();
-    for j in 1..m {
-        prev[j] += prev[j - 1];
-        from[j] = LEFT;
-    }
-    for i0 in (1..n).step_by(4) {
-        let count = 4.min(n - i0);
-        for r in 0..count {
-            local_costs(&a[i0 + r], &bt, m, root, &mut local[r]);
-        }
-        if count == 4 {
-            fill_four_rows(
-                &prev,
-                &mut rows,
-                &local,
-                diag,
-                &mut from[i0 * m..(i0 + 4) * m],
-                m,
-            );
-        } else {
-            for r in 0..count {
-                let (done, rest) = rows.split_at_mut(r);
-                let above = if r == 0 { &prev } else { &done[r - 1] };
-                let dirs = &mut from[(i0 + r) * m..(i0 + r + 1) * m];
-                for j in 0..m {
-                    dirs[j] = cell(above, &mut rest[0], local[r][j], diag, j);
-                }
-            }
-        }
-        prev.copy_from_slice(&rows[count - 1]);
-    }
-    let total = prev[m - 1];
+    // One byte per cell saying where the best path came from (0 diagonal, 1 from i−1, 2
+    // from j−1): n·m bytes instead of n·m floats.
+    let (total, from, offsets) = fill_by_anti_diagonals(&at, &br, n, m, root, diag);
     let mut path = Vec::with_capacity(n + m);
     let (mut i, mut j) = (n - 1, m - 1);
     path.push((i, j));
     while i > 0 || j > 0 {
-        match from[i * m + j] {
+        let k = i + j;
+        match from[offsets[k] + i - k.saturating_sub(m - 1)] {
             UP => i -= 1,
             LEFT => j -= 1,
             _ => {
@@ -381,8 +358,8 @@ mod tests {
         assert!(err.to_string().contains("sequence b"));
     }
 
-    /// The textbook recurrence over the whole table, same tie order: the reference the
-    /// four-row skewed fill must match exactly.
+    /// The textbook recurrence row by row over the whole table, same tie order: what the
+    /// anti-diagonal fill must reproduce exactly.
     fn naive(a: &[Vec<f64>], b: &[Vec<f64>], cost: DtwCost) -> Alignment {
         let (n, m) = (a.len(), b.len());
         let diag = if cost == DtwCost::EuclideanSymmetric2 {
@@ -452,7 +429,7 @@ mod tests {
         /// Any sizes (including those not a multiple of four and below four), any of the
         /// three conventions, coarse values that make ties common: the same path and cost.
         #[test]
-        fn the_skewed_fill_matches_the_textbook_recurrence(
+        fn the_anti_diagonal_fill_matches_the_textbook_recurrence(
             n in 1usize..23,
             m in 1usize..41,
             d in 1usize..4,
