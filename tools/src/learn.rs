@@ -198,6 +198,10 @@ fn progress_bar(len: u64) -> ProgressBar {
     bar
 }
 
+/// Inverse kinematics every this many samples of the 1 kHz trajectory (see
+/// [`joint_trajectory`]).
+const IK_EVERY: usize = 5;
+
 /// What a pipeline stage is called on a progress display.
 fn stage_text(stage: Stage) -> String {
     match stage {
@@ -435,6 +439,7 @@ impl LearnCmd {
             &task.times,
             &task.trajectory,
             &posture,
+            IK_EVERY,
         )
         .context("turning the learned hand path into joint angles")?;
         let ik_s = ik_started.elapsed().as_secs_f64();

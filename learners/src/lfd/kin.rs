@@ -41,6 +41,11 @@ pub fn hand_features(
     out
 }
 
+/// Largest hand position error [mm] kept where a pose is not exactly reachable.
+const MAX_POSITION_ERROR_MM: f64 = 2.0;
+/// Largest hand orientation error [mrad] kept likewise.
+const MAX_ORIENTATION_ERROR_MRAD: f64 = 20.0;
+
 /// Why a trajectory has no joint-space solution.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum KinError {
@@ -75,7 +80,9 @@ pub enum KinError {
 /// seeds the solver, arms not in `sides` keep it, and the null-space pull towards it keeps
 /// the elbow and wrist where the teacher had them (a 7-DoF arm has a whole family of solutions
 /// for one hand pose; away from the demonstrated one it may run into a joint limit). Each
-/// solution seeds the next, so the arm follows one continuous branch.
+/// solution seeds the next, so the arm follows one continuous branch. Solved every `every`
+/// samples (and at the last), linearly interpolated in joint space in between: at 1 kHz a
+/// few milliseconds of a smooth path are straight to far below a micrometre.
 pub fn joint_trajectory(
     model: &BaxterModel,
     sides: &[Side],
@@ -83,7 +90,9 @@ pub fn joint_trajectory(
     times: &[f64],
     trajectory: &[Vec<f64>],
     posture: &dyn Fn(usize) -> [f64; NUM_JOINTS],
+    every: usize,
 ) -> Result<Vec<[f64; NUM_JOINTS]>, KinError> {
+    let every = every.max(1);
     let layout = hand_layout(sides);
     if let Some(row) = trajectory.iter().find(|r| r.len() != layout.dim()) {
         return Err(KinError::Shape {
@@ -93,8 +102,12 @@ pub fn joint_trajectory(
         });
     }
     let mut current = posture(0);
-    let mut out = Vec::with_capacity(trajectory.len());
+    let mut out: Vec<[f64; NUM_JOINTS]> = Vec::with_capacity(trajectory.len());
+    let last = trajectory.len().saturating_sub(1);
     for (sample, row) in trajectory.iter().enumerate() {
+        if sample % every != 0 && sample != last {
+            continue;
+        }
         let rest_posture = posture(sample);
         for (a, &side) in sides.iter().enumerate() {
             let p = layout.position_range(a);
@@ -118,20 +131,46 @@ pub fn joint_trajectory(
                 rest: Some(rest),
                 rest_gain: 0.02,
                 max_iterations: 200,
-                restarts: 8,
+                // No random restarts: one would jump to another branch of the arm's solutions
+                // in mid-path. Where the pose is not exactly reachable from the current branch
+                // (against a joint limit) the closest pose within a few millimetres is kept.
+                restarts: 0,
                 position_tolerance: 1e-5,
                 orientation_tolerance: 1e-4,
                 ..IkOptions::default()
             };
-            let sol = solve(model.arm(side), &target, &seed, &opts).map_err(|source| {
-                KinError::Unreachable {
-                    side,
-                    sample,
-                    time: times.get(sample).copied().unwrap_or(f64::NAN),
-                    source,
+            let q = match solve(model.arm(side), &target, &seed, &opts) {
+                Ok(sol) => sol.q,
+                Err(IkError::Unreachable {
+                    position_error_mm,
+                    orientation_error_mrad,
+                    best,
+                    ..
+                }) if position_error_mm < MAX_POSITION_ERROR_MM
+                    && orientation_error_mrad < MAX_ORIENTATION_ERROR_MRAD =>
+                {
+                    best
                 }
-            })?;
-            current[o..o + ARM_JOINTS].copy_from_slice(&sol.q);
+                Err(source) => {
+                    return Err(KinError::Unreachable {
+                        side,
+                        sample,
+                        time: times.get(sample).copied().unwrap_or(f64::NAN),
+                        source,
+                    });
+                }
+            };
+            current[o..o + ARM_JOINTS].copy_from_slice(&q);
+        }
+        // Fill the samples since the previous solution.
+        if let Some(prev) = out.last().copied() {
+            let gap = sample - (out.len() - 1);
+            for step in 1..gap {
+                let f = step as f64 / gap as f64;
+                out.push(std::array::from_fn(|j| {
+                    prev[j] + f * (current[j] - prev[j])
+                }));
+            }
         }
         out.push(current);
     }
