@@ -76,20 +76,16 @@ const LEFT: u8 = 2;
 /// `up_left` holds diagonal k−1 and `diagonal` k−2, both indexed by i + 1 (slot 0 and the
 /// slots outside a diagonal's range stay infinite); the result goes to `out`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn anti_diagonal<const ROOT: bool>(
-    at: &[f64],
-    br: &[f64],
-    n: usize,
-    m: usize,
+    t: &Table<'_>,
     k: usize,
-    diag: f64,
     up_left: &[f64],
     diagonal: &[f64],
     out: &mut [f64],
     costs: &mut [f64],
     dirs: &mut [u8],
 ) {
+    let Table { at, br, n, m, diag } = *t;
     let lo = k.saturating_sub(m - 1);
     let hi = k.min(n - 1);
     let len = hi + 1 - lo;
@@ -141,23 +137,31 @@ fn anti_diagonal<const ROOT: bool>(
     }
 }
 
+/// [`anti_diagonal`] compiled for AVX2 (the same arithmetic in the same order, four lanes
+/// instead of two: bit-identical results).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
 fn anti_diagonal_avx2<const ROOT: bool>(
-    at: &[f64],
-    br: &[f64],
-    n: usize,
-    m: usize,
+    t: &Table<'_>,
     k: usize,
-    diag: f64,
     up_left: &[f64],
     diagonal: &[f64],
     out: &mut [f64],
     costs: &mut [f64],
     dirs: &mut [u8],
 ) {
-    anti_diagonal::<ROOT>(at, br, n, m, k, diag, up_left, diagonal, out, costs, dirs);
+    anti_diagonal::<ROOT>(t, k, up_left, diagonal, out, costs, dirs);
+}
+
+/// What every anti-diagonal reads: a coordinate-major (d × n), b reversed and
+/// coordinate-major (d × m), and the weight of a diagonal step.
+#[derive(Clone, Copy)]
+struct Table<'a> {
+    at: &'a [f64],
+    br: &'a [f64],
+    n: usize,
+    m: usize,
+    diag: f64,
 }
 
 /// The table diagonal by diagonal; returns the total cost and the directions, diagonal k
@@ -194,6 +198,7 @@ fn fill_by_anti_diagonals(
         if root { sq.sqrt() } else { sq }
     };
     bufs[0][1] = c00;
+    let table = Table { at, br, n, m, diag };
     #[cfg(target_arch = "x86_64")]
     let avx2 = std::arch::is_x86_feature_detected!("avx2");
     for k in 1..diagonals {
@@ -210,25 +215,19 @@ fn fill_by_anti_diagonals(
             // SAFETY: the processor supports AVX2, checked above.
             unsafe {
                 if root {
-                    anti_diagonal_avx2::<true>(
-                        at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
-                    );
+                    anti_diagonal_avx2::<true>(&table, k, up_left, diagonal, out, &mut costs, dirs);
                 } else {
                     anti_diagonal_avx2::<false>(
-                        at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
+                        &table, k, up_left, diagonal, out, &mut costs, dirs,
                     );
                 }
             }
             continue;
         }
         if root {
-            anti_diagonal::<true>(
-                at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
-            );
+            anti_diagonal::<true>(&table, k, up_left, diagonal, out, &mut costs, dirs);
         } else {
-            anti_diagonal::<false>(
-                at, br, n, m, k, diag, up_left, diagonal, out, &mut costs, dirs,
-            );
+            anti_diagonal::<false>(&table, k, up_left, diagonal, out, &mut costs, dirs);
         }
     }
     let last = &bufs[(diagonals - 1) % 3];

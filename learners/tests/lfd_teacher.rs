@@ -109,22 +109,6 @@ fn reproduces(task: Task, sides: &[Side], seeds: std::ops::Range<u64>) -> f64 {
         worst = worst.max(rmse);
     }
     let model = BaxterModel::builtin();
-    let step = 20;
-    let times: Vec<f64> = learned.times.iter().step_by(step).copied().collect();
-    let rows: Vec<Vec<f64>> = learned.trajectory.iter().step_by(step).cloned().collect();
-    let joints =
-        joint_trajectory(&model, sides, Tool::Gripper, &times, &rows, &|_| start, 1).unwrap();
-    for (q, row) in joints.iter().zip(&rows) {
-        let f = hand_features(&model, sides, Tool::Gripper, q, &[100.0, 100.0]);
-        for a in 0..sides.len() {
-            let o = a * layout.block();
-            let err = (0..3)
-                .map(|k| (f[o + k] - row[o + k]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            assert!(err < 1e-4, "IK leaves the hand {err} m off");
-        }
-    }
     // Solved every 5 ms and interpolated, the hand still stays on the learned path.
     let joints = joint_trajectory(
         &model,

@@ -687,6 +687,28 @@ fn figure(png: &Path, demos: &[Demo], sides: &[Side], task: &LearnedTask) -> Res
     )
 }
 
+/// A JSON length in metres as millimetres (NaN when absent).
+pub(crate) fn mm(v: &serde_json::Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN) * 1e3
+}
+
+/// "grasp 1.6 mm, release 1.0 mm" from a report's `grasp_release` list.
+pub(crate) fn grasp_release_text(points: &serde_json::Value) -> String {
+    points
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|p| {
+            format!(
+                "{} {:.1} mm",
+                p["event"].as_str().unwrap_or("?"),
+                mm(&p["error_m"])
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
     let (task, sides, summary) = (&learned.task, &learned.sides, &learned.summary);
     let quality = &summary["teacher_quality"];
@@ -715,26 +737,13 @@ fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
         if arm["used_by_task"] == json!(false) {
             continue;
         }
-        let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
-        let points: Vec<String> = arm["grasp_release"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .map(|p| {
-                format!(
-                    "{} {:.1} mm",
-                    p["event"].as_str().unwrap_or("?"),
-                    mm(&p["error_m"])
-                )
-            })
-            .collect();
         println!(
             "  vs the teacher's intended {} path, {} arm: RMSE {:.1} mm (max {:.1}); {}{}",
             quality["task"].as_str().unwrap_or("?"),
             arm["arm"].as_str().unwrap_or("?"),
             mm(&arm["path_rmse_m"]),
             mm(&arm["path_max_m"]),
-            points.join(", "),
+            grasp_release_text(&arm["grasp_release"]),
             if arm["events_in_order"] == json!(true) {
                 ""
             } else {

@@ -20,6 +20,7 @@ use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
 use tactus_sim::{NEUTRAL, SimBaxter, Tool};
 
 use crate::ModelArgs;
+use crate::learn::{grasp_release_text, mm};
 use crate::record::{RecordedSample, Recorder};
 
 /// Execute a learned task (a `tactus learn` model folder) on the simulated robot.
@@ -481,7 +482,6 @@ impl ReplayCmd {
 }
 
 fn print_report(r: &serde_json::Value) {
-    let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
     println!(
         "replayed {} ({:.2} s learned, executed {:.2}× slower within the joint limits, waypoints every {} ms, {} gripper commands)",
         r["model"].as_str().unwrap_or("?"),
@@ -498,23 +498,11 @@ fn print_report(r: &serde_json::Value) {
             mm(&arm["vs_learned_path_rmse_m"])
         );
         if let Some(v) = arm.get("vs_intended") {
-            let points: Vec<String> = v["grasp_release"]
-                .as_array()
-                .into_iter()
-                .flatten()
-                .map(|p| {
-                    format!(
-                        "{} {:.1} mm",
-                        p["event"].as_str().unwrap_or("?"),
-                        mm(&p["error_m"])
-                    )
-                })
-                .collect();
             print!(
                 "; vs the teacher's intended path {:.1} mm RMSE (max {:.1}), {}",
                 mm(&v["path_rmse_m"]),
                 mm(&v["path_max_m"]),
-                points.join(", ")
+                grasp_release_text(&v["grasp_release"])
             );
         }
         println!();

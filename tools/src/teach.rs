@@ -29,7 +29,7 @@ use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use tactus_sim::{BaxterModel, NEUTRAL};
 
 use crate::ModelArgs;
-use crate::learn::{ArmsArg, LearnCmd};
+use crate::learn::{ArmsArg, LearnCmd, mm};
 use crate::record::{RecordedSample, Recorder};
 use crate::replay::ReplayCmd;
 
@@ -489,7 +489,6 @@ impl TeachCmd {
                 .execute()
                 .map(|r| {
                     let arm = &r["arms"][0];
-                    let mm = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN) * 1e3;
                     let intended = arm
                         .get("vs_intended")
                         .map_or(String::new(), |v| {
