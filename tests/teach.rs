@@ -15,8 +15,8 @@ struct Tmux {
 }
 
 impl Tmux {
-    fn start(dir: &Path, command: &str) -> Tmux {
-        let socket = format!("tactus-teach-{}", std::process::id());
+    fn start(dir: &Path, name: &str, command: &str) -> Tmux {
+        let socket = format!("tactus-teach-{}-{name}", std::process::id());
         let t = Tmux { socket };
         let status = Command::new("tmux")
             .args([
@@ -96,7 +96,7 @@ fn blink_records_lists_deletes_learns_previews_and_replays() {
         "{} teach --teacher pick-and-place --speed 20 --dir demos",
         env!("CARGO_BIN_EXE_tactus")
     );
-    let tmux = Tmux::start(&dir, &command);
+    let tmux = Tmux::start(&dir, "blink", &command);
     let first = tmux.wait_for("samples/s");
     assert!(
         first.contains("left_s0") && first.contains("right_w2"),
@@ -151,4 +151,70 @@ fn blink_records_lists_deletes_learns_previews_and_replays() {
         "{}",
         common::text(&out)
     );
+}
+
+/// A real-time stack (`tactus up --realtime`) on its own prefix, stopped when dropped.
+struct Stack(std::process::Child);
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        unsafe extern "C" {
+            fn kill(pid: i32, sig: i32) -> i32;
+        }
+        // SAFETY: kill(2) on our own child.
+        unsafe { kill(self.0.id() as i32, 15) };
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn blink_records_from_a_running_stack() {
+    let dir = common::scratch("teach", "stack");
+    let prefix = format!("blink{}", std::process::id());
+    let _stack = Stack(
+        Command::new(env!("CARGO_BIN_EXE_tactus"))
+            .args(["up", "--realtime", "--prefix", &prefix])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let command = format!(
+        "{} teach --prefix {prefix} --dir demos",
+        env!("CARGO_BIN_EXE_tactus")
+    );
+    let tmux = Tmux::start(&dir, "stack", &command);
+    tmux.wait_for("samples/s");
+    tmux.keys(&["r"]);
+    // Record until the screen has counted a few hundred samples, then stop.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let s = tmux.screen();
+        let count = s
+            .split("REC ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|n| n.parse::<u64>().ok());
+        if count.is_some_and(|c| c >= 300) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the recording never grew:\n{s}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    tmux.keys(&["s"]);
+    tmux.wait_for("recorded demos/demo_01.mcap");
+    tmux.keys(&["q"]);
+    let out = common::tactus_in(&dir, &["inspect", "demos/demo_01.mcap"]);
+    let text = common::text(&out);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("source: stack (tactus teach)"), "{text}");
+    // Every sample the screen counted is in the file (whether the machine let the sampler keep
+    // up is the stack's business, measured elsewhere).
+    let samples: u64 = text
+        .split(": ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(samples >= 300, "{text}");
 }
