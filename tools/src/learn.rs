@@ -552,6 +552,7 @@ fn model_json(
         "anchors": task.anchors.iter().map(|a| json!({
             "time_s": a.time, "value": a.value, "weight": a.weight, "state": a.state,
         })).collect::<Vec<_>>(),
+        "gripper_outliers": task.gripper_outliers.iter().map(|&d| files[d].display().to_string()).collect::<Vec<_>>(),
         "gripper_events": task.gripper_events.iter().map(|e| json!({
             "time_s": e.time, "arm": sides[e.arm].name(), "event": if e.closes { "grasp" } else { "release" },
         })).collect::<Vec<_>>(),
@@ -733,6 +734,13 @@ fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
         task.duration(),
         task.gripper_events.len()
     );
+    for &d in &task.gripper_outliers {
+        println!(
+            "  warning: {} opens and closes its gripper differently from most \
+             demonstrations (another task?); its gripper events were left out",
+            files[d].display()
+        );
+    }
     for arm in quality["arms"].as_array().into_iter().flatten() {
         if arm["used_by_task"] == json!(false) {
             continue;

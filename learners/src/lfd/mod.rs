@@ -329,6 +329,9 @@ pub struct LearnedTask {
     pub anchors: Vec<Anchor>,
     /// Gripper commands, in time order; the trajectory's gripper columns step at them.
     pub gripper_events: Vec<GripperEvent>,
+    /// Demonstrations whose gripper changes differ from the reference's (not used for the
+    /// gripper events).
+    pub gripper_outliers: Vec<usize>,
     /// Times of the generalised trajectory [s] from 0.
     pub times: Vec<f64>,
     /// The generalised trajectory (unit quaternions, gripper 0 closed or 1 open).
@@ -661,6 +664,7 @@ pub fn learn(
     let keypoint_times: Vec<Vec<f64>> = (0..demos.len())
         .map(|d| keys[d].iter().map(|&i| place(d, i)).collect())
         .collect();
+    let gripper_outliers = gripper_outliers(layout, &demos, reference);
     let events_and_poses = gripper_events(layout, &demos, reference, &place);
 
     // 5. Ordered centroids: each kept state's key-points over all demonstrations.
@@ -793,9 +797,40 @@ pub fn learn(
         reference,
         anchors,
         gripper_events,
+        gripper_outliers,
         times,
         trajectory,
     })
+}
+
+/// The sequence of gripper changes of each arm (true = closes).
+fn gripper_pattern(layout: &Layout, demo: &Demo) -> Vec<Vec<bool>> {
+    (0..layout.arms)
+        .filter_map(|a| layout.gripper_index(a))
+        .map(|g| gripper_crossings(demo, g).iter().map(|c| c.1).collect())
+        .collect()
+}
+
+/// The gripper pattern most demonstrations share (ties: the reference's).
+fn consensus_pattern(layout: &Layout, demos: &[Demo], reference: usize) -> Vec<Vec<bool>> {
+    let patterns: Vec<Vec<Vec<bool>>> = demos.iter().map(|d| gripper_pattern(layout, d)).collect();
+    let votes = |p: &Vec<Vec<bool>>| patterns.iter().filter(|q| *q == p).count();
+    let mut best = patterns[reference].clone();
+    for p in &patterns {
+        if votes(p) > votes(&best) {
+            best = p.clone();
+        }
+    }
+    best
+}
+
+/// Demonstrations whose sequence of gripper changes (per arm: close, open, …) differs from
+/// the one most share: their gripper events are left out, and they likely show another task.
+fn gripper_outliers(layout: &Layout, demos: &[Demo], reference: usize) -> Vec<usize> {
+    let want = consensus_pattern(layout, demos, reference);
+    (0..demos.len())
+        .filter(|&d| gripper_pattern(layout, &demos[d]) != want)
+        .collect()
 }
 
 /// A gripper command on the result's time line.
@@ -871,8 +906,8 @@ fn stillest_within(
         .0
 }
 
-/// The n-th gripper change of every demonstration that has the reference's sequence of
-/// changes, at the mean of their places on the time line, with the mean pose there (the
+/// The n-th gripper change of every demonstration that has the sequence of changes most
+/// share, at the mean of their places on the time line, with the mean pose there (the
 /// demonstrations' grasp or release point).
 fn gripper_events(
     layout: &Layout,
@@ -881,12 +916,13 @@ fn gripper_events(
     place: &dyn Fn(usize, usize) -> f64,
 ) -> Vec<(GripperEvent, Vec<f64>)> {
     let mut out = Vec::new();
+    let consensus = consensus_pattern(layout, demos, reference);
     for a in 0..layout.arms {
         let Some(g) = layout.gripper_index(a) else {
             continue;
         };
         let all: Vec<Vec<(usize, bool)>> = demos.iter().map(|d| gripper_crossings(d, g)).collect();
-        let pattern: Vec<bool> = all[reference].iter().map(|c| c.1).collect();
+        let pattern: Vec<bool> = consensus[a].clone();
         let agreeing: Vec<usize> = (0..demos.len())
             .filter(|&d| all[d].iter().map(|c| c.1).eq(pattern.iter().copied()))
             .collect();

@@ -203,6 +203,13 @@ fn gripper_events_become_steps_at_the_demonstrated_grasp() {
     let at = &task.trajectory[changes[0].sample];
     assert!(at[2].abs() < 0.003, "grasps {} m above the bottom", at[2]);
     assert!(task.trajectory.iter().all(|r| r[7] == 0.0 || r[7] == 1.0));
+    assert!(task.gripper_outliers.is_empty());
+    // A demonstration that never closes the gripper is named, and its events are not used.
+    let mut odd = demos.clone();
+    odd[2].features.iter_mut().for_each(|r| r[7] = 1.0);
+    let task = learn(&Layout::HAND, &odd, &LfdConfig::default(), &mut |_| {}).unwrap();
+    assert_eq!(task.gripper_outliers, vec![2]);
+    assert_eq!(task.gripper_events.len(), 1);
 }
 
 proptest! {
