@@ -180,10 +180,55 @@ fn bad_input_is_named() {
     let out = tactus(&dir, &["replay", "empty"]);
     assert!(!out.status.success());
     assert!(text(&out).contains("model.json"), "{}", text(&out));
+    let out = tactus(&dir, &["learn", "--print-settings"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let printed = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        printed.contains("[position]") && printed.contains("smoothing"),
+        "{printed}"
+    );
     std::fs::write(dir.join("bad.csv"), "demo,t,x,y\n0,0,1,nope\n").unwrap();
     let out = tactus(&dir, &["learn", "--lasa", "bad.csv"]);
     assert!(
         text(&out).contains("line 2: `y` is missing or not a number"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn settings_files_change_the_learning_and_typos_are_named() {
+    let dir = scratch("settings");
+    teacher_demos(&dir, "pick-and-place", "2");
+    std::fs::write(dir.join("dense.toml"), "[position]\ndistance = 0.03\n").unwrap();
+    let out = tactus(
+        &dir,
+        &[
+            "learn",
+            "demos",
+            "--out",
+            "m",
+            "--settings",
+            "dense.toml",
+            "--json",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let dense: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(dense["settings"]["keypoint_distance_m"], 0.03);
+    let out = tactus(&dir, &["learn", "demos", "--out", "m", "--json"]);
+    let plain: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let keys = |v: &serde_json::Value| v["demos"][0]["keypoints"].as_u64().unwrap();
+    assert!(
+        keys(&dense) > keys(&plain),
+        "denser key-points: {} vs {}",
+        keys(&dense),
+        keys(&plain)
+    );
+    std::fs::write(dir.join("typo.toml"), "smothing = 1\n").unwrap();
+    let out = tactus(&dir, &["learn", "demos", "--settings", "typo.toml"]);
+    assert!(
+        text(&out).contains("unknown field `smothing`"),
         "{}",
         text(&out)
     );

@@ -4,7 +4,8 @@
 //! position (3-D) and orientation (quaternion, 4-D).
 
 /// Thresholds of the key-point criteria for one kind of coordinate.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct KeypointThresholds {
     /// A corner when the path turns by more than this [rad] (the angle between the vectors to
     /// the neighbours is below π minus it).

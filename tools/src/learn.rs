@@ -57,7 +57,7 @@ at 1 kHz: time, each learned hand's position, quaternion w x y z and gripper 0/1
 is never overwritten.")]
 pub struct LearnCmd {
     /// Demonstrations: MCAP files, or folders whose *.mcap files are all used.
-    #[arg(value_name = "DEMOS", required_unless_present = "lasa")]
+    #[arg(value_name = "DEMOS", required_unless_present_any = ["lasa", "print_settings"])]
     pub demos: Vec<PathBuf>,
     /// The model folder to write.
     #[arg(long, value_name = "MODEL_DIR", default_value = "model")]
@@ -65,6 +65,15 @@ pub struct LearnCmd {
     /// Which arms to learn.
     #[arg(long, value_enum, default_value_t = ArmsArg::Auto)]
     pub arm: ArmsArg,
+    /// TOML with any of the learner's settings (key-point thresholds for position and
+    /// orientation, distance weights, clusters, HMM iterations, DTW samples, time line,
+    /// smoothing, output rate, seed); `--print-settings` shows them all with their defaults.
+    /// The options below override it.
+    #[arg(long, value_name = "TOML")]
+    pub settings: Option<PathBuf>,
+    /// Print the default settings (for hands, or with --lasa for LASA shapes) as TOML and exit.
+    #[arg(long)]
+    pub print_settings: bool,
     /// Clusters = HMM states; default: the mean number of key-points per demonstration.
     #[arg(long, value_name = "K")]
     pub clusters: Option<usize>,
@@ -202,6 +211,32 @@ fn progress_bar(len: u64) -> ProgressBar {
 /// [`joint_trajectory`]).
 const IK_EVERY: usize = 5;
 
+/// `base` with what the TOML file at `path` sets (tables merge field by field).
+fn layered_settings(base: &LfdConfig, path: &Path) -> Result<LfdConfig> {
+    fn merge(into: &mut toml::Table, from: toml::Table) {
+        for (k, v) in from {
+            match (into.get_mut(&k), v) {
+                (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                (_, v) => {
+                    into.insert(k, v);
+                }
+            }
+        }
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: toml::Table =
+        toml::from_str(&text).with_context(|| format!("in {}", path.display()))?;
+    let mut table: toml::Table = toml::Table::try_from(base).context("encoding the defaults")?;
+    merge(&mut table, file);
+    table.try_into().with_context(|| {
+        format!(
+            "in {} (see `tactus learn --print-settings`)",
+            path.display()
+        )
+    })
+}
+
 /// What a pipeline stage is called on a progress display.
 fn stage_text(stage: Stage) -> String {
     match stage {
@@ -236,13 +271,26 @@ pub struct Learned {
 impl LearnCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
+        if self.print_settings {
+            let base = if self.lasa.is_some() {
+                lasa::config()
+            } else {
+                LfdConfig::default()
+            };
+            print!("{}", toml::to_string(&base)?);
+            return Ok(());
+        }
         match &self.lasa {
             Some(file) => self.run_lasa(file),
             None => self.run_demos(),
         }
     }
 
-    fn config(&self, mut cfg: LfdConfig) -> Result<LfdConfig> {
+    fn config(&self, base: LfdConfig) -> Result<LfdConfig> {
+        let mut cfg = match &self.settings {
+            Some(path) => layered_settings(&base, path)?,
+            None => base,
+        };
         if let Some(k) = self.clusters {
             cfg.clusters = Some(k);
         }

@@ -417,6 +417,8 @@ impl TeachCmd {
             demos: app.demos.clone(),
             out: app.dir.join("model"),
             arm: ArmsArg::Auto,
+            settings: None,
+            print_settings: false,
             clusters: None,
             smoothing: None,
             timeline: None,

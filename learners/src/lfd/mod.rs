@@ -218,7 +218,8 @@ pub enum Timeline {
 }
 
 /// Settings of the pipeline. The defaults suit hand demonstrations in metres at 1 kHz.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct LfdConfig {
     /// Key-point thresholds of position.
     pub position: KeypointThresholds,
@@ -233,6 +234,7 @@ pub struct LfdConfig {
     /// aligned by their motion (a person presses the button at varying moments of arriving).
     pub alignment_gripper_weight: f64,
     /// Clusters (= HMM states and symbols); `None`: the mean key-points per demonstration.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub clusters: Option<usize>,
     /// Baum–Welch iterations at most…
     pub hmm_iterations: usize,
@@ -377,6 +379,28 @@ fn check_config(cfg: &LfdConfig) -> Result<(), LfdError> {
             "smoothing λ = {} must be ≥ 0",
             cfg.smoothing
         )));
+    }
+    for (name, th) in [
+        ("position", &cfg.position),
+        ("orientation", &cfg.orientation),
+    ] {
+        let values = [
+            th.corner_span_s,
+            th.distance,
+            th.interval_s,
+            th.min_move,
+            th.min_gap_s,
+            th.rest_speed,
+        ];
+        if !(th.corner_turn > 0.0 && th.corner_turn < std::f64::consts::PI)
+            || values.iter().any(|v| !(v.is_finite() && *v >= 0.0))
+            || th.corner_span_s <= 0.0
+        {
+            return Err(LfdError::Config(format!(
+                "{name} key-point thresholds {th:?}: the corner turn must be in (0, π), the \
+                 corner span > 0 and the rest finite and ≥ 0"
+            )));
+        }
     }
     if cfg.alignment_samples < 3 || cfg.hmm_iterations == 0 || cfg.clusters == Some(0) {
         return Err(LfdError::Config(
