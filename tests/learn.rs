@@ -249,3 +249,68 @@ fn a_truncated_demonstration_still_teaches_what_it_holds() {
         text(&out)
     );
 }
+
+/// A real-time stack (`tactus up --realtime`) on its own prefix, stopped when dropped.
+struct Stack(std::process::Child);
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        unsafe extern "C" {
+            fn kill(pid: i32, sig: i32) -> i32;
+        }
+        // SAFETY: kill(2) on our own child.
+        unsafe { kill(self.0.id() as i32, 15) };
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn a_learned_task_replays_on_a_running_stack() {
+    let dir = scratch("stack");
+    let out = tactus(
+        &dir,
+        &[
+            "capture",
+            "--teacher",
+            "pick-and-place",
+            "--demos",
+            "2",
+            "--demo-seconds",
+            "3",
+            "--out",
+            "demos",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let prefix = format!("replay{}", std::process::id());
+    let _stack = Stack(
+        std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+            .args(["up", "--realtime", "--prefix", &prefix])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let out = tactus(
+        &dir,
+        &[
+            "replay",
+            "model",
+            "--stack",
+            &prefix,
+            "--report",
+            "stack.json",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let r = json(&dir.join("stack.json"));
+    let arm = &r["arms"][0];
+    // Real time on a shared machine: loose bounds; the gripper events must all happen.
+    assert_eq!(arm["vs_intended"]["events_in_order"], true, "{arm}");
+    assert!(
+        arm["vs_learned_path_rmse_m"].as_f64().unwrap() < 0.01,
+        "{arm}"
+    );
+}

@@ -169,6 +169,9 @@ pub enum GoalKind {
     KeepAlive = 2,
     /// Stops the goal: decelerate within limits and hold.
     Cancel = 3,
+    /// Sets the grippers of `arms` from `apply_tick` on: `target[arm][0]` is the opening [%]
+    /// (0 closed … 100 open). Independent of the arms' motion goals.
+    Gripper = 4,
 }
 
 impl GoalKind {
@@ -179,6 +182,7 @@ impl GoalKind {
             1 => Some(GoalKind::Waypoints),
             2 => Some(GoalKind::KeepAlive),
             3 => Some(GoalKind::Cancel),
+            4 => Some(GoalKind::Gripper),
             _ => None,
         }
     }

@@ -230,6 +230,8 @@ pub struct Interpolator {
     ticks_without_sample: u64,
     last_sample: Stamp,
     pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
+    /// Commanded gripper openings [%], once a gripper goal set them.
+    gripper: [Option<f64>; 2],
     statuses: Deque<GoalStatus, STATUS_QUEUE>,
     dropped_statuses: u64,
 }
@@ -249,6 +251,7 @@ impl Interpolator {
             ticks_without_sample: 0,
             last_sample: Stamp::default(),
             pending: FixedVec::new(),
+            gripper: [None, None],
             statuses: Deque::new(),
             dropped_statuses: 0,
         })
@@ -425,6 +428,12 @@ impl Interpolator {
             cmd.velocity[o..o + ARM_JOINTS].copy_from_slice(&arm.v);
             cmd.acceleration[o..o + ARM_JOINTS].copy_from_slice(&arm.a);
         }
+        for side in Side::BOTH {
+            if let Some(g) = self.gripper[side.index()] {
+                cmd.grippers |= arm_bits::of(side);
+                cmd.gripper[side.index()] = g;
+            }
+        }
         cmd
     }
 
@@ -537,8 +546,42 @@ impl Interpolator {
             }
             Some(GoalKind::Target) => self.accept_target(goal),
             Some(GoalKind::Waypoints) => self.accept_waypoints(goal),
+            Some(GoalKind::Gripper) => self.accept_gripper(goal),
             None => unreachable!("checked above"),
         }
+    }
+
+    /// Gripper openings from now on (held in every command until changed).
+    fn accept_gripper(&mut self, goal: &TrajectoryGoal) {
+        let id = goal.goal_id;
+        if goal.arms == 0 {
+            return self.reject(id, GoalReason::Malformed, "gripper goal names no arm");
+        }
+        for side in Side::BOTH {
+            if goal.arms & arm_bits::of(side) == 0 {
+                continue;
+            }
+            let g = goal.target[side.index()][0];
+            if !(g.is_finite() && (0.0..=100.0).contains(&g)) {
+                let mut text = Text::new();
+                let _ = write!(text, "{} gripper opening {g} is not 0 … 100 %", side.name());
+                return self.reject(id, GoalReason::OutOfRange, &text);
+            }
+        }
+        for side in Side::BOTH {
+            if goal.arms & arm_bits::of(side) != 0 {
+                self.gripper[side.index()] = Some(goal.target[side.index()][0]);
+            }
+        }
+        let now = self.now;
+        self.say(
+            id,
+            GoalState::Reached,
+            GoalReason::None,
+            "gripper set",
+            now,
+            0.0,
+        );
     }
 
     /// Checks one arm's target; on failure, writes the reason into `text`.

@@ -1,7 +1,9 @@
-//! `tactus replay MODEL_DIR`: executes a learned task on the simulated Baxter. The joint
-//! trajectory of `tactus learn` goes to the trajectory interpolator as timed waypoint goals
-//! (64 waypoints each, renewed before they run out) and the gripper events as gripper
-//! commands; the interpolator and the robot step in lockstep, so a replay is deterministic.
+//! `tactus replay MODEL_DIR`: executes a learned task. The joint trajectory of `tactus learn`
+//! goes to the trajectory interpolator as timed waypoint goals (64 waypoints each, renewed
+//! before they run out) and the gripper events as gripper goals, all keyed to the robot's
+//! ticks: by default the interpolator and the simulated Baxter step in lockstep in this
+//! process (deterministic); with `--stack PREFIX` the goals go over iceoryx2 to a running
+//! stack (`tactus up --realtime`, or the robot).
 //! It reports how closely the executed hand followed the learned path (and, for a model
 //! learned from the simulated teacher, the teacher's intended path).
 
@@ -10,14 +12,16 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde_json::json;
+use tactus_ipc::bus::{GoalTopic, SampleTopic, StatusTopic};
 use tactus_ipc::{
     ARM_JOINTS, GoalKind, GoalWaypoint, MAX_WAYPOINTS, NUM_JOINTS, Side, TrajectoryGoal, arm_bits,
 };
+use tactus_ipc::{Bus, JointSample};
 use tactus_learners::metrics::{distance_to_path, path_rmse};
 use tactus_rt::Interpolator;
 use tactus_rt::plan::slowdown_to_fit;
 use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
-use tactus_sim::{NEUTRAL, SimBaxter, Tool};
+use tactus_sim::{BaxterModel, NEUTRAL, SimBaxter, Tool};
 
 use crate::ModelArgs;
 use crate::learn::{grasp_release_text, mm};
@@ -27,8 +31,9 @@ use crate::record::{RecordedSample, Recorder};
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Examples:\n  \
     tactus learn demos/ --out model/ && tactus replay model/\n  \
-    tactus replay model/ --record replay.mcap --report replay.json\n\n\
-The robot starts in its neutral pose, moves to the learned start posture at its limits, \
+    tactus replay model/ --record replay.mcap --report replay.json\n  \
+    tactus up --realtime --prefix lab &  tactus replay model/ --stack lab\n\n\
+The robot (in the built-in simulation: from its neutral pose) moves to the learned start posture at its limits, \
 waits 0.5 s, then follows the learned trajectory; the report compares the executed gripper \
 tip with the learned path (same time and whole path) and, for demonstrations of the \
 simulated teacher, with the teacher's intended path and grasp/release points.")]
@@ -51,6 +56,10 @@ pub struct ReplayCmd {
     /// demonstrated). A person moving the arm in zero-gravity mode is not bound by them.
     #[arg(long, value_name = "S")]
     pub slowdown: Option<f64>,
+    /// Replay on a running stack (`tactus up --realtime --prefix NAME`, or the robot) over
+    /// iceoryx2 instead of the built-in lockstep simulation.
+    #[arg(long, value_name = "PREFIX")]
+    pub stack: Option<String>,
     /// Seed of the simulated sensors.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -114,6 +123,7 @@ fn read_model(dir: &Path) -> Result<Model> {
         };
         events.push((time, side(&e["arm"])?, closes));
     }
+    events.sort_by(|a, b| a.0.total_cmp(&b.0));
     let task = meta["teacher_quality"]["task"]
         .as_str()
         .and_then(|t| t.parse().ok());
@@ -259,152 +269,115 @@ impl ReplayCmd {
             }
             None => None,
         };
-        let mut interp = Interpolator::new(interp_config);
-        let mut sim = SimBaxter::with_pose(model.clone(), robot, self.seed, [NEUTRAL, NEUTRAL]);
-        let arms_bits = m.arms.iter().fold(0u8, |b, s| b | arm_bits::of(*s));
-        let start = m.joints[0];
-        let mut goal_id = 1u64;
-        let mut exec = Executed {
-            start_tick: 0,
-            tips: vec![Vec::new(); m.arms.len()],
-            gripper_onsets: Vec::new(),
-            learned_index: Vec::new(),
+        let mut schedule = Schedule {
+            m: &m,
+            model: &model,
             slowdown,
-            goals_rejected: Vec::new(),
+            step_ticks: self.waypoint_ms,
+            duration_ticks: (m.times[m.times.len() - 1] * slowdown * 1000.0).round() as u64,
+            rate,
+            goal_id: 1,
+            first_tick: None,
+            phase_start: None,
+            settled_since: None,
+            next_chunk: 0,
+            start_id: 0,
+            start_sent: 0,
+            start_heard: false,
+            events_sent: 0,
+            last_gripper: None,
+            moving_gripper: [false; 2],
+            exec: Executed {
+                start_tick: 0,
+                tips: vec![Vec::new(); m.arms.len()],
+                gripper_onsets: Vec::new(),
+                learned_index: Vec::new(),
+                slowdown,
+                goals_rejected: Vec::new(),
+            },
         };
-        let step_ticks = self.waypoint_ms;
-        // Execution time = learned time × slowdown.
-        let duration_ticks = (m.times[m.times.len() - 1] * slowdown * 1000.0).round() as u64;
-        let learned_index = |t_ticks: u64| -> usize {
-            (((t_ticks as f64 / 1000.0 / slowdown) * rate).round() as usize).min(m.times.len() - 1)
-        };
-        let joints_at = |t_ticks: u64| -> [f64; NUM_JOINTS] { m.joints[learned_index(t_ticks)] };
-        let mut phase_start: Option<u64> = None;
-        let mut next_chunk = 0u64;
-        let mut settled_since: Option<u64> = None;
-        let mut last_gripper = [sim.sensed().gripper[0], sim.sensed().gripper[1]];
-        let mut moving_gripper = [false; 2];
-        let limit = 30_000 + duration_ticks + 2000;
-        for tick in 0..limit {
-            let state = *sim.sensed();
-            let sample = crate::stack::state_message(&state, 0);
-            let mut goals: Vec<TrajectoryGoal> = Vec::new();
-            match phase_start {
-                None if tick == 0 => {
-                    let mut g = TrajectoryGoal::empty(GoalKind::Target, goal_id);
-                    for side in Side::BOTH {
-                        let o = side.joint_offset();
-                        g.add_target(side, std::array::from_fn(|j| start[o + j]), 1);
+        match &self.stack {
+            None => {
+                let mut interp = Interpolator::new(interp_config);
+                let mut sim =
+                    SimBaxter::with_pose(model.clone(), robot, self.seed, [NEUTRAL, NEUTRAL]);
+                loop {
+                    let sample = crate::stack::state_message(sim.sensed(), 0);
+                    let (goals, done) = schedule.on_sample(&sample)?;
+                    if let Some(rec) = recorder.as_mut() {
+                        rec.sample(
+                            &RecordedSample {
+                                sample,
+                                hands: crate::capture::hand_poses(&model, &sample),
+                            },
+                            sample.robot.tick * 1_000_000,
+                        )?;
                     }
-                    goals.push(g);
-                    goal_id += 1;
-                }
-                None => {
-                    let close = (0..NUM_JOINTS).all(|j| {
-                        (state.position[j] - start[j]).abs() < 0.01
-                            && state.velocity[j].abs() < 0.02
-                    });
-                    settled_since = match (close, settled_since) {
-                        (true, None) => Some(tick),
-                        (true, s) => s,
-                        (false, _) => None,
-                    };
-                    if settled_since.is_some_and(|s| tick >= s + 500) {
-                        phase_start = Some(tick);
-                        exec.start_tick = tick;
-                    } else if tick > 30_000 {
-                        bail!("the robot did not reach the learned start posture within 30 s");
+                    if done {
+                        break;
                     }
+                    let command = interp
+                        .step(Some(&sample), &goals)
+                        .map(|c| crate::stack::robot_command(&c))
+                        .unwrap_or_default();
+                    while let Some(status) = interp.pop_status() {
+                        schedule.status(&status);
+                    }
+                    sim.command(&command)
+                        .context("commanding the simulated robot")?;
+                    sim.step();
                 }
-                Some(_) => {}
             }
-            if let Some(t0) = phase_start {
-                let elapsed = tick - t0;
-                if elapsed >= next_chunk && next_chunk <= duration_ticks {
-                    // Waypoints from the next step on, through at most 64 steps; renewed
-                    // half-way so the interpolator never runs out.
-                    let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, goal_id);
-                    goal_id += 1;
-                    g.arms = arms_bits;
-                    let mut count = 0;
-                    let mut at = (elapsed / step_ticks + 1) * step_ticks;
-                    while count < MAX_WAYPOINTS && at <= duration_ticks + step_ticks {
-                        let clamped = at.min(duration_ticks);
-                        g.waypoints[count] = GoalWaypoint {
-                            tick: t0 + clamped,
-                            position: joints_at(clamped),
-                        };
-                        count += 1;
-                        if clamped == duration_ticks {
-                            break;
+            Some(prefix) => {
+                let bus = Bus::new(prefix, &format!("tactus-replay-{}", std::process::id()))
+                    .context("joining the iceoryx2 bus")?;
+                let goals_out = bus.publisher::<GoalTopic>()?;
+                let samples = bus.subscriber::<SampleTopic>()?;
+                let statuses = bus.subscriber::<StatusTopic>()?;
+                let mut last_sample = std::time::Instant::now();
+                'run: loop {
+                    let mut got = false;
+                    while let Some(sample) = samples.next()? {
+                        got = true;
+                        let (goals, done) = schedule.on_sample(&sample)?;
+                        if let Some(rec) = recorder.as_mut() {
+                            rec.sample(
+                                &RecordedSample {
+                                    sample,
+                                    hands: crate::capture::hand_poses(&model, &sample),
+                                },
+                                sample.robot.tick * 1_000_000,
+                            )?;
                         }
-                        at += step_ticks;
+                        for g in &goals {
+                            goals_out.send(g)?;
+                        }
+                        if done {
+                            break 'run;
+                        }
                     }
-                    g.waypoint_count = count as u32;
-                    goals.push(g);
-                    next_chunk = elapsed + step_ticks * (MAX_WAYPOINTS as u64 / 2);
-                }
-                for (a, side) in m.arms.iter().enumerate() {
-                    let q: [f64; ARM_JOINTS] = state.arm_position(*side);
-                    let f = model.arm(*side).fk(&q, Tool::Gripper);
-                    if elapsed <= duration_ticks {
-                        exec.tips[a].push(vec![f.pos.x, f.pos.y, f.pos.z]);
+                    while let Some(status) = statuses.next()? {
+                        schedule.status(&status);
                     }
+                    if got {
+                        last_sample = std::time::Instant::now();
+                    } else if last_sample.elapsed() > std::time::Duration::from_secs(5) {
+                        bail!(
+                            "no samples from stack {prefix:?} for 5 s: is `tactus up --realtime \
+                             --prefix {prefix}` running?"
+                        );
+                    }
+                    if tactus_rt::os::termination_requested() {
+                        bail!("interrupted");
+                    }
+                    std::thread::sleep(std::time::Duration::from_micros(500));
                 }
             }
-            if let Some(rec) = recorder.as_mut() {
-                rec.sample(
-                    &RecordedSample {
-                        sample,
-                        hands: crate::capture::hand_poses(&model, &sample),
-                    },
-                    tick * 1_000_000,
-                )?;
-            }
-            let mut command = interp
-                .step(Some(&sample), &goals)
-                .map(|c| crate::stack::robot_command(&c))
-                .unwrap_or_default();
-            while let Some(status) = interp.pop_status() {
-                let replaced = status.reason == tactus_ipc::GoalReason::Replaced as u16;
-                if status.state == tactus_ipc::GoalState::Rejected as u8
-                    || (status.state == tactus_ipc::GoalState::Aborted as u8 && !replaced)
-                {
-                    exec.goals_rejected
-                        .push(format!("goal {}: {}", status.goal_id, status.text()));
-                }
-            }
-            if let Some(t0) = phase_start {
-                let now_s = (tick - t0) as f64 / 1000.0;
-                exec.learned_index.push(learned_index(tick - t0));
-                for &(time, side, closes) in &m.events {
-                    if ((time * slowdown * 1000.0).round() as u64) == tick - t0 {
-                        command.grippers[side.index()] = Some(if closes { 0.0 } else { 100.0 });
-                    }
-                }
-                for side in Side::BOTH {
-                    let g = state.gripper[side.index()];
-                    let moving = (g - last_gripper[side.index()]).abs() > 1e-6;
-                    if moving && !moving_gripper[side.index()] {
-                        let closes = g < last_gripper[side.index()];
-                        exec.gripper_onsets
-                            .push((side, closes, (now_s * 1000.0) as usize));
-                    }
-                    moving_gripper[side.index()] = moving;
-                    last_gripper[side.index()] = g;
-                }
-                if tick - t0 > duration_ticks + 1000 {
-                    break;
-                }
-            }
-            sim.command(&command)
-                .context("commanding the simulated robot")?;
-            sim.step();
         }
         if let Some(rec) = recorder {
             rec.finish()?;
         }
-        Ok(self.report_of(&m, &exec))
+        Ok(self.report_of(&m, &schedule.exec))
     }
 
     fn report_of(&self, m: &Model, exec: &Executed) -> serde_json::Value {
@@ -478,6 +451,163 @@ impl ReplayCmd {
             "goals_rejected": exec.goals_rejected,
             "arms": arms,
         })
+    }
+}
+
+/// What to send when: the move to the start posture, then the learned trajectory as timed
+/// waypoint goals renewed half-way and the gripper events as gripper goals, all keyed to the
+/// robot's ticks, so the same schedule drives the in-process sim and a running stack.
+struct Schedule<'a> {
+    m: &'a Model,
+    model: &'a BaxterModel,
+    slowdown: f64,
+    step_ticks: u64,
+    duration_ticks: u64,
+    rate: f64,
+    goal_id: u64,
+    first_tick: Option<u64>,
+    phase_start: Option<u64>,
+    settled_since: Option<u64>,
+    next_chunk: u64,
+    start_id: u64,
+    start_sent: u64,
+    start_heard: bool,
+    events_sent: usize,
+    last_gripper: Option<[f64; 2]>,
+    moving_gripper: [bool; 2],
+    exec: Executed,
+}
+
+impl Schedule<'_> {
+    fn next_id(&mut self) -> u64 {
+        self.goal_id += 1;
+        self.goal_id
+    }
+
+    /// The learned sample that execution tick `t` (from the trajectory's start) plays.
+    fn learned_index(&self, t: u64) -> usize {
+        (((t as f64 / 1000.0 / self.slowdown) * self.rate).round() as usize)
+            .min(self.m.times.len() - 1)
+    }
+
+    /// Takes one robot sample; returns the goals to send now, and whether the replay is over.
+    fn on_sample(&mut self, s: &JointSample) -> Result<(Vec<TrajectoryGoal>, bool)> {
+        let tick = s.robot.tick;
+        let first = *self.first_tick.get_or_insert(tick);
+        let start = self.m.joints[0];
+        let mut goals = Vec::new();
+        let Some(t0) = self.phase_start else {
+            // The move to the start posture, sent again every 200 ms until the interpolator
+            // answers (over iceoryx2 a message sent before the connection is made is lost).
+            if !self.start_heard && (tick == first || tick >= self.start_sent + 200) {
+                if tick == first {
+                    self.start_id = self.next_id();
+                }
+                let mut g = TrajectoryGoal::empty(GoalKind::Target, self.start_id);
+                for side in Side::BOTH {
+                    let o = side.joint_offset();
+                    // In the future even after the trip over the bus; the limits make it late.
+                    g.add_target(side, std::array::from_fn(|j| start[o + j]), tick + 100);
+                }
+                goals.push(g);
+                self.start_sent = tick;
+                return Ok((goals, false));
+            }
+            let close = (0..NUM_JOINTS)
+                .all(|j| (s.position[j] - start[j]).abs() < 0.01 && s.velocity[j].abs() < 0.05);
+            self.settled_since = match (close, self.settled_since) {
+                (true, None) => Some(tick),
+                (true, since) => since,
+                (false, _) => None,
+            };
+            if self.settled_since.is_some_and(|since| tick >= since + 500) {
+                self.phase_start = Some(tick);
+                self.exec.start_tick = tick;
+            } else if tick > first + 30_000 {
+                bail!("the robot did not reach the learned start posture within 30 s");
+            }
+            return Ok((goals, false));
+        };
+        let elapsed = tick - t0;
+        // Each gripper event 200 ms ahead, applied at its own tick.
+        while let Some(&(time, side, closes)) = self.m.events.get(self.events_sent) {
+            let at = (time * self.slowdown * 1000.0).round() as u64;
+            if at > elapsed + 200 {
+                break;
+            }
+            let mut g = TrajectoryGoal::empty(GoalKind::Gripper, self.next_id());
+            g.arms = arm_bits::of(side);
+            g.target[side.index()][0] = if closes { 0.0 } else { 100.0 };
+            g.apply_tick = t0 + at;
+            goals.push(g);
+            self.events_sent += 1;
+        }
+        if elapsed >= self.next_chunk && self.next_chunk <= self.duration_ticks {
+            // Waypoints from the next step on, through at most 64 steps; renewed half-way so
+            // the interpolator never runs out.
+            let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, self.next_id());
+            g.arms = self
+                .m
+                .arms
+                .iter()
+                .fold(0u8, |b, side| b | arm_bits::of(*side));
+            let mut count = 0;
+            let mut at = (elapsed / self.step_ticks + 1) * self.step_ticks;
+            while count < MAX_WAYPOINTS && at <= self.duration_ticks + self.step_ticks {
+                let clamped = at.min(self.duration_ticks);
+                g.waypoints[count] = GoalWaypoint {
+                    tick: t0 + clamped,
+                    position: self.m.joints[self.learned_index(clamped)],
+                };
+                count += 1;
+                if clamped == self.duration_ticks {
+                    break;
+                }
+                at += self.step_ticks;
+            }
+            g.waypoint_count = count as u32;
+            goals.push(g);
+            self.next_chunk = elapsed + self.step_ticks * (MAX_WAYPOINTS as u64 / 2);
+        }
+        if elapsed <= self.duration_ticks {
+            for (a, side) in self.m.arms.iter().enumerate() {
+                let f = self
+                    .model
+                    .arm(*side)
+                    .fk(&s.arm_position(*side), Tool::Gripper);
+                self.exec.tips[a].push(vec![f.pos.x, f.pos.y, f.pos.z]);
+            }
+            self.exec.learned_index.push(self.learned_index(elapsed));
+        }
+        let last = self.last_gripper.unwrap_or(s.gripper);
+        for side in Side::BOTH {
+            let i = side.index();
+            let moving = (s.gripper[i] - last[i]).abs() > 1e-6;
+            if moving && !self.moving_gripper[i] {
+                let index = (elapsed as usize).min(self.exec.tips[0].len().saturating_sub(1));
+                self.exec
+                    .gripper_onsets
+                    .push((side, s.gripper[i] < last[i], index));
+            }
+            self.moving_gripper[i] = moving;
+        }
+        self.last_gripper = Some(s.gripper);
+        Ok((goals, elapsed > self.duration_ticks + 1000))
+    }
+
+    /// Notes a status of the interpolator (rejections and aborts other than replacement).
+    fn status(&mut self, status: &tactus_ipc::GoalStatus) {
+        if status.goal_id == self.start_id {
+            self.start_heard = true;
+        }
+        let replaced = status.reason == tactus_ipc::GoalReason::Replaced as u16;
+        if status.state == tactus_ipc::GoalState::Rejected as u8
+            || (status.state == tactus_ipc::GoalState::Aborted as u8 && !replaced)
+        {
+            self.exec
+                .goals_rejected
+                .push(format!("goal {}: {}", status.goal_id, status.text()));
+        }
     }
 }
 

@@ -481,6 +481,9 @@ impl TeachCmd {
             report: None,
             waypoint_ms: 200,
             slowdown: None,
+            // A stack's robot replays itself; the simulated teacher's demonstrations replay
+            // in the built-in simulation.
+            stack: self.teacher.is_none().then(|| self.prefix.clone()),
             seed: 1,
             json: false,
             model: self.model.clone(),

@@ -292,6 +292,30 @@ fn a_densely_sampled_smooth_path_is_followed_on_time() {
     assert_within_limits(&cmds);
 }
 
+#[test]
+fn gripper_goals_set_the_grippers_from_their_apply_tick_and_hold_them() {
+    let mut close = TrajectoryGoal::empty(GoalKind::Gripper, 31);
+    close.arms = arm_bits::LEFT;
+    close.target[0][0] = 0.0;
+    close.apply_tick = 400;
+    let mut bad = TrajectoryGoal::empty(GoalKind::Gripper, 32);
+    bad.arms = arm_bits::RIGHT;
+    bad.target[1][0] = 140.0;
+    let (cmds, statuses) = run(1000, &[(100, close), (100, bad)]);
+    assert_eq!(cmds[399].grippers, 0, "not before its apply tick");
+    for c in &cmds[400..] {
+        assert_eq!(c.grippers, arm_bits::LEFT);
+        assert_eq!(c.gripper[0], 0.0);
+    }
+    assert_eq!(
+        *states_of(&statuses, 31).last().unwrap(),
+        GoalState::Reached
+    );
+    let (r, text) = rejected_reason(&statuses, 32);
+    assert_eq!(r, GoalReason::OutOfRange);
+    assert!(text.contains("right gripper opening 140"), "{text}");
+}
+
 fn rejected_reason(statuses: &[GoalStatus], id: u64) -> (GoalReason, String) {
     let s = statuses.iter().find(|s| s.goal_id == id).unwrap();
     assert_eq!(s.goal_state(), GoalState::Rejected, "{}", s.text());
