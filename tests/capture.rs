@@ -2,7 +2,7 @@
 //! the simulated teacher's demonstrations, and damaged files.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Output;
 
 mod common;
 
@@ -16,32 +16,6 @@ fn scratch(name: &str) -> PathBuf {
     common::scratch("capture", name)
 }
 
-/// A paused lockstep stack, stopped when dropped.
-struct Stack(Child);
-
-impl Stack {
-    fn start(prefix: &str) -> Stack {
-        Stack(
-            Command::new(env!("CARGO_BIN_EXE_tactus"))
-                .args(["up", "--lockstep", "--paused", "--prefix", prefix])
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        )
-    }
-}
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        unsafe extern "C" {
-            fn kill(pid: i32, sig: i32) -> i32;
-        }
-        // SAFETY: kill(2) on our own child.
-        unsafe { kill(self.0.id() as i32, 15) };
-        let _ = self.0.wait();
-    }
-}
-
 fn inspect(dir: &Path, file: &str) -> (serde_json::Value, String) {
     let o = tactus(dir, &["inspect", file, "--json"]);
     assert!(o.status.success(), "{}", text(&o));
@@ -52,7 +26,7 @@ fn inspect(dir: &Path, file: &str) -> (serde_json::Value, String) {
 fn lockstep_capture_records_every_sample_and_damage_is_reported() {
     let dir = scratch("lockstep");
     let prefix = format!("capture-test-{}", std::process::id());
-    let _stack = Stack::start(&prefix);
+    let _stack = common::Stack::start(&["--lockstep", "--paused"], &prefix);
     let o = tactus(
         &dir,
         &[

@@ -250,20 +250,6 @@ fn a_truncated_demonstration_still_teaches_what_it_holds() {
     );
 }
 
-/// A real-time stack (`tactus up --realtime`) on its own prefix, stopped when dropped.
-struct Stack(std::process::Child);
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        unsafe extern "C" {
-            fn kill(pid: i32, sig: i32) -> i32;
-        }
-        // SAFETY: kill(2) on our own child.
-        unsafe { kill(self.0.id() as i32, 15) };
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn a_learned_task_replays_on_a_running_stack() {
     let dir = scratch("stack");
@@ -285,14 +271,7 @@ fn a_learned_task_replays_on_a_running_stack() {
     let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
     assert!(out.status.success(), "{}", text(&out));
     let prefix = format!("replay{}", std::process::id());
-    let _stack = Stack(
-        std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
-            .args(["up", "--realtime", "--prefix", &prefix])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let _stack = common::Stack::start(&["--realtime"], &prefix);
     let out = tactus(
         &dir,
         &[

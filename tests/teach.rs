@@ -153,32 +153,11 @@ fn blink_records_lists_deletes_learns_previews_and_replays() {
     );
 }
 
-/// A real-time stack (`tactus up --realtime`) on its own prefix, stopped when dropped.
-struct Stack(std::process::Child);
-
-impl Drop for Stack {
-    fn drop(&mut self) {
-        unsafe extern "C" {
-            fn kill(pid: i32, sig: i32) -> i32;
-        }
-        // SAFETY: kill(2) on our own child.
-        unsafe { kill(self.0.id() as i32, 15) };
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn blink_records_from_a_running_stack() {
     let dir = common::scratch("teach", "stack");
     let prefix = format!("blink{}", std::process::id());
-    let _stack = Stack(
-        Command::new(env!("CARGO_BIN_EXE_tactus"))
-            .args(["up", "--realtime", "--prefix", &prefix])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let _stack = common::Stack::start(&["--realtime"], &prefix);
     let command = format!(
         "{} teach --prefix {prefix} --dir demos",
         env!("CARGO_BIN_EXE_tactus")

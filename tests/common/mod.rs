@@ -29,3 +29,34 @@ pub fn scratch(suite: &str, name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// A `tactus up` stack started with `args` (e.g. `["--realtime"]`) on its own prefix,
+/// stopped (SIGTERM) and reaped when dropped.
+pub struct Stack(std::process::Child);
+
+impl Stack {
+    /// Starts `tactus up ARGS --prefix PREFIX`, its output discarded.
+    pub fn start(args: &[&str], prefix: &str) -> Stack {
+        Stack(
+            Command::new(env!("CARGO_BIN_EXE_tactus"))
+                .arg("up")
+                .args(args)
+                .args(["--prefix", prefix])
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null())
+                .spawn()
+                .expect("tactus up starts"),
+        )
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        unsafe extern "C" {
+            fn kill(pid: i32, sig: i32) -> i32;
+        }
+        // SAFETY: kill(2) on our own child.
+        unsafe { kill(self.0.id() as i32, 15) };
+        let _ = self.0.wait();
+    }
+}

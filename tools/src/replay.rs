@@ -296,6 +296,18 @@ impl ReplayCmd {
                 goals_rejected: Vec::new(),
             },
         };
+        let mut record = |sample: &JointSample| -> Result<()> {
+            match recorder.as_mut() {
+                Some(rec) => rec.sample(
+                    &RecordedSample {
+                        sample: *sample,
+                        hands: crate::capture::hand_poses(&model, sample),
+                    },
+                    sample.robot.tick * 1_000_000,
+                ),
+                None => Ok(()),
+            }
+        };
         match &self.stack {
             None => {
                 let mut interp = Interpolator::new(interp_config);
@@ -304,15 +316,7 @@ impl ReplayCmd {
                 loop {
                     let sample = crate::stack::state_message(sim.sensed(), 0);
                     let (goals, done) = schedule.on_sample(&sample)?;
-                    if let Some(rec) = recorder.as_mut() {
-                        rec.sample(
-                            &RecordedSample {
-                                sample,
-                                hands: crate::capture::hand_poses(&model, &sample),
-                            },
-                            sample.robot.tick * 1_000_000,
-                        )?;
-                    }
+                    record(&sample)?;
                     if done {
                         break;
                     }
@@ -340,15 +344,7 @@ impl ReplayCmd {
                     while let Some(sample) = samples.next()? {
                         got = true;
                         let (goals, done) = schedule.on_sample(&sample)?;
-                        if let Some(rec) = recorder.as_mut() {
-                            rec.sample(
-                                &RecordedSample {
-                                    sample,
-                                    hands: crate::capture::hand_poses(&model, &sample),
-                                },
-                                sample.robot.tick * 1_000_000,
-                            )?;
-                        }
+                        record(&sample)?;
                         for g in &goals {
                             goals_out.send(g)?;
                         }
