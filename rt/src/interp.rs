@@ -847,28 +847,38 @@ impl Interpolator {
         // to brake); then try half of it, then stopping at the point. If none is in time (the
         // arm is behind), take the quickest, so a late arm catches up instead of falling
         // further behind by stopping at every point.
-        let mut best: Option<((f64, f64), f64)> = None;
-        for (sv, sa) in [(1.0, 1.0), (1.0, 0.0), (0.5, 0.0), (0.0, 0.0)] {
-            let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * sv);
-            let a: [f64; ARM_JOINTS] = core::array::from_fn(|j| bend[j] * sa);
-            if let Ok(d) = arm.plan(&target, &v, &a, Some(requested), true) {
-                if d <= requested + 0.5 * TICK_S {
-                    best = Some(((sv, sa), d));
-                    break;
-                }
-                if best.is_none_or(|(_, b)| d < b) {
-                    best = Some(((sv, sa), d));
-                }
-            }
-        }
-        let planned = match best {
-            Some(((sv, sa), _)) => {
-                let v: [f64; ARM_JOINTS] = core::array::from_fn(|j| through[j] * sv);
-                let a: [f64; ARM_JOINTS] = core::array::from_fn(|j| bend[j] * sa);
-                arm.plan(&target, &v, &a, Some(requested), false)
-            }
-            None => Err(()),
+        let options = [(1.0, 1.0), (1.0, 0.0), (0.5, 0.0), (0.0, 0.0)];
+        let scaled = |(sv, sa): (f64, f64)| -> ([f64; ARM_JOINTS], [f64; ARM_JOINTS]) {
+            (
+                core::array::from_fn(|j| through[j] * sv),
+                core::array::from_fn(|j| bend[j] * sa),
+            )
         };
+        // The common case, one plan: the first option is in time.
+        let (v, a) = scaled(options[0]);
+        let mut planned = arm.plan(&target, &v, &a, Some(requested), false);
+        if !planned.is_ok_and(|d| d <= requested + 0.5 * TICK_S) {
+            let mut best: Option<((f64, f64), f64)> = planned.ok().map(|d| (options[0], d));
+            for &option in &options[1..] {
+                let (v, a) = scaled(option);
+                if let Ok(d) = arm.plan(&target, &v, &a, Some(requested), true) {
+                    if d <= requested + 0.5 * TICK_S {
+                        best = Some((option, d));
+                        break;
+                    }
+                    if best.is_none_or(|(_, b)| d < b) {
+                        best = Some((option, d));
+                    }
+                }
+            }
+            planned = match best {
+                Some((option, _)) => {
+                    let (v, a) = scaled(option);
+                    arm.plan(&target, &v, &a, Some(requested), false)
+                }
+                None => Err(()),
+            };
+        }
         if planned.is_ok() {
             arm.start(from);
         } else {
