@@ -169,8 +169,9 @@ pub enum GoalKind {
     KeepAlive = 2,
     /// Stops the goal: decelerate within limits and hold.
     Cancel = 3,
-    /// Sets the grippers of `arms` from `apply_tick` on: `target[arm][0]` is the opening [%]
-    /// (0 closed … 100 open). Independent of the arms' motion goals.
+    /// Sets the grippers of `arms` at `apply_tick`: `target[arm][0]` is the opening [%]
+    /// (0 closed … 100 open). Independent of the arms' motion goals; the robot keeps the
+    /// gripper there until told otherwise.
     Gripper = 4,
 }
 

@@ -51,6 +51,8 @@ pub struct InterpConfig {
 const STATUS_QUEUE: usize = 64;
 /// Goals waiting for their apply tick.
 const PENDING_GOALS: usize = 8;
+/// Ticks a gripper goal's opening is repeated in the commands (a lost command is not fatal).
+const GRIPPER_COMMAND_TICKS: u64 = 50;
 
 type Text = FixedString<{ tactus_ipc::STATUS_TEXT_LEN }>;
 
@@ -230,8 +232,8 @@ pub struct Interpolator {
     ticks_without_sample: u64,
     last_sample: Stamp,
     pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
-    /// Commanded gripper openings [%], once a gripper goal set them.
-    gripper: [Option<f64>; 2],
+    /// Gripper openings [%] a gripper goal set, and the tick until which they are sent.
+    gripper: [Option<(f64, u64)>; 2],
     statuses: Deque<GoalStatus, STATUS_QUEUE>,
     dropped_statuses: u64,
 }
@@ -429,7 +431,9 @@ impl Interpolator {
             cmd.acceleration[o..o + ARM_JOINTS].copy_from_slice(&arm.a);
         }
         for side in Side::BOTH {
-            if let Some(g) = self.gripper[side.index()] {
+            if let Some((g, until)) = self.gripper[side.index()]
+                && self.now < until
+            {
                 cmd.grippers |= arm_bits::of(side);
                 cmd.gripper[side.index()] = g;
             }
@@ -551,7 +555,9 @@ impl Interpolator {
         }
     }
 
-    /// Gripper openings from now on (held in every command until changed).
+    /// Gripper openings from now on, sent for [`GRIPPER_COMMAND_TICKS`] (the robot keeps a
+    /// gripper where it was last sent; sending it for ever would override the gripper
+    /// buttons of a person teaching the arm afterwards).
     fn accept_gripper(&mut self, goal: &TrajectoryGoal) {
         let id = goal.goal_id;
         if goal.arms == 0 {
@@ -570,7 +576,10 @@ impl Interpolator {
         }
         for side in Side::BOTH {
             if goal.arms & arm_bits::of(side) != 0 {
-                self.gripper[side.index()] = Some(goal.target[side.index()][0]);
+                self.gripper[side.index()] = Some((
+                    goal.target[side.index()][0],
+                    self.now + GRIPPER_COMMAND_TICKS,
+                ));
             }
         }
         let now = self.now;

@@ -293,7 +293,7 @@ fn a_densely_sampled_smooth_path_is_followed_on_time() {
 }
 
 #[test]
-fn gripper_goals_set_the_grippers_from_their_apply_tick_and_hold_them() {
+fn gripper_goals_set_the_grippers_from_their_apply_tick_for_a_while() {
     let mut close = TrajectoryGoal::empty(GoalKind::Gripper, 31);
     close.arms = arm_bits::LEFT;
     close.target[0][0] = 0.0;
@@ -303,10 +303,12 @@ fn gripper_goals_set_the_grippers_from_their_apply_tick_and_hold_them() {
     bad.target[1][0] = 140.0;
     let (cmds, statuses) = run(1000, &[(100, close), (100, bad)]);
     assert_eq!(cmds[399].grippers, 0, "not before its apply tick");
-    for c in &cmds[400..] {
+    for c in &cmds[400..450] {
         assert_eq!(c.grippers, arm_bits::LEFT);
         assert_eq!(c.gripper[0], 0.0);
     }
+    // Then no longer: a person's gripper buttons are not overridden.
+    assert!(cmds[450..].iter().all(|c| c.grippers == 0));
     assert_eq!(
         *states_of(&statuses, 31).last().unwrap(),
         GoalState::Reached
