@@ -87,6 +87,46 @@ fn a_tempo_step_is_followed_within_three_seconds() {
     assert!(before >= 0.85, "F = {before:.3}");
 }
 
+/// Seconds after `change` until every later committed beat lies within 70 ms of a true beat.
+fn seconds_to_regain_the_grid(truth: &[f64], beats: &[Beat], change: f64) -> f64 {
+    let off = |b: &Beat| {
+        truth
+            .iter()
+            .map(|t| (t - b.time_s).abs())
+            .fold(f64::INFINITY, f64::min)
+            > 0.07
+    };
+    let end = truth.last().unwrap() + 0.2;
+    beats
+        .iter()
+        .filter(|b| b.time_s > change && b.time_s < end && off(b))
+        .map(|b| b.time_s - change)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn after_a_tempo_step_the_beats_are_back_on_the_grid_within_two_seconds() {
+    for (before, after, seed) in [(100.0, 140.0, 5), (150.0, 110.0, 8)] {
+        let change = 12.0;
+        let truth = beat_times(|t| if t < change { before } else { after }, 0.4, 26.0);
+        let (beats, _, _) = run(&render(&truth, 22_050, 26.0, seed), 22_050, 1);
+        for pair in beats.windows(2) {
+            let gap = pair[1].time_s - pair[0].time_s;
+            assert!(
+                gap >= 0.4 * pair[1].period_s,
+                "{before} → {after} BPM: beats {:.3} and {:.3} are too close",
+                pair[0].time_s,
+                pair[1].time_s
+            );
+        }
+        let regained = seconds_to_regain_the_grid(&truth, &beats, change);
+        assert!(
+            regained <= 2.0,
+            "{before} → {after} BPM: a beat {regained:.2} s after the change is off the grid"
+        );
+    }
+}
+
 #[test]
 fn beats_committed_before_a_cut_do_not_depend_on_what_follows() {
     let truth = beat_times(|t| 110.0 + t, 0.1, 20.0);

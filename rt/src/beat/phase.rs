@@ -105,6 +105,28 @@ impl BeatScore {
         self.frames += 1;
     }
 
+    /// Rebuilds the score of every held frame from its onset strength at beat period `period`
+    /// (after an abrupt tempo change, so that the old beat grid is not extrapolated).
+    pub fn rescore(&mut self, period: f64) {
+        let period = period.clamp(4.0, Self::max_period());
+        self.prepare_weights(period);
+        let oldest = self.frames.saturating_sub(CAPACITY as u64);
+        let (lo, _) = gap_range(period);
+        let alpha = self.config.memory;
+        for n in oldest..self.frames {
+            let mut best = 0.0f64;
+            for (k, w) in self.weights.iter().enumerate() {
+                let gap = (lo + k) as u64;
+                if gap > n - oldest {
+                    break;
+                }
+                best = best.max(w * self.at(n - gap));
+            }
+            let slot = (n % CAPACITY as u64) as usize;
+            self.score[slot] = (1.0 - alpha) * self.onset[slot] + alpha * best;
+        }
+    }
+
     /// The frame in `[from, to]` (both past) with the highest score.
     pub fn best_recent(&self, from: u64, to: u64) -> Option<u64> {
         let to = to.min(self.frames.checked_sub(1)?);
@@ -200,6 +222,21 @@ mod tests {
         // A wrong expectation is corrected most of the way towards the evidence.
         let (beat, _) = score.predict(period, 512.0, 503.0, 530.0);
         assert!((506.0..=509.5).contains(&beat), "{beat}");
+    }
+
+    #[test]
+    fn rescoring_at_the_right_period_recovers_a_grid_scored_at_a_wrong_one() {
+        let mut score = BeatScore::new(PhaseConfig::default());
+        // Pulses every 40 frames, scored as if the period were 62: the chain of scores breaks.
+        for n in 0..600u64 {
+            score.push(if n % 40 == 7 { 1.0 } else { 0.02 }, 62.0);
+        }
+        let wrong = score.at(567);
+        score.rescore(40.0);
+        assert!(score.at(567) > 1.5 * wrong, "{} vs {wrong}", score.at(567));
+        assert_eq!(score.best_recent(560, 599), Some(567));
+        let (beat, _) = score.predict(40.0, 607.0, 600.0, 620.0);
+        assert!((beat - 607.0).abs() <= 0.5, "{beat}");
     }
 
     #[test]

@@ -59,9 +59,9 @@ impl Default for TempoConfig {
             bins_per_octave: 60,
             window_s: 6.0,
             decay_s: 3.0,
-            short_decay_s: 1.0,
+            short_decay_s: 0.5,
             short_weight: 0.5,
-            change_updates: 6,
+            change_updates: 3,
             change_margin: 1.5,
             prior_bpm: 120.0,
             prior_octaves: 0.8,
@@ -391,7 +391,11 @@ impl TempoEstimator {
         let current = argmax(&self.posterior);
         let short = argmax(&self.short_evidence);
         let ratio = (self.bpms[short] / self.bpms[current]).log2();
-        let octave_apart = (ratio.abs() - 1.0).abs() < 0.06;
+        let near = |r: f64| (ratio.abs() - r.log2()).abs() < 0.05;
+        let octave_apart = near(2.0) || near(4.0);
+        // A 3:2, 3:1 or 4:3 pair is as often two metrical levels of one tempo (triple meter, dotted
+        // rhythms) as a real change: it must be preferred twice as long.
+        let metrical = near(1.5) || near(3.0) || near(4.0 / 3.0);
         let clearer =
             self.short_evidence[short] > self.change_margin * self.short_evidence[current];
         let different = ratio.abs() > 0.11 && !octave_apart && clearer;
@@ -401,7 +405,12 @@ impl TempoEstimator {
             self.change_candidate = short;
             self.change_streak = u32::from(different);
         }
-        if self.change_streak >= self.change_updates {
+        let needed = if metrical {
+            2 * self.change_updates
+        } else {
+            self.change_updates
+        };
+        if self.change_streak >= needed {
             let half = self.drift_kernel.len() / 2;
             for p in &mut self.posterior {
                 *p *= 0.5;

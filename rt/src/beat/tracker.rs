@@ -31,6 +31,10 @@ pub struct TrackerConfig {
     /// Constant added to every beat time: where in a frame the onset function peaks relative
     /// to the sound's start.
     pub onset_offset_s: f64,
+    /// A tempo estimate that moves by more than this ratio (log, e.g. 0.06 = 6 %) in one update
+    /// is an abrupt tempo change: the beat score is rebuilt at the new period and the phase
+    /// found afresh, instead of extrapolating the old beat grid; 0 disables it.
+    pub rephase_on_change: f64,
 }
 
 impl Default for TrackerConfig {
@@ -45,6 +49,7 @@ impl Default for TrackerConfig {
             silence_db: -60.0,
             silence_hold_s: 1.0,
             onset_offset_s: 0.0,
+            rephase_on_change: 0.06,
         }
     }
 }
@@ -113,6 +118,8 @@ struct Analysis {
     /// Analysis-clock seconds of frame 0's nominal time.
     frame0_s: f64,
     last_beat_frame: Option<f64>,
+    /// The last committed beat, kept across a re-phase so that no beat is committed twice.
+    last_committed_frame: Option<f64>,
     last_loud_frame: Option<u64>,
     committed: u64,
     report_frames: bool,
@@ -152,6 +159,7 @@ impl BeatTracker {
                 estimate: None,
                 frame0_s,
                 last_beat_frame: None,
+                last_committed_frame: None,
                 last_loud_frame: None,
                 committed: 0,
                 report_frames: false,
@@ -276,7 +284,14 @@ impl Analysis {
                 .index
                 .is_multiple_of(self.config.tempo_every_frames as u64)
         {
-            self.estimate = Some(self.tempo.update());
+            let previous = self.estimate;
+            let estimate = self.tempo.update();
+            self.estimate = Some(estimate);
+            let jump = previous.map_or(0.0, |p| (estimate.period_frames / p.period_frames).ln());
+            if self.config.rephase_on_change > 0.0 && jump.abs() > self.config.rephase_on_change {
+                self.score.rescore(estimate.period_frames);
+                self.last_beat_frame = None;
+            }
         }
         let period = self
             .estimate
@@ -315,10 +330,17 @@ impl Analysis {
             Some(last) => last + period,
             None => {
                 let from = now.saturating_sub(period.round() as u64);
-                match self.score.best_recent(from, now) {
-                    Some(best) => best as f64 + period,
-                    None => return,
+                let Some(best) = self.score.best_recent(from, now) else {
+                    return;
+                };
+                let mut expected = best as f64 + period;
+                // After a re-phase: not within half a period of a beat already committed.
+                if let Some(committed) = self.last_committed_frame {
+                    while expected < committed + 0.5 * period {
+                        expected += period;
+                    }
                 }
+                expected
             }
         };
         let earliest_frame = self.time_frame(emit_s + self.config.min_notice_s);
@@ -330,12 +352,17 @@ impl Analysis {
         if self.frame_time(expected) - emit_s > self.config.commit_ahead_s {
             return;
         }
+        let not_before = self
+            .last_committed_frame
+            .map_or(f64::MIN, |c| c + 0.5 * period);
         let earliest = earliest_frame
             .max(expected - 0.25 * period)
+            .max(not_before)
             .max(now as f64 + 1.0);
         let latest = (expected + 0.25 * period).max(earliest);
         let (beat, _) = self.score.predict(period, expected, earliest, latest);
         self.last_beat_frame = Some(beat);
+        self.last_committed_frame = Some(beat);
         let time_s = self.frame_time(beat);
         let event = Beat {
             time_s,
