@@ -127,6 +127,48 @@ fn after_a_tempo_step_the_beats_are_back_on_the_grid_within_two_seconds() {
     }
 }
 
+/// Median offset [ms] of the beats committed after 8 s from the nearest true beat (those
+/// within 70 ms of one).
+fn median_offset_ms(truth: &[f64], beats: &[Beat]) -> f64 {
+    let mut offsets: Vec<f64> = beats
+        .iter()
+        .filter(|b| b.time_s > 8.0)
+        .map(|b| {
+            let nearest = truth
+                .iter()
+                .min_by(|x, y| (*x - b.time_s).abs().total_cmp(&(*y - b.time_s).abs()))
+                .unwrap();
+            1000.0 * (b.time_s - nearest)
+        })
+        .filter(|o| o.abs() < 70.0)
+        .collect();
+    assert!(
+        offsets.len() > 20,
+        "only {} beats on the grid",
+        offsets.len()
+    );
+    offsets.sort_by(f64::total_cmp);
+    offsets[offsets.len() / 2]
+}
+
+#[test]
+fn beats_in_a_tempo_ramp_are_placed_as_well_as_at_a_steady_tempo() {
+    let seconds = 26.0;
+    let steady = beat_times(|_| 112.0, 0.3, seconds);
+    let (beats, _, _) = run(&render(&steady, 22_050, seconds, 4), 22_050, 1);
+    let baseline = median_offset_ms(&steady, &beats);
+    for (from, to, seed) in [(90.0, 135.0, 4), (140.0, 95.0, 6)] {
+        let truth = beat_times(|t| from + (to - from) * t / seconds, 0.3, seconds);
+        let (beats, _, _) = run(&render(&truth, 22_050, seconds, seed), 22_050, 1);
+        let median = median_offset_ms(&truth, &beats);
+        eprintln!("{from} → {to} BPM: median offset {median:+.1} ms (steady {baseline:+.1})");
+        assert!(
+            (median - baseline).abs() <= 8.0,
+            "{from} → {to} BPM: median offset {median:+.1} ms, at a steady tempo {baseline:+.1} ms"
+        );
+    }
+}
+
 #[test]
 fn beats_committed_before_a_cut_do_not_depend_on_what_follows() {
     let truth = beat_times(|t| 110.0 + t, 0.1, 20.0);
