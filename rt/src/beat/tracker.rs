@@ -32,10 +32,10 @@ pub struct TrackerConfig {
     /// to the sound's start. The default, -5 ms, is the detector's measured delay: committed
     /// beats fell a median 4.5 ms after the true beats over 100 generated clips and 7 recordings.
     pub onset_offset_s: f64,
-    /// A tempo estimate that moves by more than this ratio (log, e.g. 0.06 = 6 %) in one update
-    /// is an abrupt tempo change: the beat score is rebuilt at the new period and the phase
-    /// found afresh, instead of extrapolating the old beat grid; 0 disables it.
-    pub rephase_on_change: f64,
+    /// On an abrupt tempo change (the estimate moving by more than 6 % in one update) rebuild
+    /// the beat score at the new period and find the phase afresh, instead of extrapolating the
+    /// old beat grid.
+    pub rephase_on_change: bool,
     /// The tempo estimate trails a tempo that keeps changing (a ramp, an accelerando) by about
     /// this long (seconds): beats are placed with the period extrapolated this far along the
     /// estimate's own smoothed trend; 0 disables it.
@@ -54,7 +54,7 @@ impl Default for TrackerConfig {
             silence_db: -60.0,
             silence_hold_s: 1.0,
             onset_offset_s: -0.005,
-            rephase_on_change: 0.06,
+            rephase_on_change: true,
             trend_lead_s: 2.0,
         }
     }
@@ -138,8 +138,9 @@ struct Analysis {
 const DOWNMIX_BLOCK: usize = 1024;
 /// Time constant of each of the tempo-trend smoothers, seconds.
 const TREND_SMOOTHING_S: f64 = 1.0;
-/// A tempo estimate jump (log) larger than this restarts the trend: a step, not a ramp.
-const TREND_RESET: f64 = 0.06;
+/// A tempo estimate that moves by more than this (log-ratio) in one update changed abruptly: a
+/// step, not a ramp or jitter.
+const ABRUPT_CHANGE: f64 = 0.06;
 /// Largest log-period trend believed, per second (a tempo halving in 7 s).
 const MAX_TREND: f64 = 0.1;
 
@@ -307,13 +308,14 @@ impl Analysis {
             self.estimate = Some(estimate);
             let jump = previous.map_or(0.0, |p| (estimate.period_frames / p.period_frames).ln());
             let log_period = estimate.period_frames.ln();
-            if self.config.rephase_on_change > 0.0 && jump.abs() > self.config.rephase_on_change {
+            let abrupt = jump.abs() > ABRUPT_CHANGE;
+            if abrupt && self.config.rephase_on_change {
                 self.score.rescore(estimate.period_frames);
                 self.last_beat_frame = None;
             }
             // While the history fills, the estimate converges: that is no trend.
             let warming = history_s < self.config.tempo.window_s - 1.0 / FRAME_RATE;
-            if previous.is_none() || warming || jump.abs() > TREND_RESET {
+            if previous.is_none() || warming || abrupt {
                 self.log_period_mean = log_period;
                 self.period_trend = 0.0;
             } else {
