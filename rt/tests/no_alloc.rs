@@ -141,7 +141,12 @@ fn interpolator_and_sampler_steps_allocate_nothing() {
 #[test]
 fn the_beat_tracker_allocates_nothing_per_hop() {
     for (rate, channels) in [(44_100u32, 2usize), (22_050, 1), (48_000, 1)] {
-        let truth = beat_times(|t| 100.0 + 2.0 * t, 0.3, 20.0);
+        // A ramp (the trend path), then a step (the re-phase path: the score is rebuilt).
+        let truth = beat_times(
+            |t| if t < 12.0 { 100.0 + 2.0 * t } else { 150.0 },
+            0.3,
+            20.0,
+        );
         let mono = render(&truth, rate, 20.0, 1);
         let audio: Vec<f32> = mono
             .iter()
@@ -149,6 +154,8 @@ fn the_beat_tracker_allocates_nothing_per_hop() {
             .collect();
         let mut tracker = BeatTracker::new(rate, TrackerConfig::default()).unwrap();
         let mut beats = 0usize;
+        let mut last_period = None;
+        let mut abrupt = false;
         let block = 512 * channels;
         let warmup = 2 * rate as usize * channels / block * block;
         for chunk in audio[..warmup].chunks(block) {
@@ -157,13 +164,17 @@ fn the_beat_tracker_allocates_nothing_per_hop() {
         let ((), n) = allocations(|| {
             for chunk in audio[warmup..].chunks(block) {
                 tracker.push_interleaved(chunk, channels, &mut |e| {
-                    if let TrackerEvent::Beat(_) = e {
+                    if let TrackerEvent::Beat(b) = e {
                         beats += 1;
+                        abrupt |=
+                            last_period.is_some_and(|p: f64| (b.period_s / p).ln().abs() > 0.06);
+                        last_period = Some(b.period_s);
                     }
                 });
             }
         });
         assert!(beats > 20, "{rate} Hz: only {beats} beats");
+        assert!(abrupt, "{rate} Hz: the tempo step was not taken as one");
         assert_eq!(
             n, 0,
             "{rate} Hz x {channels}: {n} allocations over 18 s of audio"
