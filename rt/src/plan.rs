@@ -224,12 +224,8 @@ pub fn slowdown_to_fit(path: &[[f64; ARM_JOINTS]], dt: f64, limits: &ArmLimits, 
         }
         for i in 0..path.len() - k {
             for j in 0..ARM_JOINTS {
-                let limit = share
-                    * match k {
-                        1 => limits.velocity[j],
-                        2 => limits.acceleration[j],
-                        _ => limits.jerk[j],
-                    };
+                let limit =
+                    share * [limits.velocity[j], limits.acceleration[j], limits.jerk[j]][k - 1];
                 let ratio = d(k, i, j).abs() / limit;
                 if ratio > 1.0 {
                     s = s.max(ratio.powf(1.0 / root));
@@ -321,8 +317,8 @@ mod tests {
         .fold(1.0, f64::max);
         assert!((s - want).abs() < 0.01 * want, "{s} vs {want}");
         assert!(s > 1.0);
-        let slow: Vec<[f64; ARM_JOINTS]> = path.iter().step_by(1).copied().collect();
-        assert!((slowdown_to_fit(&slow, dt * s, &l, 1.0) - 1.0).abs() < 0.02);
+        // The same samples, s times further apart, fit.
+        assert!((slowdown_to_fit(&path, dt * s, &l, 1.0) - 1.0).abs() < 0.02);
         assert_eq!(slowdown_to_fit(&path[..1], dt, &l, 1.0), 1.0);
     }
 }

@@ -9,6 +9,27 @@ use plotters::prelude::*;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
+/// The legend of every figure here: a framed, mostly opaque white box at `position`.
+fn draw_legend<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    font_size: u32,
+) -> Result<()>
+where
+    DB: DrawingBackend + 'a,
+    CT: CoordTranslate,
+    DrawingAreaErrorKind<DB::ErrorType>: std::error::Error + Send + Sync + 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", font_size))
+        .draw()
+        .context("drawing the legend")
+}
+
 fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
@@ -124,13 +145,7 @@ pub fn latency_histogram(path: &Path, title: &str, series: &[HistogramSeries<'_>
                 PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3))
             });
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 16))
-        .draw()
-        .context("drawing the legend")?;
+    draw_legend(&mut chart, SeriesLabelPosition::MiddleRight, 16)?;
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
@@ -217,13 +232,7 @@ pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> 
         .context("drawing the notice")?
         .label("notice (commit → beat)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-    onset
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .context("drawing the legend")?;
+    draw_legend(&mut onset, SeriesLabelPosition::MiddleRight, 14)?;
 
     let curve: Vec<(f64, f64)> = run
         .frames
@@ -315,14 +324,7 @@ pub fn dance_timeline(
         .context("drawing arrivals")?
         .label("pose reached (all joints within 0.05 rad)")
         .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, arrival_color.filled()));
-    beats
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .context("drawing the legend")?;
+    draw_legend(&mut beats, SeriesLabelPosition::UpperRight, 13)?;
 
     let mut joints = ChartBuilder::on(&middle)
         .margin(10)
@@ -357,14 +359,7 @@ pub fn dance_timeline(
             ))
         }))
         .context("drawing arrivals")?;
-    joints
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 11))
-        .draw()
-        .context("drawing the legend")?;
+    draw_legend(&mut joints, SeriesLabelPosition::UpperLeft, 11)?;
 
     let curve: Vec<(f64, f64)> = run.beats.iter().map(|b| (b.0, b.2)).collect();
     tempo_panel(&bottom, start..end, &curve, &[], beat_color)?;
@@ -476,14 +471,7 @@ pub fn lfd_figure(path: &Path, fig: &LfdFigure<'_>) -> Result<()> {
             .context("drawing centroids")?
             .label("ordered centroids")
             .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, centroid_color.filled()));
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .draw()
-            .context("drawing the legend")?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight, 12)?;
     }
     let coords = bottom.split_evenly((1, fig.names.len().max(1)));
     let end = fig.generalised.0.last().copied().unwrap_or(1.0).max(1e-9);
