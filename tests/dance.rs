@@ -65,7 +65,9 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
     let (ra, rb) = (report(&a), report(&b));
     assert_eq!(ra, rb, "two lockstep runs differ");
     let moves = ra["moves"].as_u64().unwrap();
-    assert!(moves >= 6, "{ra}");
+    // 20 s of music, the first move after the tempo has held for 2 s: five or six moves, as
+    // the seeded choice of the first pose (some are far from the start) falls.
+    assert!(moves >= 5, "{ra}");
     for key in ["median_ms", "p95_ms", "max_ms", "within_50ms"] {
         assert!(ra[key].is_number(), "{key} missing: {ra}");
     }

@@ -9,15 +9,24 @@ use common::drums::{Noise, beat_times, f_measure, render};
 
 /// Runs `samples` (interleaved, `channels`) through a tracker in 512-frame blocks.
 fn run(samples: &[f32], rate: u32, channels: usize) -> (Vec<Beat>, Vec<FrameReport>, BeatTracker) {
-    let mut tracker = BeatTracker::new(rate, TrackerConfig::default())
-        .unwrap()
-        .with_frame_reports();
+    run_with(samples, rate, channels, TrackerConfig::default())
+}
+
+/// The same with other settings.
+fn run_with(
+    samples: &[f32],
+    rate: u32,
+    channels: usize,
+    config: TrackerConfig,
+) -> (Vec<Beat>, Vec<FrameReport>, BeatTracker) {
+    let mut tracker = BeatTracker::new(rate, config).unwrap().with_frame_reports();
     let mut beats = Vec::new();
     let mut frames = Vec::new();
     for block in samples.chunks(512 * channels) {
         tracker.push_interleaved(block, channels, &mut |e| match e {
             TrackerEvent::Beat(b) => beats.push(b),
             TrackerEvent::Frame(f) => frames.push(f),
+            TrackerEvent::TempoFeatures(_) => {}
         });
     }
     (beats, frames, tracker)
@@ -167,6 +176,35 @@ fn beats_in_a_tempo_ramp_are_placed_as_well_as_at_a_steady_tempo() {
             "{from} → {to} BPM: median offset {median:+.1} ms, at a steady tempo {baseline:+.1} ms"
         );
     }
+}
+
+#[test]
+fn a_beat_grid_half_a_beat_off_is_moved_onto_the_beats() {
+    // The groove jumps by half a beat at 8 s: the grid the tracker has locked onto now falls
+    // between the beats, and looking for each beat near one period after the last keeps it there.
+    let jump = 8.0;
+    let mut truth = beat_times(|_| 120.0, 0.25, jump);
+    let after = beat_times(|_| 120.0, jump, 24.0);
+    truth.extend(&after);
+    let audio = render(&truth, 22_050, 24.0, 4);
+    let regained = |config: TrackerConfig| {
+        let (beats, _, _) = run_with(&audio, 22_050, 1, config);
+        seconds_to_regain_the_grid(&truth, &beats, jump)
+    };
+    let moved = regained(TrackerConfig::default());
+    let stuck = regained(TrackerConfig {
+        offbeat_ratio: 0.0,
+        ..TrackerConfig::default()
+    });
+    eprintln!("back on the beats {moved:.2} s after the jump ({stuck:.2} s without the check)");
+    assert!(
+        moved <= 5.0,
+        "a beat {moved:.2} s after the jump is off the grid"
+    );
+    assert!(
+        stuck > moved + 2.0,
+        "without the check: {stuck:.2} s; the test shows nothing"
+    );
 }
 
 #[test]

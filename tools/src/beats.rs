@@ -84,6 +84,12 @@ pub struct BeatsCmd {
     /// Also draw waveform, onset function, beats and tempo over time into this PNG.
     #[arg(long, value_name = "PNG")]
     pub plot: Option<PathBuf>,
+    /// Also write the tempo model's features at every tempo update into this file, for
+    /// training its likelihood (`scripts/train_tempo_model.py` reads it): a JSON header line
+    /// (feature names, bin tempi), then per update the time and every bin's features as
+    /// little-endian f32.
+    #[arg(long, value_name = "FILE")]
+    pub tempo_features: Option<PathBuf>,
     /// Encoding of raw PCM on stdin.
     #[arg(long, value_enum, default_value_t = RawFormat::S16le)]
     pub raw: RawFormat,
@@ -103,6 +109,8 @@ pub struct TrackRun {
     pub beats: Vec<Beat>,
     /// One report per onset frame (only when asked for).
     pub frames: Vec<FrameReport>,
+    /// The tempo model's features at every update (only when asked for).
+    pub tempo_features: Option<FeatureLog>,
     /// Waveform envelope: (time s, min, max) per 10 ms (only when asked for).
     pub envelope: Vec<(f64, f32, f32)>,
     /// Seconds of audio consumed.
@@ -115,22 +123,45 @@ pub struct TrackRun {
     pub warnings: Vec<String>,
 }
 
+/// The tempo model's features over a run: the bins' tempi and, per update, its time and every
+/// bin's features.
+pub struct FeatureLog {
+    /// Tempo of every bin, BPM.
+    pub bpms: Vec<f64>,
+    /// Per tempo update: seconds of audio consumed and the features, bin after bin.
+    pub updates: Vec<(f64, Vec<f32>)>,
+}
+
+/// What a [`track`] run keeps besides the beats.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Keep {
+    /// Every onset frame's report and the waveform envelope.
+    pub frames: bool,
+    /// Every tempo update's features.
+    pub tempo_features: bool,
+}
+
 /// Streams a source through the tracker block by block, calling `on_beat` with each beat as it
 /// commits (and the source, for its clock).
 pub fn track(
     source: &mut dyn AudioSource,
     config: TrackerConfig,
-    keep_frames: bool,
+    keep: Keep,
     on_beat: &mut dyn FnMut(&Beat, &dyn AudioSource) -> Result<()>,
 ) -> Result<TrackRun> {
     let spec = source.spec();
     let mut tracker = BeatTracker::new(spec.rate, config).context("starting the beat tracker")?;
+    let keep_frames = keep.frames;
     if keep_frames {
         tracker = tracker.with_frame_reports();
+    }
+    if keep.tempo_features {
+        tracker = tracker.with_tempo_features();
     }
     let mut run = TrackRun {
         beats: Vec::new(),
         frames: Vec::new(),
+        tempo_features: None,
         envelope: Vec::new(),
         duration_s: 0.0,
         rate: spec.rate,
@@ -160,6 +191,14 @@ pub fn track(
                 run.beats.push(beat);
             }
             TrackerEvent::Frame(frame) => run.frames.push(frame),
+            TrackerEvent::TempoFeatures(features) => {
+                let log = run.tempo_features.get_or_insert_with(|| FeatureLog {
+                    bpms: features.bpms.to_vec(),
+                    updates: Vec::new(),
+                });
+                log.updates
+                    .push((features.time_s, features.values.to_vec()));
+            }
         });
         if let Some(e) = failure.take() {
             return Err(e);
@@ -246,7 +285,10 @@ impl BeatsCmd {
             }
             Ok(())
         };
-        let keep = self.json || self.plot.is_some();
+        let keep = Keep {
+            frames: self.json || self.plot.is_some(),
+            tempo_features: self.tempo_features.is_some(),
+        };
         let run = track(source.as_mut(), self.tracker.config()?, keep, &mut print)?;
         for warning in &run.warnings {
             eprintln!("tactus beats: warning: {warning}");
@@ -262,8 +304,38 @@ impl BeatsCmd {
             crate::plot::beat_timeline(path, &input.display().to_string(), &run)
                 .with_context(|| format!("drawing {}", path.display()))?;
         }
+        if let Some(path) = &self.tempo_features {
+            write_tempo_features(path, &run)
+                .with_context(|| format!("writing tempo features to {}", path.display()))?;
+        }
         Ok(())
     }
+}
+
+/// Writes a run's tempo features: a JSON header line, then per update its time and features
+/// as little-endian f32.
+fn write_tempo_features(path: &std::path::Path, run: &TrackRun) -> Result<()> {
+    let (bpms, updates) = run
+        .tempo_features
+        .as_ref()
+        .map_or((&[][..], &[][..]), |log| {
+            (log.bpms.as_slice(), log.updates.as_slice())
+        });
+    let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let header = serde_json::json!({
+        "features": tactus_rt::beat::FEATURE_NAMES,
+        "bpms": bpms,
+        "updates": updates.len(),
+    });
+    writeln!(file, "{header}")?;
+    for (time_s, values) in updates {
+        file.write_all(&(*time_s as f32).to_le_bytes())?;
+        for v in values {
+            file.write_all(&v.to_le_bytes())?;
+        }
+    }
+    file.flush()?;
+    Ok(())
 }
 
 fn run_json(run: &TrackRun) -> serde_json::Value {
@@ -295,6 +367,10 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
             "frame_rate": tactus_rt::beat::FRAME_RATE,
             "first_time_s": run.frames.first().map_or(0.0, |f| f.time_s),
             "strength": run.frames.iter().map(|f| f.onset).collect::<Vec<_>>(),
+            "bands": (0..tactus_rt::beat::PHASE_BANDS)
+                .map(|b| run.frames.iter().map(|f| f.bands[b]).collect::<Vec<_>>())
+                .collect::<Vec<_>>(),
+            "band_edges_hz": tactus_rt::beat::PHASE_BAND_EDGES_HZ,
         },
         "warnings": run.warnings,
     })

@@ -12,7 +12,7 @@ use tactus_rt::beat::Beat;
 use tactus_rt::os;
 
 use crate::audio::{AudioSource, FileSource, PacedSource};
-use crate::beats::{TrackerArgs, track};
+use crate::beats::{Keep, TrackerArgs, track};
 use crate::mic::{MicSource, list_devices};
 
 /// Listen live: print tempo and beats as they are committed and publish them over iceoryx2.
@@ -114,7 +114,7 @@ impl ListenCmd {
             }
             Ok(())
         };
-        let run = track(source.as_mut(), config, false, &mut on_beat)?;
+        let run = track(source.as_mut(), config, Keep::default(), &mut on_beat)?;
         for warning in &run.warnings {
             eprintln!("tactus listen: warning: {warning}");
         }

@@ -8,12 +8,16 @@ mod onset;
 mod phase;
 mod resample;
 mod tempo;
+pub mod tempo_model;
 mod tracker;
 
-pub use onset::{ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame};
+pub use onset::{
+    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame, PHASE_BAND_EDGES_HZ,
+    PHASE_BANDS,
+};
 pub use phase::{BeatScore, PhaseConfig};
-pub use tempo::{TempoConfig, TempoEstimate, TempoEstimator};
-pub use tracker::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+pub use tempo::{FEATURE_NAMES, FEATURES, Likelihood, TempoConfig, TempoEstimate, TempoEstimator};
+pub use tracker::{Beat, BeatTracker, FrameReport, TempoFeatures, TrackerConfig, TrackerEvent};
 
 /// Why a tracker could not be built.
 #[derive(Debug, thiserror::Error)]

@@ -23,12 +23,19 @@ const BANDS_PER_OCTAVE: f64 = 12.0;
 const LOW_HZ: f64 = 30.0;
 const HIGH_HZ: f64 = 10_500.0;
 const LOG_MUL: f32 = 1.0;
+/// Bands of [`OnsetFrame::bands`].
+pub const PHASE_BANDS: usize = 6;
+/// Upper edges of those bands, Hz (the last one runs to the top of the filter bank).
+pub const PHASE_BAND_EDGES_HZ: [f64; PHASE_BANDS - 1] = [120.0, 250.0, 500.0, 1500.0, 4000.0];
+/// Upper edge of the bass bands of [`OnsetFrame::low_strength`], Hz.
+pub const DEFAULT_LOW_BAND_HZ: f64 = 200.0;
 /// How many frames back the flux compares against (10 ms at 100 fps).
 const FLUX_LAG: usize = 1;
 
 /// One triangular filter of the bank: first FFT bin and its weights.
 struct Band {
     start: usize,
+    centre: usize,
     weights: Vec<f32>,
 }
 
@@ -39,6 +46,12 @@ pub struct OnsetFrame {
     pub index: u64,
     /// Onset strength (non-negative, level-independent).
     pub strength: f32,
+    /// The same over the bass bands only (below the detector's low-band edge): kick drum and
+    /// bass notes, which mark the beat more often than the subdivisions do.
+    pub low_strength: f32,
+    /// The flux of each of [`PHASE_BAND_EDGES_HZ`]'s bands (lowest first): the beat phase
+    /// weighs them by how often each marks the beat rather than the off-beat.
+    pub bands: [f32; PHASE_BANDS],
     /// Loudness of the frame in dB relative to full scale (-120 for digital silence).
     pub level_db: f32,
 }
@@ -57,6 +70,10 @@ pub struct OnsetDetector {
     /// The last `FLUX_LAG + 1` log band vectors, newest at `history_pos`.
     history: Vec<Vec<f32>>,
     history_pos: usize,
+    /// Bands whose centre lies below the low-band edge (the first `low_bands` of `bands`).
+    low_bands: usize,
+    /// The phase band each filter of the bank belongs to.
+    phase_band: Vec<usize>,
 }
 
 impl Default for OnsetDetector {
@@ -68,6 +85,11 @@ impl Default for OnsetDetector {
 impl OnsetDetector {
     /// A detector with empty history (the signal before the first sample counts as silence).
     pub fn new() -> Self {
+        Self::with_low_band_hz(DEFAULT_LOW_BAND_HZ)
+    }
+
+    /// The same, with the bass bands of [`OnsetFrame::low_strength`] ending at `low_band_hz`.
+    pub fn with_low_band_hz(low_band_hz: f64) -> Self {
         let fft = FftPlanner::<f32>::new().plan_fft_forward(FRAME_LEN);
         let scratch = vec![Complex32::default(); fft.get_inplace_scratch_len()];
         let window = (0..FRAME_LEN)
@@ -78,6 +100,21 @@ impl OnsetDetector {
             .collect();
         let bands = filter_bank();
         let history = (0..=FLUX_LAG).map(|_| vec![0.0; bands.len()]).collect();
+        let bin_hz = f64::from(ANALYSIS_RATE) / FRAME_LEN as f64;
+        let low_bands = bands
+            .iter()
+            .take_while(|b| (b.centre as f64 * bin_hz) < low_band_hz)
+            .count();
+        let phase_band = bands
+            .iter()
+            .map(|b| {
+                let hz = b.centre as f64 * bin_hz;
+                PHASE_BAND_EDGES_HZ
+                    .iter()
+                    .filter(|&&edge| hz >= edge)
+                    .count()
+            })
+            .collect();
         Self {
             fft,
             window,
@@ -90,6 +127,8 @@ impl OnsetDetector {
             bands,
             history,
             history_pos: 0,
+            low_bands,
+            phase_band,
         }
     }
 
@@ -140,15 +179,25 @@ impl OnsetDetector {
             *value = (1.0 + LOG_MUL * sum).log10();
         }
         let mut flux = 0.0f32;
+        let mut low_flux = 0.0f32;
+        let mut phase_bands = [0.0f32; PHASE_BANDS];
         let last = current.len() - 1;
         for b in 0..current.len() {
+            if b == self.low_bands {
+                low_flux = flux;
+            }
             let lo = b.saturating_sub(1);
             let hi = (b + 1).min(last);
             let mut reference_max = reference[lo];
             for r in &reference[lo + 1..=hi] {
                 reference_max = reference_max.max(*r);
             }
-            flux += (current[b] - reference_max).max(0.0);
+            let rise = (current[b] - reference_max).max(0.0);
+            flux += rise;
+            phase_bands[self.phase_band[b]] += rise;
+        }
+        if self.low_bands >= current.len() {
+            low_flux = flux;
         }
         self.history_pos = newest;
         let index = self.frames;
@@ -156,6 +205,8 @@ impl OnsetDetector {
         OnsetFrame {
             index,
             strength: flux,
+            low_strength: low_flux,
+            bands: phase_bands,
             level_db,
         }
     }
@@ -208,6 +259,7 @@ fn filter_bank() -> Vec<Band> {
             let sum: f32 = weights.iter().sum();
             Band {
                 start: lo,
+                centre: mid,
                 weights: weights.iter().map(|w| w / sum).collect(),
             }
         })
@@ -288,5 +340,48 @@ mod tests {
             .map(|f| f.strength)
             .fold(0.0f32, f32::max);
         assert!(later < 0.01 * start, "{later} vs {start}");
+    }
+
+    fn burst(hz: f32) -> Vec<f32> {
+        let mut signal = vec![0.0f32; ANALYSIS_RATE as usize];
+        // A 20 ms raised-cosine attack and no end keep the energy near the tone's frequency.
+        for (i, x) in signal[8_000..].iter_mut().enumerate() {
+            let attack = (i as f32 / 441.0).min(1.0);
+            let envelope = 0.5 - 0.5 * (std::f32::consts::PI * attack).cos();
+            *x = 0.5
+                * envelope
+                * (std::f32::consts::TAU * hz * i as f32 / ANALYSIS_RATE as f32).sin();
+        }
+        signal
+    }
+
+    #[test]
+    fn bass_and_treble_onsets_land_in_their_bands() {
+        for (hz, band) in [
+            (70.0, 0),
+            (180.0, 1),
+            (700.0, 3),
+            (6_000.0, PHASE_BANDS - 1),
+        ] {
+            let frames = run(&burst(hz));
+            let peak = frames
+                .iter()
+                .max_by(|a, b| a.strength.total_cmp(&b.strength))
+                .unwrap();
+            let total: f32 = peak.bands.iter().sum();
+            assert!(
+                (total - peak.strength).abs() <= 1e-4 * peak.strength,
+                "{hz} Hz"
+            );
+            let loudest = (0..PHASE_BANDS)
+                .max_by(|&a, &b| peak.bands[a].total_cmp(&peak.bands[b]))
+                .unwrap();
+            assert_eq!(loudest, band, "{hz} Hz: {:?}", peak.bands);
+            if hz < 150.0 {
+                assert!(peak.low_strength > 0.9 * peak.strength, "{hz} Hz");
+            } else if hz > 1_000.0 {
+                assert!(peak.low_strength < 0.05 * peak.strength, "{hz} Hz");
+            }
+        }
     }
 }

@@ -127,6 +127,27 @@ impl BeatScore {
         }
     }
 
+    /// Sum over `beats` grid points `last, last - period, ...` (fractional frames, all past)
+    /// of the strongest onset within two frames of each; `None` when the oldest is no longer
+    /// held or `last` is not yet past.
+    pub fn grid_onsets(&self, last: f64, period: f64, beats: usize) -> Option<f64> {
+        let oldest = last - (beats.saturating_sub(1)) as f64 * period - 2.0;
+        let held_from = self.frames.saturating_sub(CAPACITY as u64) as f64;
+        if oldest < held_from || last + 2.0 >= self.frames as f64 {
+            return None;
+        }
+        let mut sum = 0.0;
+        for k in 0..beats {
+            let centre = (last - k as f64 * period).round() as u64;
+            let mut best = 0.0f64;
+            for frame in centre - 2..=centre + 2 {
+                best = best.max(self.onset[(frame % CAPACITY as u64) as usize]);
+            }
+            sum += best;
+        }
+        Some(sum)
+    }
+
     /// The frame in `[from, to]` (both past) with the highest score.
     pub fn best_recent(&self, from: u64, to: u64) -> Option<u64> {
         let to = to.min(self.frames.checked_sub(1)?);
@@ -246,5 +267,24 @@ mod tests {
             score.push(if n % 40 == 13 { 1.0 } else { 0.0 }, 40.0);
         }
         assert_eq!(score.best_recent(260, 299), Some(293));
+    }
+
+    #[test]
+    fn grid_onsets_sum_the_pulses_on_a_grid_and_not_between() {
+        let mut score = BeatScore::new(PhaseConfig::default());
+        for n in 0..500u64 {
+            score.push(if n % 40 == 13 { 1.0 } else { 0.1 }, 40.0);
+        }
+        // Pulses at 493, 453, ...; one frame of jitter is tolerated.
+        assert_eq!(score.grid_onsets(492.0, 40.0, 5), Some(5.0));
+        assert_eq!(score.grid_onsets(473.0, 40.0, 5), Some(0.5));
+        // Not yet past, or older than the history held: no answer.
+        assert_eq!(score.grid_onsets(498.5, 40.0, 5), None);
+        let mut long = BeatScore::new(PhaseConfig::default());
+        for _ in 0..2000 {
+            long.push(1.0, 40.0);
+        }
+        assert_eq!(long.grid_onsets(1990.0, 40.0, 30), None);
+        assert!(long.grid_onsets(1990.0, 40.0, 20).is_some());
     }
 }

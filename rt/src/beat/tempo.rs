@@ -2,6 +2,7 @@
 //! (Davies & Plumbley, as in the thesis), followed over time by a forward-filtered tempo HMM
 //! (BTrack's idea, with a small chance of an abrupt jump so that tempo changes are followed).
 
+use super::tempo_model;
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
@@ -49,6 +50,16 @@ pub struct TempoConfig {
     /// the spectrum's comb faster ones (its frequencies include every subdivision); their
     /// geometric blend peaks at the beat.
     pub spectrum_weight: f64,
+    /// Upper edge of the bass bands whose onsets the tempo model reads apart, Hz.
+    pub low_band_hz: f64,
+    /// How the evidence of a tempo update becomes a likelihood over the tempo bins.
+    pub likelihood: Likelihood,
+    /// Scale of the learned log-likelihood per update: successive updates share most of their
+    /// audio, so their evidence is not independent and is counted at this fraction.
+    pub model_temperature: f64,
+    /// Weight of the short memory's log comb evidence added to the learned log-likelihood:
+    /// the network leans on the long memory, which trails an abrupt tempo change by seconds.
+    pub model_short_weight: f64,
 }
 
 impl Default for TempoConfig {
@@ -70,6 +81,10 @@ impl Default for TempoConfig {
             evidence_power: 2.0,
             onset_power: 1.0,
             spectrum_weight: 0.5,
+            low_band_hz: 200.0,
+            likelihood: Likelihood::Learned,
+            model_temperature: 0.5,
+            model_short_weight: 0.0,
         }
     }
 }
@@ -89,6 +104,21 @@ pub struct TempoEstimate {
 pub struct TempoEstimator {
     frame_rate: f64,
     history: Vec<f32>,
+    /// Bass-band onset strengths, aligned with `history`.
+    low_history: Vec<f32>,
+    /// Bins the comb evidence is computed over beyond the tempo range at each end (a third of
+    /// the slowest tempo to three times the fastest), so every tempo's metrical relatives exist.
+    margin: usize,
+    /// Periods of the extended bins, frames.
+    ext_periods: Vec<f64>,
+    /// Log comb evidence over the extended bins, per [`Comb`] pass.
+    comb: [Vec<f64>; COMBS],
+    /// Features of every tempo bin, `FEATURES` per bin.
+    features: Vec<f32>,
+    likelihood: Likelihood,
+    model_temperature: f64,
+    model_short_weight: f64,
+    bins_per_octave: usize,
     history_pos: usize,
     filled: usize,
     fft_forward: Arc<dyn Fft<f32>>,
@@ -100,7 +130,6 @@ pub struct TempoEstimator {
     /// Magnitude spectrum of the weighted onset history (bins of `fft_len`).
     spectrum: Vec<f32>,
     spectrum_weight: f64,
-    periods: Vec<f64>,
     bpms: Vec<f64>,
     prior: Vec<f64>,
     evidence: Vec<f64>,
@@ -135,7 +164,13 @@ impl TempoEstimator {
         let bpms: Vec<f64> = (0..count)
             .map(|i| config.min_bpm * 2f64.powf(i as f64 / config.bins_per_octave as f64))
             .collect();
-        let periods: Vec<f64> = bpms.iter().map(|b| 60.0 * frame_rate / b).collect();
+        let margin = (3f64.log2() * config.bins_per_octave as f64).round() as usize;
+        let ext_periods: Vec<f64> = (0..count + 2 * margin)
+            .map(|i| {
+                let octave = (i as f64 - margin as f64) / config.bins_per_octave as f64;
+                60.0 * frame_rate / (config.min_bpm * 2f64.powf(octave))
+            })
+            .collect();
         let prior: Vec<f64> = bpms
             .iter()
             .map(|b| {
@@ -156,6 +191,15 @@ impl TempoEstimator {
         Self {
             frame_rate,
             history: vec![0.0; window],
+            low_history: vec![0.0; window],
+            margin,
+            ext_periods,
+            comb: std::array::from_fn(|_| vec![0.0; count + 2 * margin]),
+            features: vec![0.0; count * FEATURES],
+            likelihood: config.likelihood,
+            model_short_weight: config.model_short_weight,
+            model_temperature: config.model_temperature,
+            bins_per_octave: config.bins_per_octave,
             history_pos: 0,
             filled: 0,
             fft_forward,
@@ -166,7 +210,6 @@ impl TempoEstimator {
             acf: vec![0.0; max_lag],
             spectrum: vec![0.0; fft_len / 2 + 1],
             spectrum_weight: config.spectrum_weight.clamp(0.0, 1.0),
-            periods,
             bpms,
             prior,
             evidence: vec![0.0; count],
@@ -195,9 +238,10 @@ impl TempoEstimator {
         }
     }
 
-    /// Appends one onset strength.
-    pub fn push(&mut self, strength: f32) {
+    /// Appends one onset strength and its bass-band part.
+    pub fn push(&mut self, strength: f32, low_strength: f32) {
         self.history[self.history_pos] = strength;
+        self.low_history[self.history_pos] = low_strength;
         self.history_pos = (self.history_pos + 1) % self.history.len();
         self.filled = (self.filled + 1).min(self.history.len());
     }
@@ -211,17 +255,25 @@ impl TempoEstimator {
     pub fn update(&mut self) -> TempoEstimate {
         // Long memory for stability, short memory to notice a tempo change within a few beats;
         // their evidence is blended geometrically.
-        self.autocorrelate(self.decay_frames);
-        self.comb_evidence(1.0 - self.short_weight, true);
-        self.autocorrelate(self.short_decay_frames);
-        self.comb_evidence(self.short_weight, false);
+        self.autocorrelate(self.decay_frames, Band::Full);
+        self.comb_logs(Comb::LongFullAcf, Comb::LongFullSpectrum);
+        self.autocorrelate(self.decay_frames, Band::Low);
+        self.comb_logs(Comb::LongLowAcf, Comb::LongLowSpectrum);
+        self.autocorrelate(self.short_decay_frames, Band::Full);
+        self.comb_logs(Comb::ShortFullAcf, Comb::ShortFullSpectrum);
+        self.fill_features();
+        self.combine_evidence();
         self.forward_step();
         self.estimate()
     }
 
     /// Unbiased autocorrelation of the adaptively thresholded onset history.
-    fn autocorrelate(&mut self, decay_frames: f64) {
-        let n = self.history.len();
+    fn autocorrelate(&mut self, decay_frames: f64, band: Band) {
+        let history = match band {
+            Band::Full => &self.history,
+            Band::Low => &self.low_history,
+        };
+        let n = history.len();
         let start = if self.filled == n {
             self.history_pos
         } else {
@@ -236,10 +288,10 @@ impl TempoEstimator {
             let hi = (i + HALF + 1).min(valid);
             let mut sum = 0.0f32;
             for j in lo..hi {
-                sum += self.history[(start + j) % n];
+                sum += history[(start + j) % n];
             }
             let mean = sum / (hi - lo) as f32;
-            self.detrended[i] = (self.history[(start + i) % n] - mean)
+            self.detrended[i] = (history[(start + i) % n] - mean)
                 .max(0.0)
                 .powf(self.onset_power);
         }
@@ -277,13 +329,12 @@ impl TempoEstimator {
         }
     }
 
-    /// Comb filter bank: mean autocorrelation at the first harmonics of each candidate period
-    /// (each taken as the maximum over a tolerance growing with the harmonic).
-    /// Multiplies the evidence (reset first when `first`) by this history's comb evidence
-    /// raised to `share`.
-    fn comb_evidence(&mut self, share: f64, first: bool) {
+    /// Comb filter bank over the extended bins: log of the mean autocorrelation at the first
+    /// four harmonics of each period (each the maximum over a tolerance growing with the
+    /// harmonic) into `acf_out`, and log of the onset spectrum's harmonic comb into `spec_out`.
+    fn comb_logs(&mut self, acf_out: Comb, spec_out: Comb) {
         let usable = (self.filled as f64 * 0.67) as usize;
-        for (j, &period) in self.periods.iter().enumerate() {
+        for (i, &period) in self.ext_periods.iter().enumerate() {
             let mut sum = 0.0f64;
             let mut count = 0.0f64;
             for k in 1..=4usize {
@@ -306,19 +357,87 @@ impl TempoEstimator {
             } else {
                 1e-6
             };
-            let spectral = self.spectrum_comb(period);
-            let raw =
-                acf_comb.powf(1.0 - self.spectrum_weight) * spectral.powf(self.spectrum_weight);
-            if !first {
-                self.short_evidence[j] = raw * self.prior[j];
+            self.comb[acf_out as usize][i] = acf_comb.ln();
+            self.comb[spec_out as usize][i] = self.spectrum_comb(period).ln();
+        }
+    }
+
+    /// The features of every tempo bin: its own log comb evidence, its log tempo and square,
+    /// and the long-memory evidence of its metrical relatives (half, double, third, triple).
+    fn fill_features(&mut self) {
+        let octave = self.bins_per_octave as isize;
+        let third = self.margin as isize;
+        let relatives = [-octave, octave, -third, third];
+        let own = [
+            Comb::LongFullAcf,
+            Comb::LongFullSpectrum,
+            Comb::LongLowAcf,
+            Comb::LongLowSpectrum,
+            Comb::ShortFullAcf,
+            Comb::ShortFullSpectrum,
+        ];
+        for (j, row) in self.features.chunks_exact_mut(FEATURES).enumerate() {
+            let i = j + self.margin;
+            for (slot, comb) in row.iter_mut().zip(own) {
+                *slot = self.comb[comb as usize][i] as f32;
             }
-            let value = raw.powf(share);
-            self.evidence[j] = if first {
-                value
-            } else {
-                self.evidence[j] * value
+            let z = (self.bpms[j] / 120.0).log2();
+            row[Z] = z as f32;
+            row[Z2] = (z * z) as f32;
+            for (r, offset) in relatives.iter().enumerate() {
+                let at = (i as isize + offset) as usize;
+                for (c, comb) in own[..4].iter().enumerate() {
+                    row[8 + 4 * r + c] = self.comb[*comb as usize][at] as f32;
+                }
+            }
+        }
+        // Evidence as its log ratio to the update's best bin: how a tempo compares with the
+        // others, whatever the loudness or density of the music.
+        for f in (0..FEATURES).filter(|&f| f != Z && f != Z2) {
+            let best = self
+                .features
+                .iter()
+                .skip(f)
+                .step_by(FEATURES)
+                .fold(f32::MIN, |a, &b| a.max(b));
+            for value in self.features.iter_mut().skip(f).step_by(FEATURES) {
+                *value -= best;
+            }
+        }
+    }
+
+    /// Tempo evidence of every bin (before the tempo preference of the hand-set model) and the
+    /// short memory's, for the change detector.
+    fn combine_evidence(&mut self) {
+        let spectrum = self.spectrum_weight;
+        let long = 1.0 - self.short_weight;
+        for j in 0..self.bpms.len() {
+            let i = j + self.margin;
+            let at = |c: Comb| self.comb[c as usize][i];
+            let long_log =
+                (1.0 - spectrum) * at(Comb::LongFullAcf) + spectrum * at(Comb::LongFullSpectrum);
+            let short_log =
+                (1.0 - spectrum) * at(Comb::ShortFullAcf) + spectrum * at(Comb::ShortFullSpectrum);
+            self.short_evidence[j] = short_log.exp() * self.prior[j];
+            self.evidence[j] = match self.likelihood {
+                Likelihood::Comb => (long * long_log + self.short_weight * short_log).exp(),
+                Likelihood::Learned => {
+                    let row = &self.features[j * FEATURES..(j + 1) * FEATURES];
+                    learned_score(row) * self.model_temperature
+                        + self.model_short_weight * short_log
+                }
             };
         }
+    }
+
+    /// The features of the last update, [`FEATURES`] per tempo bin (for training the model).
+    pub fn features(&self) -> &[f32] {
+        &self.features
+    }
+
+    /// Tempo of every bin, BPM.
+    pub fn bpms(&self) -> &[f64] {
+        &self.bpms
     }
 
     /// Mean onset-spectrum magnitude at the first four harmonics of the tempo of `period`.
@@ -355,15 +474,20 @@ impl TempoEstimator {
             }
             self.predicted[j] = (1.0 - jump) * acc + jump / count as f64;
         }
-        let max_evidence = self.evidence.iter().cloned().fold(0.0, f64::max);
+        let learned = self.likelihood == Likelihood::Learned;
+        let max_evidence = self.evidence.iter().cloned().fold(f64::MIN, f64::max);
         let mut total = 0.0;
         for j in 0..count {
-            let e = if max_evidence > 0.0 {
-                self.evidence[j] / max_evidence
+            let likelihood = if learned {
+                (self.evidence[j] - max_evidence).exp() + 1e-3
             } else {
-                1.0
+                let e = if max_evidence > 0.0 {
+                    self.evidence[j] / max_evidence
+                } else {
+                    1.0
+                };
+                self.prior[j] * (e.powf(self.evidence_power) + 1e-3)
             };
-            let likelihood = self.prior[j] * (e.powf(self.evidence_power) + 1e-3);
             self.posterior[j] = self.predicted[j] * likelihood;
             total += self.posterior[j];
         }
@@ -413,12 +537,12 @@ impl TempoEstimator {
         if self.change_streak >= needed {
             let half = self.drift_kernel.len() / 2;
             for p in &mut self.posterior {
-                *p *= 0.5;
+                *p *= 1.0 - CHANGE_SHARE;
             }
             for (d, w) in self.drift_kernel.iter().enumerate() {
                 let i = short as isize + d as isize - half as isize;
                 if i >= 0 && (i as usize) < self.posterior.len() {
-                    self.posterior[i as usize] += 0.5 * w;
+                    self.posterior[i as usize] += CHANGE_SHARE * w;
                 }
             }
             self.change_streak = 0;
@@ -467,6 +591,95 @@ impl TempoEstimator {
     }
 }
 
+/// The learned log-likelihood of one tempo bin from its features (up to a constant shared by
+/// all bins): `v · tanh(W x + b) + u · x`, the weights of [`tempo_model`].
+fn learned_score(features: &[f32]) -> f64 {
+    let mut score = 0.0f32;
+    for h in 0..tempo_model::HIDDEN {
+        let mut a = tempo_model::HIDDEN_BIAS[h];
+        for (w, x) in tempo_model::HIDDEN_WEIGHTS[h].iter().zip(features) {
+            a += w * x;
+        }
+        score += tempo_model::OUTPUT_WEIGHTS[h] * a.tanh();
+    }
+    for (u, x) in tempo_model::LINEAR_WEIGHTS.iter().zip(features) {
+        score += u * x;
+    }
+    f64::from(score)
+}
+
+/// Which onset function an autocorrelation reads.
+#[derive(Clone, Copy)]
+enum Band {
+    Full,
+    Low,
+}
+
+/// One log comb evidence array: memory, band and comb kind.
+#[derive(Clone, Copy)]
+enum Comb {
+    LongFullAcf,
+    LongFullSpectrum,
+    LongLowAcf,
+    LongLowSpectrum,
+    ShortFullAcf,
+    ShortFullSpectrum,
+}
+const COMBS: usize = 6;
+
+/// Share of the tempo belief moved to a new tempo when the change detector fires.
+const CHANGE_SHARE: f64 = 0.8;
+
+/// Features per tempo bin of the learned likelihood.
+pub const FEATURES: usize = 24;
+/// Index of the log tempo feature, and of its square.
+const Z: usize = 6;
+const Z2: usize = 7;
+
+/// How tempo evidence becomes a likelihood.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Likelihood {
+    /// The small network of [`tempo_model`] over every bin's [`FEATURE_NAMES`], trained on
+    /// generated clips (`scripts/train_tempo_model.py`): it weighs the bass bands and the
+    /// metrical relatives, and so picks the level listeners tap more often.
+    Learned,
+    /// The hand-set comb evidence (autocorrelation × spectrum, long × short memory) sharpened
+    /// by `evidence_power`, times the log-normal preference `prior_bpm` / `prior_octaves`.
+    Comb,
+}
+
+/// What each feature of a tempo bin is (`lf` long memory full band, `ll` long memory bass
+/// bands, `sf` short memory full band; `acf` autocorrelation comb, `spec` spectrum comb; all
+/// logs; `z` = log2(bpm / 120); `half_`, `double_`, `third_`, `triple_`: the same at that
+/// metrical relative of the bin's tempo).
+pub const FEATURE_NAMES: [&str; FEATURES] = [
+    "lf_acf",
+    "lf_spec",
+    "ll_acf",
+    "ll_spec",
+    "sf_acf",
+    "sf_spec",
+    "z",
+    "z2",
+    "half_lf_acf",
+    "half_lf_spec",
+    "half_ll_acf",
+    "half_ll_spec",
+    "double_lf_acf",
+    "double_lf_spec",
+    "double_ll_acf",
+    "double_ll_spec",
+    "third_lf_acf",
+    "third_lf_spec",
+    "third_ll_acf",
+    "third_ll_spec",
+    "triple_lf_acf",
+    "triple_lf_spec",
+    "triple_ll_acf",
+    "triple_ll_spec",
+];
+
 /// Sum over the `valid - lag` products at `lag` of the exponential weights (closed form), so the
 /// weighted autocorrelation can be unbiased like the plain one.
 fn weight_sum(lag: usize, valid: usize, decay_frames: f64) -> f64 {
@@ -490,4 +703,60 @@ fn drift_kernel(octaves_per_s: f64, bins_per_octave: usize, seconds: f64) -> Vec
         *k /= sum;
     }
     kernel
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An estimator fed a click every `period` frames (bass and treble alike), updated at the end.
+    fn clicks(period: usize, config: &TempoConfig) -> (TempoEstimator, TempoEstimate) {
+        let mut tempo = TempoEstimator::new(100.0, config, 8);
+        let mut estimate = None;
+        for n in 0..1000 {
+            let click = if n % period == 0 { 1.0 } else { 0.01 };
+            tempo.push(click, 0.5 * click);
+            if n % 8 == 0 && n >= 150 {
+                estimate = Some(tempo.update());
+            }
+        }
+        (tempo, estimate.unwrap())
+    }
+
+    #[test]
+    fn features_compare_each_tempo_with_the_best() {
+        let (tempo, _) = clicks(50, &TempoConfig::default());
+        let bins = tempo.bpms().len();
+        assert_eq!(tempo.features().len(), bins * FEATURES);
+        for f in 0..FEATURES {
+            let column = tempo.features().iter().skip(f).step_by(FEATURES);
+            let best = column.clone().fold(f32::MIN, |a, &b| a.max(b));
+            assert!(
+                column.clone().all(|v| v.is_finite()),
+                "{}",
+                FEATURE_NAMES[f]
+            );
+            if f != Z && f != Z2 {
+                assert_eq!(best, 0.0, "{}", FEATURE_NAMES[f]);
+            }
+        }
+    }
+
+    #[test]
+    fn both_likelihoods_find_a_plain_pulse() {
+        for likelihood in [Likelihood::Learned, Likelihood::Comb] {
+            for (period, bpm) in [(50, 120.0), (60, 100.0), (40, 150.0)] {
+                let config = TempoConfig {
+                    likelihood,
+                    ..TempoConfig::default()
+                };
+                let (_, estimate) = clicks(period, &config);
+                assert!(
+                    (estimate.bpm / bpm - 1.0).abs() < 0.03,
+                    "{likelihood:?}: {bpm} BPM read as {:.1}",
+                    estimate.bpm
+                );
+            }
+        }
+    }
 }

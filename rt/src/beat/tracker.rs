@@ -2,7 +2,9 @@
 //! beats committed ahead of time.
 
 use super::BeatError;
-use super::onset::{ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame};
+use super::onset::{
+    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame, PHASE_BANDS,
+};
 use super::phase::{BeatScore, PhaseConfig};
 use super::resample::StreamResampler;
 use super::tempo::{TempoConfig, TempoEstimate, TempoEstimator};
@@ -40,6 +42,14 @@ pub struct TrackerConfig {
     /// this long (seconds): beats are placed with the period extrapolated this far along the
     /// estimate's own smoothed trend; 0 disables it.
     pub trend_lead_s: f64,
+    /// Weight of each phase band's flux (lowest first, see
+    /// [`PHASE_BAND_EDGES_HZ`](super::PHASE_BAND_EDGES_HZ)) in the onset strength the beat
+    /// phase follows; all 1 is the plain onset function.
+    pub phase_band_weights: [f64; PHASE_BANDS],
+    /// When the onsets of the last few seconds fall halfway between the committed beats this
+    /// many times more strongly than on them (summed over the beats, for a second in a row),
+    /// the beat grid moves by half a beat; 0 never moves it.
+    pub offbeat_ratio: f64,
 }
 
 impl Default for TrackerConfig {
@@ -56,6 +66,8 @@ impl Default for TrackerConfig {
             onset_offset_s: -0.005,
             rephase_on_change: true,
             trend_lead_s: 2.0,
+            phase_band_weights: [1.0; PHASE_BANDS],
+            offbeat_ratio: 1.2,
         }
     }
 }
@@ -82,6 +94,8 @@ pub struct FrameReport {
     pub time_s: f64,
     /// Onset strength.
     pub onset: f32,
+    /// Onset strength per phase band (see [`OnsetFrame::bands`]).
+    pub bands: [f32; PHASE_BANDS],
     /// Loudness, dBFS.
     pub level_db: f32,
     /// Current tempo estimate, BPM (0 before the first estimate).
@@ -90,13 +104,26 @@ pub struct FrameReport {
     pub confidence: f64,
 }
 
+/// The tempo model's per-bin features at one tempo update, for training its likelihood.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TempoFeatures<'a> {
+    /// Seconds of audio consumed at the update.
+    pub time_s: f64,
+    /// Tempo of every bin, BPM.
+    pub bpms: &'a [f64],
+    /// [`FEATURES`](super::tempo::FEATURES) values per bin, bins in the order of `bpms`.
+    pub values: &'a [f32],
+}
+
 /// What [`BeatTracker::push`] reports.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum TrackerEvent {
+pub enum TrackerEvent<'a> {
     /// A newly committed beat.
     Beat(Beat),
     /// One analysed frame (only when frame reports are enabled).
     Frame(FrameReport),
+    /// One tempo update's features (only when feature reports are enabled).
+    TempoFeatures(TempoFeatures<'a>),
 }
 
 /// Streaming beat tracker for mono or interleaved audio at any sample rate.
@@ -133,6 +160,9 @@ struct Analysis {
     last_loud_frame: Option<u64>,
     committed: u64,
     report_frames: bool,
+    report_features: bool,
+    /// Tempo updates in a row the committed grid has looked half a beat off.
+    offbeat_streak: u32,
 }
 
 const DOWNMIX_BLOCK: usize = 1024;
@@ -141,6 +171,10 @@ const TREND_SMOOTHING_S: f64 = 1.0;
 /// A tempo estimate that moves by more than this (log-ratio) in one update changed abruptly: a
 /// step, not a ramp or jitter.
 const ABRUPT_CHANGE: f64 = 0.06;
+/// Seconds of onsets the off-beat check compares (at least 4 and at most 16 beats).
+const OFFBEAT_WINDOW_S: f64 = 5.0;
+/// Consecutive tempo updates (~80 ms each) the off-beat check must fail before the grid moves.
+const OFFBEAT_UPDATES: u32 = 12;
 /// Largest log-period trend believed, per second (a tempo halving in 7 s).
 const MAX_TREND: f64 = 0.1;
 
@@ -168,7 +202,7 @@ impl BeatTracker {
             input_rate,
             input_consumed: 0,
             resampler,
-            onset: OnsetDetector::new(),
+            onset: OnsetDetector::with_low_band_hz(config.tempo.low_band_hz),
             analysis: Analysis {
                 config,
                 tempo,
@@ -182,6 +216,8 @@ impl BeatTracker {
                 last_loud_frame: None,
                 committed: 0,
                 report_frames: false,
+                report_features: false,
+                offbeat_streak: 0,
             },
             staged: vec![0.0; DOWNMIX_BLOCK],
             non_finite: 0,
@@ -191,6 +227,12 @@ impl BeatTracker {
     /// Also report every analysed frame as [`TrackerEvent::Frame`].
     pub fn with_frame_reports(mut self) -> Self {
         self.analysis.report_frames = true;
+        self
+    }
+
+    /// Also report every tempo update's features as [`TrackerEvent::TempoFeatures`].
+    pub fn with_tempo_features(mut self) -> Self {
+        self.analysis.report_features = true;
         self
     }
 
@@ -286,6 +328,33 @@ impl BeatTracker {
 }
 
 impl Analysis {
+    /// Moves the beat grid by half a beat when the recent onsets have kept falling between the
+    /// committed beats rather than on them (a phase locked onto the off-beats stays there: each
+    /// next beat is looked for near one period after the last).
+    fn check_offbeat(&mut self, now: u64, period: f64) {
+        let ratio = self.config.offbeat_ratio;
+        let Some(committed) = self.last_committed_frame.filter(|_| ratio > 0.0) else {
+            self.offbeat_streak = 0;
+            return;
+        };
+        let mut last = committed;
+        while last + 2.0 >= now as f64 {
+            last -= period;
+        }
+        let beats = (OFFBEAT_WINDOW_S * FRAME_RATE / period)
+            .round()
+            .clamp(4.0, 16.0) as usize;
+        let on = self.score.grid_onsets(last, period, beats);
+        let off = self.score.grid_onsets(last - 0.5 * period, period, beats);
+        let off_beat = matches!((on, off), (Some(on), Some(off)) if off > ratio * on);
+        self.offbeat_streak = if off_beat { self.offbeat_streak + 1 } else { 0 };
+        if self.offbeat_streak >= OFFBEAT_UPDATES {
+            // The next beat is looked for half a period after the last committed one.
+            self.last_beat_frame = Some(committed - 0.5 * period);
+            self.offbeat_streak = 0;
+        }
+    }
+
     fn frame_time(&self, frame: f64) -> f64 {
         self.frame0_s + frame * HOP as f64 / f64::from(ANALYSIS_RATE)
     }
@@ -295,8 +364,14 @@ impl Analysis {
     }
 
     fn on_frame(&mut self, frame: OnsetFrame, emit_s: f64, sink: &mut dyn FnMut(TrackerEvent)) {
-        let strength = f64::from(frame.strength);
-        self.tempo.push(frame.strength);
+        let strength = frame
+            .bands
+            .iter()
+            .zip(&self.config.phase_band_weights)
+            .map(|(b, w)| f64::from(*b) * w)
+            .sum::<f64>()
+            .max(0.0);
+        self.tempo.push(frame.strength, frame.low_strength);
         let history_s = self.tempo.history_s();
         if history_s >= 1.5
             && frame
@@ -306,6 +381,14 @@ impl Analysis {
             let previous = self.estimate;
             let estimate = self.tempo.update();
             self.estimate = Some(estimate);
+            self.check_offbeat(frame.index, estimate.period_frames);
+            if self.report_features {
+                sink(TrackerEvent::TempoFeatures(TempoFeatures {
+                    time_s: emit_s,
+                    bpms: self.tempo.bpms(),
+                    values: self.tempo.features(),
+                }));
+            }
             let jump = previous.map_or(0.0, |p| (estimate.period_frames / p.period_frames).ln());
             let log_period = estimate.period_frames.ln();
             let abrupt = jump.abs() > ABRUPT_CHANGE;
@@ -346,6 +429,7 @@ impl Analysis {
             sink(TrackerEvent::Frame(FrameReport {
                 time_s: self.frame_time(frame.index as f64),
                 onset: frame.strength,
+                bands: frame.bands,
                 level_db: frame.level_db,
                 bpm: self.estimate.map_or(0.0, |e| e.bpm),
                 confidence: self.estimate.map_or(0.0, |e| e.confidence),

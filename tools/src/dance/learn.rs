@@ -10,7 +10,7 @@ use tactus_learners::dance::{BeatSource, DancePolicy, QConfig, learn, policy_dur
 use super::{load_poses, move_table, write_atomically};
 use crate::ModelArgs;
 use crate::audio::FileSource;
-use crate::beats::{TrackerArgs, settings_or_default, track};
+use crate::beats::{Keep, TrackerArgs, settings_or_default, track};
 
 /// Learn which moves between the dance poses fit the music: Q-learning with the thesis's
 /// rewards (+2 both arms reach the next pose within four beats, +1 one arm, −1 neither),
@@ -92,8 +92,13 @@ impl LearnDanceCmd {
             (Some(bpm), _) => BeatSource::Constant(*bpm),
             (None, Some(path)) => {
                 let mut file = FileSource::open(path)?;
-                let run = track(&mut file, self.tracker.config()?, false, &mut |_, _| Ok(()))
-                    .with_context(|| format!("tracking the beats of {}", path.display()))?;
+                let run = track(
+                    &mut file,
+                    self.tracker.config()?,
+                    Keep::default(),
+                    &mut |_, _| Ok(()),
+                )
+                .with_context(|| format!("tracking the beats of {}", path.display()))?;
                 for w in &run.warnings {
                     eprintln!("tactus learn-dance: warning: {w}");
                 }

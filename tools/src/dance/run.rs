@@ -604,15 +604,19 @@ fn run_realtime(
             let mut source = source;
             let bus = Bus::new(&prefix, "tactus-dance-listen")?;
             let publisher = bus.publisher::<BeatTopic>()?;
-            let run =
-                crate::beats::track(source.as_mut(), tracker_config, false, &mut |beat, src| {
+            let run = crate::beats::track(
+                source.as_mut(),
+                tracker_config,
+                crate::beats::Keep::default(),
+                &mut |beat, src| {
                     let clock = |t: f64| src.monotonic_ns_at(t).unwrap_or(0);
                     publisher
                         .send(&beat_event(beat, clock))
                         .context("publishing a beat")?;
                     let _ = beat_tx.send(*beat);
                     Ok(())
-                })?;
+                },
+            )?;
             Ok(run.duration_s)
         })
         .context("starting the listening thread")?;
