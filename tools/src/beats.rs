@@ -367,10 +367,10 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
             "frame_rate": tactus_rt::beat::FRAME_RATE,
             "first_time_s": run.frames.first().map_or(0.0, |f| f.time_s),
             "strength": run.frames.iter().map(|f| f.onset).collect::<Vec<_>>(),
-            "bands": (0..tactus_rt::beat::PHASE_BANDS)
+            "bands": (0..tactus_rt::beat::ONSET_BANDS)
                 .map(|b| run.frames.iter().map(|f| f.bands[b]).collect::<Vec<_>>())
                 .collect::<Vec<_>>(),
-            "band_edges_hz": tactus_rt::beat::PHASE_BAND_EDGES_HZ,
+            "band_edges_hz": tactus_rt::beat::ONSET_BAND_EDGES_HZ,
         },
         "warnings": run.warnings,
     })

@@ -12,8 +12,8 @@ pub mod tempo_model;
 mod tracker;
 
 pub use onset::{
-    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame, PHASE_BAND_EDGES_HZ,
-    PHASE_BANDS,
+    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BAND_EDGES_HZ, ONSET_BANDS, OnsetDetector,
+    OnsetFrame,
 };
 pub use phase::{BeatScore, PhaseConfig};
 pub use tempo::{FEATURE_NAMES, FEATURES, Likelihood, TempoConfig, TempoEstimate, TempoEstimator};

@@ -23,10 +23,10 @@ const BANDS_PER_OCTAVE: f64 = 12.0;
 const LOW_HZ: f64 = 30.0;
 const HIGH_HZ: f64 = 10_500.0;
 const LOG_MUL: f32 = 1.0;
-/// Bands of [`OnsetFrame::bands`].
-pub const PHASE_BANDS: usize = 6;
+/// Bands of [`OnsetFrame::bands`]: bass, low-mid, ... treble.
+pub const ONSET_BANDS: usize = 6;
 /// Upper edges of those bands, Hz (the last one runs to the top of the filter bank).
-pub const PHASE_BAND_EDGES_HZ: [f64; PHASE_BANDS - 1] = [120.0, 250.0, 500.0, 1500.0, 4000.0];
+pub const ONSET_BAND_EDGES_HZ: [f64; ONSET_BANDS - 1] = [120.0, 250.0, 500.0, 1500.0, 4000.0];
 /// Upper edge of the bass bands of [`OnsetFrame::low_strength`], Hz.
 pub const DEFAULT_LOW_BAND_HZ: f64 = 200.0;
 /// How many frames back the flux compares against (10 ms at 100 fps).
@@ -49,9 +49,9 @@ pub struct OnsetFrame {
     /// The same over the bass bands only (below the detector's low-band edge): kick drum and
     /// bass notes, which mark the beat more often than the subdivisions do.
     pub low_strength: f32,
-    /// The flux of each of [`PHASE_BAND_EDGES_HZ`]'s bands (lowest first): the beat phase
-    /// weighs them by how often each marks the beat rather than the off-beat.
-    pub bands: [f32; PHASE_BANDS],
+    /// The flux of each of [`ONSET_BAND_EDGES_HZ`]'s bands (lowest first; they sum to
+    /// `strength`), for looking at what marks the beats (`tactus beats --json`).
+    pub bands: [f32; ONSET_BANDS],
     /// Loudness of the frame in dB relative to full scale (-120 for digital silence).
     pub level_db: f32,
 }
@@ -73,7 +73,7 @@ pub struct OnsetDetector {
     /// Bands whose centre lies below the low-band edge (the first `low_bands` of `bands`).
     low_bands: usize,
     /// The phase band each filter of the bank belongs to.
-    phase_band: Vec<usize>,
+    band_of_filter: Vec<usize>,
 }
 
 impl Default for OnsetDetector {
@@ -105,11 +105,11 @@ impl OnsetDetector {
             .iter()
             .take_while(|b| (b.centre as f64 * bin_hz) < low_band_hz)
             .count();
-        let phase_band = bands
+        let band_of_filter = bands
             .iter()
             .map(|b| {
                 let hz = b.centre as f64 * bin_hz;
-                PHASE_BAND_EDGES_HZ
+                ONSET_BAND_EDGES_HZ
                     .iter()
                     .filter(|&&edge| hz >= edge)
                     .count()
@@ -128,7 +128,7 @@ impl OnsetDetector {
             history,
             history_pos: 0,
             low_bands,
-            phase_band,
+            band_of_filter,
         }
     }
 
@@ -180,7 +180,7 @@ impl OnsetDetector {
         }
         let mut flux = 0.0f32;
         let mut low_flux = 0.0f32;
-        let mut phase_bands = [0.0f32; PHASE_BANDS];
+        let mut band_flux = [0.0f32; ONSET_BANDS];
         let last = current.len() - 1;
         for b in 0..current.len() {
             if b == self.low_bands {
@@ -194,7 +194,7 @@ impl OnsetDetector {
             }
             let rise = (current[b] - reference_max).max(0.0);
             flux += rise;
-            phase_bands[self.phase_band[b]] += rise;
+            band_flux[self.band_of_filter[b]] += rise;
         }
         if self.low_bands >= current.len() {
             low_flux = flux;
@@ -206,7 +206,7 @@ impl OnsetDetector {
             index,
             strength: flux,
             low_strength: low_flux,
-            bands: phase_bands,
+            bands: band_flux,
             level_db,
         }
     }
@@ -361,7 +361,7 @@ mod tests {
             (70.0, 0),
             (180.0, 1),
             (700.0, 3),
-            (6_000.0, PHASE_BANDS - 1),
+            (6_000.0, ONSET_BANDS - 1),
         ] {
             let frames = run(&burst(hz));
             let peak = frames
@@ -373,7 +373,7 @@ mod tests {
                 (total - peak.strength).abs() <= 1e-4 * peak.strength,
                 "{hz} Hz"
             );
-            let loudest = (0..PHASE_BANDS)
+            let loudest = (0..ONSET_BANDS)
                 .max_by(|&a, &b| peak.bands[a].total_cmp(&peak.bands[b]))
                 .unwrap();
             assert_eq!(loudest, band, "{hz} Hz: {:?}", peak.bands);

@@ -502,9 +502,10 @@ impl TempoEstimator {
         self.detect_change();
     }
 
-    /// When the short memory has preferred one clearly different tempo (not an octave of the
-    /// current one) for `CHANGE_UPDATES` updates in a row, half of the belief moves there: an
-    /// abrupt tempo change is taken up without waiting for the long memory to forget.
+    /// When the short memory has preferred one clearly different tempo (less than
+    /// [`MAX_CHANGE`] away, so not another metrical level such as an octave or a triple) for
+    /// `change_updates` updates in a row, [`CHANGE_SHARE`] of the belief moves there: an abrupt
+    /// tempo change is taken up without waiting for the long memory to forget.
     fn detect_change(&mut self) {
         let argmax = |v: &[f64]| {
             v.iter()
@@ -516,13 +517,12 @@ impl TempoEstimator {
         let short = argmax(&self.short_evidence);
         let ratio = (self.bpms[short] / self.bpms[current]).log2();
         let near = |r: f64| (ratio.abs() - r.log2()).abs() < 0.05;
-        let octave_apart = near(2.0) || near(4.0);
-        // A 3:2, 3:1 or 4:3 pair is as often two metrical levels of one tempo (triple meter, dotted
+        // A 3:2 or 4:3 pair is as often two metrical levels of one tempo (triple meter, dotted
         // rhythms) as a real change: it must be preferred twice as long.
-        let metrical = near(1.5) || near(3.0) || near(4.0 / 3.0);
+        let metrical = near(1.5) || near(4.0 / 3.0);
         let clearer =
             self.short_evidence[short] > self.change_margin * self.short_evidence[current];
-        let different = ratio.abs() > 0.11 && !octave_apart && clearer;
+        let different = ratio.abs() > 0.11 && ratio.abs() < MAX_CHANGE.log2() && clearer;
         if different && self.change_candidate.abs_diff(short) <= 2 {
             self.change_streak += 1;
         } else {
@@ -627,6 +627,10 @@ enum Comb {
 }
 const COMBS: usize = 6;
 
+/// Largest tempo ratio the change detector takes for a change of tempo rather than of
+/// metrical level (songs that change tempo rarely change it by nearly a factor of two; the
+/// long memory still follows one that does).
+const MAX_CHANGE: f64 = 1.85;
 /// Share of the tempo belief moved to a new tempo when the change detector fires.
 const CHANGE_SHARE: f64 = 0.8;
 

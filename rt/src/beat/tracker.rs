@@ -3,7 +3,7 @@
 
 use super::BeatError;
 use super::onset::{
-    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, OnsetDetector, OnsetFrame, PHASE_BANDS,
+    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BANDS, OnsetDetector, OnsetFrame,
 };
 use super::phase::{BeatScore, PhaseConfig};
 use super::resample::StreamResampler;
@@ -42,10 +42,6 @@ pub struct TrackerConfig {
     /// this long (seconds): beats are placed with the period extrapolated this far along the
     /// estimate's own smoothed trend; 0 disables it.
     pub trend_lead_s: f64,
-    /// Weight of each phase band's flux (lowest first, see
-    /// [`PHASE_BAND_EDGES_HZ`](super::PHASE_BAND_EDGES_HZ)) in the onset strength the beat
-    /// phase follows; all 1 is the plain onset function.
-    pub phase_band_weights: [f64; PHASE_BANDS],
     /// When the onsets of the last few seconds fall halfway between the committed beats this
     /// many times more strongly than on them (summed over the beats, for a second in a row),
     /// the beat grid moves by half a beat; 0 never moves it.
@@ -66,7 +62,6 @@ impl Default for TrackerConfig {
             onset_offset_s: -0.005,
             rephase_on_change: true,
             trend_lead_s: 2.0,
-            phase_band_weights: [1.0; PHASE_BANDS],
             offbeat_ratio: 1.2,
         }
     }
@@ -95,7 +90,7 @@ pub struct FrameReport {
     /// Onset strength.
     pub onset: f32,
     /// Onset strength per phase band (see [`OnsetFrame::bands`]).
-    pub bands: [f32; PHASE_BANDS],
+    pub bands: [f32; ONSET_BANDS],
     /// Loudness, dBFS.
     pub level_db: f32,
     /// Current tempo estimate, BPM (0 before the first estimate).
@@ -364,13 +359,7 @@ impl Analysis {
     }
 
     fn on_frame(&mut self, frame: OnsetFrame, emit_s: f64, sink: &mut dyn FnMut(TrackerEvent)) {
-        let strength = frame
-            .bands
-            .iter()
-            .zip(&self.config.phase_band_weights)
-            .map(|(b, w)| f64::from(*b) * w)
-            .sum::<f64>()
-            .max(0.0);
+        let strength = f64::from(frame.strength);
         self.tempo.push(frame.strength, frame.low_strength);
         let history_s = self.tempo.history_s();
         if history_s >= 1.5
