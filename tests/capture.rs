@@ -1,7 +1,7 @@
 //! `tactus capture` and `tactus inspect` end to end: every sample of a lockstep stack to MCAP,
 //! the simulated teacher's demonstrations, and damaged files.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Output;
 
 mod common;
@@ -12,7 +12,7 @@ fn tactus(dir: &Path, args: &[&str]) -> Output {
     common::tactus_in(dir, args)
 }
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> common::Scratch {
     common::scratch("capture", name)
 }
 

@@ -2,7 +2,7 @@
 //! (lockstep unless said otherwise), the bundled generated clip is the music.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Output;
 
 mod common;
@@ -13,7 +13,7 @@ fn tactus(dir: &Path, args: &[&str]) -> Output {
     common::tactus_in(dir, args)
 }
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> common::Scratch {
     common::scratch("dance", name)
 }
 

@@ -12,7 +12,7 @@ fn tactus(dir: &Path, args: &[&str]) -> std::process::Output {
     common::tactus_in(dir, args)
 }
 
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> common::Scratch {
     common::scratch("learn", name)
 }
 

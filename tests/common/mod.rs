@@ -23,11 +23,36 @@ pub fn text(o: &Output) -> String {
 }
 
 /// A fresh scratch folder for one test of `suite`.
-pub fn scratch(suite: &str, name: &str) -> PathBuf {
+pub fn scratch(suite: &str, name: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("tactus-{suite}-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    Scratch(dir)
+}
+
+/// A test's scratch directory: removed when the test passes, kept (its path in the failure
+/// message) when it fails, for a look at what the commands wrote.
+pub struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// A `tactus up` stack started with `args` (e.g. `["--realtime"]`) on its own prefix,

@@ -522,11 +522,10 @@ impl TempoEstimator {
         let metrical = near(1.5) || near(4.0 / 3.0);
         let clearer =
             self.short_evidence[short] > self.change_margin * self.short_evidence[current];
-        // ... and the whole evidence (the learned likelihood's metrical judgement) must
-        // agree with the short memory that the candidate beats the current tempo.
-        let agreed = !metrical || self.evidence[short] >= self.evidence[current];
-        let different =
-            ratio.abs() > 0.11 && ratio.abs() < MAX_CHANGE.log2() && clearer && agreed;
+        // A 3:2 pair (the beat and the eighths of triple time) also needs the whole evidence
+        // (the learned likelihood's metrical judgement) to prefer the candidate.
+        let agreed = !near(1.5) || self.evidence[short] >= self.evidence[current];
+        let different = ratio.abs() > 0.11 && ratio.abs() < MAX_CHANGE.log2() && clearer && agreed;
         if different && self.change_candidate.abs_diff(short) <= 2 {
             self.change_streak += 1;
         } else {
