@@ -395,6 +395,45 @@ fn beats_json_and_plot_carry_the_tempo_curve() {
 }
 
 #[test]
+fn beats_writes_the_tempo_features_for_training() {
+    let dir = scratch("beats-features");
+    let path = dir.join("features.bin");
+    let clip = bundled_clip();
+    let out = tactus(&[
+        "beats",
+        clip.to_str().unwrap(),
+        "--tempo-features",
+        path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let bytes = std::fs::read(&path).unwrap();
+    let newline = bytes.iter().position(|&b| b == b'\n').unwrap();
+    let header: serde_json::Value = serde_json::from_slice(&bytes[..newline]).unwrap();
+    let features = header["features"].as_array().unwrap().len();
+    let bins = header["bpms"].as_array().unwrap().len();
+    let updates = header["updates"].as_u64().unwrap() as usize;
+    assert_eq!(features, tactus_rt::beat::FEATURES);
+    // 20 s of audio, an update every 8 frames from 1.5 s on.
+    assert!((200..260).contains(&updates), "{updates} updates");
+    let body = &bytes[newline + 1..];
+    assert_eq!(body.len(), updates * (1 + bins * features) * 4);
+    let values: Vec<f32> = body
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert!(values.iter().all(|v| v.is_finite()));
+    let times: Vec<f32> = values
+        .iter()
+        .step_by(1 + bins * features)
+        .copied()
+        .collect();
+    assert!(
+        times.windows(2).all(|w| w[1] > w[0]),
+        "update times not increasing"
+    );
+}
+
+#[test]
 fn raw_pcm_on_stdin_gives_the_same_beats_as_the_file() {
     use std::io::Write;
     let clip = bundled_clip();
