@@ -256,11 +256,12 @@ impl TempoEstimator {
         // Long memory for stability, short memory to notice a tempo change within a few beats;
         // their evidence is blended geometrically.
         self.autocorrelate(self.decay_frames, Band::Full);
-        self.comb_logs(Comb::LongFullAcf, Comb::LongFullSpectrum);
+        self.comb_logs(Comb::LongFullAcf, Comb::LongFullSpectrum, Bins::Extended);
         self.autocorrelate(self.decay_frames, Band::Low);
-        self.comb_logs(Comb::LongLowAcf, Comb::LongLowSpectrum);
+        self.comb_logs(Comb::LongLowAcf, Comb::LongLowSpectrum, Bins::Extended);
         self.autocorrelate(self.short_decay_frames, Band::Full);
-        self.comb_logs(Comb::ShortFullAcf, Comb::ShortFullSpectrum);
+        // Only the long memory's evidence is read at the metrical relatives.
+        self.comb_logs(Comb::ShortFullAcf, Comb::ShortFullSpectrum, Bins::Tempo);
         self.fill_features();
         self.combine_evidence();
         self.forward_step();
@@ -291,9 +292,12 @@ impl TempoEstimator {
                 sum += history[(start + j) % n];
             }
             let mean = sum / (hi - lo) as f32;
-            self.detrended[i] = (history[(start + i) % n] - mean)
-                .max(0.0)
-                .powf(self.onset_power);
+            let peak = (history[(start + i) % n] - mean).max(0.0);
+            self.detrended[i] = if self.onset_power == 1.0 {
+                peak
+            } else {
+                peak.powf(self.onset_power)
+            };
         }
         // Amplitude weight exp(-age / 2T): each lag product then carries exp(-mean age / T).
         let half_decay = 2.0 * decay_frames;
@@ -332,9 +336,14 @@ impl TempoEstimator {
     /// Comb filter bank over the extended bins: log of the mean autocorrelation at the first
     /// four harmonics of each period (each the maximum over a tolerance growing with the
     /// harmonic) into `acf_out`, and log of the onset spectrum's harmonic comb into `spec_out`.
-    fn comb_logs(&mut self, acf_out: Comb, spec_out: Comb) {
+    fn comb_logs(&mut self, acf_out: Comb, spec_out: Comb, bins: Bins) {
         let usable = (self.filled as f64 * 0.67) as usize;
-        for (i, &period) in self.ext_periods.iter().enumerate() {
+        let range = match bins {
+            Bins::Extended => 0..self.ext_periods.len(),
+            Bins::Tempo => self.margin..self.margin + self.bpms.len(),
+        };
+        for i in range {
+            let period = self.ext_periods[i];
             let mut sum = 0.0f64;
             let mut count = 0.0f64;
             for k in 1..=4usize {
@@ -616,6 +625,15 @@ fn learned_score(features: &[f32]) -> f64 {
 enum Band {
     Full,
     Low,
+}
+
+/// Which bins a comb pass fills.
+#[derive(Clone, Copy)]
+enum Bins {
+    /// The tempo range and its metrical relatives beyond it.
+    Extended,
+    /// The tempo range only.
+    Tempo,
 }
 
 /// One log comb evidence array: memory, band and comb kind.
