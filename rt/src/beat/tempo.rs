@@ -83,7 +83,7 @@ impl Default for TempoConfig {
             spectrum_weight: 0.5,
             low_band_hz: 200.0,
             likelihood: Likelihood::Learned,
-            model_temperature: 0.5,
+            model_temperature: 0.15,
             model_short_weight: 0.0,
         }
     }
