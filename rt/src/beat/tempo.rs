@@ -526,14 +526,14 @@ impl TempoEstimator {
         let short = argmax(&self.short_evidence);
         let ratio = (self.bpms[short] / self.bpms[current]).log2();
         let near = |r: f64| (ratio.abs() - r.log2()).abs() < 0.05;
-        // A 3:2 or 4:3 pair is as often two metrical levels of one tempo (triple meter, dotted
-        // rhythms) as a real change: it must be preferred twice as long.
-        let metrical = near(1.5) || near(4.0 / 3.0);
+        // A 3:2 pair is as often two metrical levels of one tempo (the beat and the eighths of
+        // triple time) as a real change: it must be preferred twice as long, and the whole
+        // evidence (the learned likelihood's metrical judgement) must prefer it too. (4:3 is
+        // not held back: a 150 -> 110 step is near it and must be followed at once.)
+        let metrical = near(1.5);
         let clearer =
             self.short_evidence[short] > self.change_margin * self.short_evidence[current];
-        // A 3:2 pair (the beat and the eighths of triple time) also needs the whole evidence
-        // (the learned likelihood's metrical judgement) to prefer the candidate.
-        let agreed = !near(1.5) || self.evidence[short] >= self.evidence[current];
+        let agreed = !metrical || self.evidence[short] >= self.evidence[current];
         let different = ratio.abs() > 0.11 && ratio.abs() < MAX_CHANGE.log2() && clearer && agreed;
         if different && self.change_candidate.abs_diff(short) <= 2 {
             self.change_streak += 1;
