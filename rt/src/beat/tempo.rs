@@ -138,10 +138,8 @@ pub struct TempoEstimator {
     drift_kernel: Vec<f64>,
     evidence_power: f64,
     onset_power: f32,
-    /// Weighting time constant in frames (infinite for an even window).
-    decay_frames: f64,
-    /// The same for the short memory.
-    short_decay_frames: f64,
+    /// Weights of the long and the short memory (by [`Memory`]).
+    decay: [DecayTable; 2],
     /// Share of the short memory in the evidence.
     short_weight: f64,
     /// Short-memory evidence times the tempo preference, for the change detector.
@@ -222,12 +220,18 @@ impl TempoEstimator {
             ),
             evidence_power: config.evidence_power,
             onset_power: config.onset_power as f32,
-            decay_frames: if config.decay_s > 0.0 {
-                config.decay_s * frame_rate
-            } else {
-                f64::INFINITY
-            },
-            short_decay_frames: config.short_decay_s.max(0.1) * frame_rate,
+            decay: [
+                DecayTable::new(
+                    if config.decay_s > 0.0 {
+                        config.decay_s * frame_rate
+                    } else {
+                        f64::INFINITY
+                    },
+                    window,
+                    max_lag,
+                ),
+                DecayTable::new(config.short_decay_s.max(0.1) * frame_rate, window, max_lag),
+            ],
             short_weight: config.short_weight.clamp(0.0, 1.0),
             short_evidence: vec![0.0; count],
             change_candidate: 0,
@@ -255,21 +259,23 @@ impl TempoEstimator {
     pub fn update(&mut self) -> TempoEstimate {
         // Long memory for stability, short memory to notice a tempo change within a few beats;
         // their evidence is blended geometrically.
-        self.autocorrelate(self.decay_frames, Band::Full);
+        self.detrend(Band::Full);
+        self.correlate(Memory::Long);
         self.comb_logs(Comb::LongFullAcf, Comb::LongFullSpectrum, Bins::Extended);
-        self.autocorrelate(self.decay_frames, Band::Low);
-        self.comb_logs(Comb::LongLowAcf, Comb::LongLowSpectrum, Bins::Extended);
-        self.autocorrelate(self.short_decay_frames, Band::Full);
+        self.correlate(Memory::Short);
         // Only the long memory's evidence is read at the metrical relatives.
         self.comb_logs(Comb::ShortFullAcf, Comb::ShortFullSpectrum, Bins::Tempo);
+        self.detrend(Band::Low);
+        self.correlate(Memory::Long);
+        self.comb_logs(Comb::LongLowAcf, Comb::LongLowSpectrum, Bins::Extended);
         self.fill_features();
         self.combine_evidence();
         self.forward_step();
         self.estimate()
     }
 
-    /// Unbiased autocorrelation of the adaptively thresholded onset history.
-    fn autocorrelate(&mut self, decay_frames: f64, band: Band) {
+    /// The adaptively thresholded onset history of `band` into `detrended`.
+    fn detrend(&mut self, band: Band) {
         let history = match band {
             Band::Full => &self.history,
             Band::Low => &self.low_history,
@@ -299,12 +305,18 @@ impl TempoEstimator {
                 peak.powf(self.onset_power)
             };
         }
+    }
+
+    /// Unbiased autocorrelation of the detrended history under `memory`'s weighting (and the
+    /// magnitude spectrum of the weighted history).
+    fn correlate(&mut self, memory: Memory) {
+        let valid = self.filled;
+        let table = &mut self.decay[memory as usize];
+        table.prepare(valid, self.acf.len());
         // Amplitude weight exp(-age / 2T): each lag product then carries exp(-mean age / T).
-        let half_decay = 2.0 * decay_frames;
         for (i, slot) in self.buffer.iter_mut().enumerate() {
             let value = if i < valid {
-                let age = (valid - 1 - i) as f64;
-                self.detrended[i] * (-age / half_decay).exp() as f32
+                self.detrended[i] * table.amplitude[valid - 1 - i]
             } else {
                 0.0
             };
@@ -322,11 +334,9 @@ impl TempoEstimator {
         self.fft_inverse
             .process_with_scratch(&mut self.buffer, &mut self.scratch);
         let zero = self.buffer[0].re.max(f32::MIN_POSITIVE);
-        let norm_zero = weight_sum(0, valid, decay_frames);
         for (lag, value) in self.acf.iter_mut().enumerate() {
             *value = if lag < valid {
-                let unbias = norm_zero / weight_sum(lag, valid, decay_frames);
-                self.buffer[lag].re / zero * unbias as f32
+                self.buffer[lag].re / zero * table.unbias[lag]
             } else {
                 0.0
             };
@@ -618,6 +628,56 @@ fn learned_score(features: &[f32]) -> f64 {
         score += u * x;
     }
     f64::from(score)
+}
+
+/// Which memory an autocorrelation weighs the history with.
+#[derive(Clone, Copy)]
+enum Memory {
+    Long = 0,
+    Short = 1,
+}
+
+/// One memory's weights, tabulated (they are the same at every update once the history is
+/// full, and exponentials at every lag of every update were a third of the tracker's time).
+struct DecayTable {
+    /// Weighting time constant in frames (infinite for an even window).
+    decay_frames: f64,
+    /// Amplitude weight by age in frames, exp(-age / 2T).
+    amplitude: Vec<f32>,
+    /// Unbiasing factor of each lag, for `valid` frames of history.
+    unbias: Vec<f32>,
+    valid: usize,
+}
+
+impl DecayTable {
+    /// Tables for a history of up to `window` frames and `lags` lags, allocated here once.
+    fn new(decay_frames: f64, window: usize, lags: usize) -> Self {
+        Self {
+            decay_frames,
+            amplitude: Vec::with_capacity(window),
+            unbias: Vec::with_capacity(lags),
+            valid: usize::MAX,
+        }
+    }
+
+    /// Fills the tables for `valid` (at most `window`) frames of history and `lags` lags,
+    /// within the capacity allocated at construction.
+    fn prepare(&mut self, valid: usize, lags: usize) {
+        if valid == self.valid {
+            return;
+        }
+        self.valid = valid;
+        let half_decay = 2.0 * self.decay_frames;
+        self.amplitude.clear();
+        self.amplitude
+            .extend((0..valid).map(|age| (-(age as f64) / half_decay).exp() as f32));
+        let norm_zero = weight_sum(0, valid, self.decay_frames);
+        self.unbias.clear();
+        self.unbias.extend((0..lags.min(valid)).map(|lag| {
+            let unbias = norm_zero / weight_sum(lag, valid, self.decay_frames);
+            unbias as f32
+        }));
+    }
 }
 
 /// Which onset function an autocorrelation reads.
