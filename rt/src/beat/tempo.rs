@@ -106,6 +106,8 @@ pub struct TempoEstimator {
     history: Vec<f32>,
     /// Bass-band onset strengths, aligned with `history`.
     low_history: Vec<f32>,
+    /// One history in time order (scratch of `detrend`).
+    linear: Vec<f32>,
     /// Bins the comb evidence is computed over beyond the tempo range at each end (a third of
     /// the slowest tempo to three times the fastest), so every tempo's metrical relatives exist.
     margin: usize,
@@ -190,6 +192,7 @@ impl TempoEstimator {
             frame_rate,
             history: vec![0.0; window],
             low_history: vec![0.0; window],
+            linear: vec![0.0; window],
             margin,
             ext_periods,
             comb: std::array::from_fn(|_| vec![0.0; count + 2 * margin]),
@@ -287,6 +290,13 @@ impl TempoEstimator {
             0
         };
         let valid = self.filled;
+        // The ring in time order, so the sums below read contiguous memory.
+        let (newer, older) = history.split_at(start);
+        let linear = &mut self.linear[..valid];
+        linear[..older.len().min(valid)].copy_from_slice(&older[..older.len().min(valid)]);
+        if valid > older.len() {
+            linear[older.len()..].copy_from_slice(&newer[..valid - older.len()]);
+        }
         // Adaptive threshold: subtract a moving mean over ±8 frames and half-wave rectify, so
         // the correlation sees peaks, not the level of the music.
         const HALF: usize = 8;
@@ -294,11 +304,11 @@ impl TempoEstimator {
             let lo = i.saturating_sub(HALF);
             let hi = (i + HALF + 1).min(valid);
             let mut sum = 0.0f32;
-            for j in lo..hi {
-                sum += history[(start + j) % n];
+            for x in &linear[lo..hi] {
+                sum += x;
             }
             let mean = sum / (hi - lo) as f32;
-            let peak = (history[(start + i) % n] - mean).max(0.0);
+            let peak = (linear[i] - mean).max(0.0);
             self.detrended[i] = if self.onset_power == 1.0 {
                 peak
             } else {
