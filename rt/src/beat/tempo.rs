@@ -57,9 +57,6 @@ pub struct TempoConfig {
     /// Scale of the learned log-likelihood per update: successive updates share most of their
     /// audio, so their evidence is not independent and is counted at this fraction.
     pub model_temperature: f64,
-    /// Weight of the short memory's log comb evidence added to the learned log-likelihood:
-    /// the network leans on the long memory, which trails an abrupt tempo change by seconds.
-    pub model_short_weight: f64,
 }
 
 impl Default for TempoConfig {
@@ -84,7 +81,6 @@ impl Default for TempoConfig {
             low_band_hz: 200.0,
             likelihood: Likelihood::Learned,
             model_temperature: 0.15,
-            model_short_weight: 0.0,
         }
     }
 }
@@ -119,7 +115,6 @@ pub struct TempoEstimator {
     features: Vec<f32>,
     likelihood: Likelihood,
     model_temperature: f64,
-    model_short_weight: f64,
     bins_per_octave: usize,
     history_pos: usize,
     filled: usize,
@@ -198,7 +193,6 @@ impl TempoEstimator {
             comb: std::array::from_fn(|_| vec![0.0; count + 2 * margin]),
             features: vec![0.0; count * FEATURES],
             likelihood: config.likelihood,
-            model_short_weight: config.model_short_weight,
             model_temperature: config.model_temperature,
             bins_per_octave: config.bins_per_octave,
             history_pos: 0,
@@ -435,8 +429,8 @@ impl TempoEstimator {
         }
     }
 
-    /// Tempo evidence of every bin (before the tempo preference of the hand-set model) and the
-    /// short memory's, for the change detector.
+    /// Tempo evidence of every bin (the comb likelihood's before its tempo preference; the
+    /// learned one's as a log-likelihood) and the short memory's, for the change detector.
     fn combine_evidence(&mut self) {
         let spectrum = self.spectrum_weight;
         let long = 1.0 - self.short_weight;
@@ -453,7 +447,6 @@ impl TempoEstimator {
                 Likelihood::Learned => {
                     let row = &self.features[j * FEATURES..(j + 1) * FEATURES];
                     learned_score(row) * self.model_temperature
-                        + self.model_short_weight * short_log
                 }
             };
         }
