@@ -285,4 +285,14 @@ fn bad_settings_and_rates_are_refused_with_a_reason() {
         ..TrackerConfig::default()
     };
     assert!(BeatTracker::new(44_100, config).is_err());
+    let mut config = TrackerConfig::default();
+    config.tempo.model_temperature = f64::NAN;
+    let err = BeatTracker::new(44_100, config).err().unwrap();
+    assert!(err.to_string().contains("model_temperature"), "{err}");
+    let config = TrackerConfig {
+        offbeat_ratio: -1.0,
+        ..TrackerConfig::default()
+    };
+    let err = BeatTracker::new(44_100, config).err().unwrap();
+    assert!(err.to_string().contains("offbeat_ratio"), "{err}");
 }

@@ -488,7 +488,7 @@ impl Analysis {
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
     let t = &config.tempo;
     let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
-    let checks: [(bool, &str); 8] = [
+    let checks: [(bool, &str); 11] = [
         (
             t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
             "tempo range: need 20 <= min_bpm < max_bpm",
@@ -520,6 +520,18 @@ fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
         (
             config.phase.memory > 0.0 && config.phase.memory < 1.0,
             "phase memory must lie in (0, 1)",
+        ),
+        (
+            t.model_temperature.is_finite() && t.model_temperature > 0.0,
+            "model_temperature must be a positive number",
+        ),
+        (
+            (40.0..=1000.0).contains(&t.low_band_hz),
+            "low_band_hz must be 40-1000 Hz",
+        ),
+        (
+            config.offbeat_ratio.is_finite() && config.offbeat_ratio >= 0.0,
+            "offbeat_ratio must be 0 (off) or more",
         ),
     ];
     for (ok, what) in checks {
