@@ -1,19 +1,23 @@
 #!/usr/bin/env python3
-"""Train the beat tracker's tempo likelihood (a conditional log-linear model over tempo bins).
+"""Train the beat tracker's learned tempo likelihood (rt/src/beat/tempo_model.rs).
 
-At every tempo update the tracker scores each tempo bin by a weighted sum of features (its own
-comb evidence in the full and the bass bands, long and short memory, its log tempo, and the
-evidence of its metrical relatives: half, double, third, triple tempo). This script fits those
-weights so that the bins within 4 % of the true tempo get the most probability (softmax over the
-bins, L2-regularised, L-BFGS), on clips generated with ../shared/beats/synth_corpus.py -- never on
-the evaluation corpus.
+At every tempo update the tracker gives each tempo bin 24 features (its own comb evidence in the
+full and the bass bands, long and short memory, its log tempo, and the long-memory evidence of
+its metrical relatives: half, double, third, triple tempo; `tactus beats --tempo-features`
+writes them). A small network, the same for every bin, turns them into a score; this script fits
+it so that the bins within 4 % of the true tempo get the most probability (softmax over the bins,
+weight decay, L-BFGS), on clips generated with ../shared/beats/synth_corpus.py and
+scripts/make_pattern_clips.py -- never on the evaluation corpus. The exact commands behind the
+committed weights are in README.md ("Beat tracker"), e.g.
 
-    python3 ../shared/beats/synth_corpus.py --out train/R1 --random 40 --seed R1     # and more
-    python3 scripts/train_tempo_model.py --train train/R1 train/R2 --check ../shared/beats/synth
+    python3 ../shared/beats/synth_corpus.py --out ../train/T1 --random 40 --seed T1
+    python3 scripts/make_pattern_clips.py ../train/P1 --count 60 --seed 1
+    python3 scripts/train_tempo_model.py --train ../train/T1 ../train/P1 \
+        --check ../shared/beats/synth --rust-out rt/src/beat/tempo_model.rs
 
-It prints per-update tempo accuracy (argmax within 4 % of the truth, and "level" errors at
-1/3, 1/2, 2, 3 times the truth) on the training and the check clips, and the weights as the Rust
-array for `LEARNED_WEIGHTS` in rt/src/beat/tempo.rs. Needs numpy and scipy.
+It prints per-update tempo accuracy (best bin within 4 % of the truth, and the shares at 1/3,
+1/2, 2/3, 3/2, 2 and 3 times the truth) on the training and the check clips, and writes the
+weights as the Rust module. Needs numpy and scipy.
 """
 import argparse
 import glob
