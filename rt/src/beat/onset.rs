@@ -72,7 +72,7 @@ pub struct OnsetDetector {
     history_pos: usize,
     /// Bands whose centre lies below the low-band edge (the first `low_bands` of `bands`).
     low_bands: usize,
-    /// The phase band each filter of the bank belongs to.
+    /// The onset band ([`ONSET_BAND_EDGES_HZ`]) each filter of the bank belongs to.
     band_of_filter: Vec<usize>,
 }
 

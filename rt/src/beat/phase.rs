@@ -88,15 +88,7 @@ impl BeatScore {
         let period = period.clamp(4.0, Self::max_period());
         self.prepare_weights(period);
         let n = self.frames;
-        let (lo, _) = gap_range(period);
-        let mut best = 0.0f64;
-        for (k, w) in self.weights.iter().enumerate() {
-            let gap = (lo + k) as u64;
-            if gap > n {
-                break;
-            }
-            best = best.max(w * self.at(n - gap));
-        }
+        let best = self.best_predecessor(n, period, n);
         let alpha = self.config.memory;
         let value = (1.0 - alpha) * strength + alpha * best;
         let slot = (n % CAPACITY as u64) as usize;
@@ -105,23 +97,31 @@ impl BeatScore {
         self.frames += 1;
     }
 
+    /// The best score one beat period (give or take) before frame `n`, weighted by how well
+    /// the gap fits `period`, looking back at most `reach` frames (the transition weights must
+    /// be prepared for `period`).
+    fn best_predecessor(&self, n: u64, period: f64, reach: u64) -> f64 {
+        let (lo, _) = gap_range(period);
+        let mut best = 0.0f64;
+        for (k, w) in self.weights.iter().enumerate() {
+            let gap = (lo + k) as u64;
+            if gap > reach {
+                break;
+            }
+            best = best.max(w * self.at(n - gap));
+        }
+        best
+    }
+
     /// Rebuilds the score of every held frame from its onset strength at beat period `period`
     /// (after an abrupt tempo change, so that the old beat grid is not extrapolated).
     pub fn rescore(&mut self, period: f64) {
         let period = period.clamp(4.0, Self::max_period());
         self.prepare_weights(period);
         let oldest = self.frames.saturating_sub(CAPACITY as u64);
-        let (lo, _) = gap_range(period);
         let alpha = self.config.memory;
         for n in oldest..self.frames {
-            let mut best = 0.0f64;
-            for (k, w) in self.weights.iter().enumerate() {
-                let gap = (lo + k) as u64;
-                if gap > n - oldest {
-                    break;
-                }
-                best = best.max(w * self.at(n - gap));
-            }
+            let best = self.best_predecessor(n, period, n - oldest);
             let slot = (n % CAPACITY as u64) as usize;
             self.score[slot] = (1.0 - alpha) * self.onset[slot] + alpha * best;
         }

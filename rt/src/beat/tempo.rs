@@ -2,6 +2,7 @@
 //! (Davies & Plumbley, as in the thesis), followed over time by a forward-filtered tempo HMM
 //! (BTrack's idea, with a small chance of an abrupt jump so that tempo changes are followed).
 
+use super::onset::DEFAULT_LOW_BAND_HZ;
 use super::tempo_model;
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
@@ -78,7 +79,7 @@ impl Default for TempoConfig {
             evidence_power: 2.0,
             onset_power: 1.0,
             spectrum_weight: 0.5,
-            low_band_hz: 200.0,
+            low_band_hz: DEFAULT_LOW_BAND_HZ,
             likelihood: Likelihood::Learned,
             model_temperature: 0.15,
         }
@@ -316,7 +317,7 @@ impl TempoEstimator {
     fn correlate(&mut self, memory: Memory) {
         let valid = self.filled;
         let table = &mut self.decay[memory as usize];
-        table.prepare(valid, self.acf.len());
+        table.prepare(valid);
         // Amplitude weight exp(-age / 2T): each lag product then carries exp(-mean age / T).
         for (i, slot) in self.buffer.iter_mut().enumerate() {
             let value = if i < valid {
@@ -389,8 +390,9 @@ impl TempoEstimator {
     /// and the long-memory evidence of its metrical relatives (half, double, third, triple).
     fn fill_features(&mut self) {
         let octave = self.bins_per_octave as isize;
-        let third = self.margin as isize;
-        let relatives = [-octave, octave, -third, third];
+        // The margin is exactly a triple's bin offset (log2 3 octaves).
+        let triple = self.margin as isize;
+        let relatives = [-octave, octave, -triple, triple];
         let own = [
             Comb::LongFullAcf,
             Comb::LongFullSpectrum,
@@ -429,8 +431,8 @@ impl TempoEstimator {
         }
     }
 
-    /// Tempo evidence of every bin (the comb likelihood's before its tempo preference; the
-    /// learned one's as a log-likelihood) and the short memory's, for the change detector.
+    /// Log tempo evidence of every bin (the comb likelihood's before its tempo preference and
+    /// sharpening) and the short memory's evidence, for the change detector.
     fn combine_evidence(&mut self) {
         let spectrum = self.spectrum_weight;
         let long = 1.0 - self.short_weight;
@@ -443,7 +445,7 @@ impl TempoEstimator {
                 (1.0 - spectrum) * at(Comb::ShortFullAcf) + spectrum * at(Comb::ShortFullSpectrum);
             self.short_evidence[j] = short_log.exp() * self.prior[j];
             self.evidence[j] = match self.likelihood {
-                Likelihood::Comb => (long * long_log + self.short_weight * short_log).exp(),
+                Likelihood::Comb => long * long_log + self.short_weight * short_log,
                 Likelihood::Learned => {
                     let row = &self.features[j * FEATURES..(j + 1) * FEATURES];
                     learned_score(row) * self.model_temperature
@@ -496,19 +498,13 @@ impl TempoEstimator {
             }
             self.predicted[j] = (1.0 - jump) * acc + jump / count as f64;
         }
-        let learned = self.likelihood == Likelihood::Learned;
         let max_evidence = self.evidence.iter().cloned().fold(f64::MIN, f64::max);
         let mut total = 0.0;
         for j in 0..count {
-            let likelihood = if learned {
-                (self.evidence[j] - max_evidence).exp() + 1e-3
-            } else {
-                let e = if max_evidence > 0.0 {
-                    self.evidence[j] / max_evidence
-                } else {
-                    1.0
-                };
-                self.prior[j] * (e.powf(self.evidence_power) + 1e-3)
+            let relative = self.evidence[j] - max_evidence;
+            let likelihood = match self.likelihood {
+                Likelihood::Learned => relative.exp() + 1e-3,
+                Likelihood::Comb => self.prior[j] * ((self.evidence_power * relative).exp() + 1e-3),
             };
             self.posterior[j] = self.predicted[j] * likelihood;
             total += self.posterior[j];
@@ -649,6 +645,8 @@ struct DecayTable {
     amplitude: Vec<f32>,
     /// Unbiasing factor of each lag, for `valid` frames of history.
     unbias: Vec<f32>,
+    /// Lags of the autocorrelation.
+    lags: usize,
     valid: usize,
 }
 
@@ -659,13 +657,14 @@ impl DecayTable {
             decay_frames,
             amplitude: Vec::with_capacity(window),
             unbias: Vec::with_capacity(lags),
+            lags,
             valid: usize::MAX,
         }
     }
 
-    /// Fills the tables for `valid` (at most `window`) frames of history and `lags` lags,
-    /// within the capacity allocated at construction.
-    fn prepare(&mut self, valid: usize, lags: usize) {
+    /// Fills the tables for `valid` (at most `window`) frames of history, within the capacity
+    /// allocated at construction.
+    fn prepare(&mut self, valid: usize) {
         if valid == self.valid {
             return;
         }
@@ -676,7 +675,7 @@ impl DecayTable {
             .extend((0..valid).map(|age| (-(age as f64) / half_decay).exp() as f32));
         let norm_zero = weight_sum(0, valid, self.decay_frames);
         self.unbias.clear();
-        self.unbias.extend((0..lags.min(valid)).map(|lag| {
+        self.unbias.extend((0..self.lags.min(valid)).map(|lag| {
             let unbias = norm_zero / weight_sum(lag, valid, self.decay_frames);
             unbias as f32
         }));
