@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Train the beat tracker's learned tempo likelihood (rt/src/beat/tempo_model.rs).
+"""Train the beat tracker's learned tempo likelihood (rt/beat/src/tempo_model.rs).
 
 At every tempo update the tracker gives each tempo bin 24 features (its own comb evidence in the
 full and the bass bands, long and short memory, its log tempo, and the long-memory evidence of
@@ -13,7 +13,7 @@ committed weights are in README.md ("Beat tracker"), e.g.
     python3 ../shared/beats/synth_corpus.py --out ../train/T1 --random 40 --seed T1
     python3 scripts/make_pattern_clips.py ../train/P1 --count 60 --seed 1
     python3 scripts/train_tempo_model.py --train ../train/T1 ../train/P1 \
-        --check ../shared/beats/synth --rust-out rt/src/beat/tempo_model.rs
+        --check ../shared/beats/synth --rust-out rt/beat/src/tempo_model.rs
 
 It prints per-update tempo accuracy (best bin within 4 % of the truth, and the shares at 1/3,
 1/2, 2/3, 3/2, 2 and 3 times the truth) on the training and the check clips, and writes the
@@ -149,7 +149,9 @@ RUST_HEADER = """//! The learned tempo likelihood's weights (see `Likelihood::Le
 //! {summary}
 //! Standardisation is folded into the weights: the features go in as the tracker computes them.
 
-use super::FEATURES;
+/// Inputs of the network: the tracker's features per tempo bin (`tempo::FEATURES`, checked
+/// equal at compile time).
+pub const INPUTS: usize = {inputs};
 """
 
 
@@ -169,16 +171,16 @@ def write_rust(path, model, p, mean, scale, command, summary):
     b_raw = b - w_raw @ mean
     u_raw = u / scale
     with open(path, "w") as f:
-        f.write(RUST_HEADER.format(command=command, summary=summary))
+        f.write(RUST_HEADER.format(command=command, summary=summary, inputs=w.shape[1]))
         f.write(f"\n/// Hidden units of the network.\npub const HIDDEN: usize = {model.h};\n")
         f.write("\n/// Input weights of each hidden unit.\n#[rustfmt::skip]\n")
-        f.write("pub const HIDDEN_WEIGHTS: [[f32; FEATURES]; HIDDEN] = [\n")
+        f.write("pub const HIDDEN_WEIGHTS: [[f32; INPUTS]; HIDDEN] = [\n")
         for row in w_raw:
             f.write(f"    {rust_array(row)},\n")
         f.write("];\n")
         f.write(f"\n/// Bias of each hidden unit.\n#[rustfmt::skip]\npub const HIDDEN_BIAS: [f32; HIDDEN] = {rust_array(b_raw)};\n")
         f.write(f"\n/// Weight of each hidden unit in the score.\n#[rustfmt::skip]\npub const OUTPUT_WEIGHTS: [f32; HIDDEN] = {rust_array(v)};\n")
-        f.write(f"\n/// Direct (linear) weight of each feature in the score.\n#[rustfmt::skip]\npub const LINEAR_WEIGHTS: [f32; FEATURES] = {rust_array(u_raw)};\n")
+        f.write(f"\n/// Direct (linear) weight of each feature in the score.\n#[rustfmt::skip]\npub const LINEAR_WEIGHTS: [f32; INPUTS] = {rust_array(u_raw)};\n")
 
 
 def main():
@@ -193,7 +195,7 @@ def main():
     ap.add_argument("--l2", type=float, default=1e-4, help="weight decay")
     ap.add_argument("--iterations", type=int, default=300, help="L-BFGS iterations at most")
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
-    ap.add_argument("--rust-out", help="write the weights as this Rust module (rt/src/beat/tempo_model.rs)")
+    ap.add_argument("--rust-out", help="write the weights as this Rust module (rt/beat/src/tempo_model.rs)")
     args = ap.parse_args()
 
     bpms, names, x, mask, clips = collect(args.tactus, args.train, args.tracker_config, args.every, args.start)

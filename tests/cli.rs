@@ -412,7 +412,7 @@ fn beats_writes_the_tempo_features_for_training() {
     let features = header["features"].as_array().unwrap().len();
     let bins = header["bpms"].as_array().unwrap().len();
     let updates = header["updates"].as_u64().unwrap() as usize;
-    assert_eq!(features, tactus_rt::beat::FEATURES);
+    assert_eq!(features, tactus_beat::FEATURES);
     // 20 s of audio, an update every 8 frames from 1.5 s on.
     assert!((200..260).contains(&updates), "{updates} updates");
     let body = &bytes[newline + 1..];

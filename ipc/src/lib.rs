@@ -6,9 +6,12 @@
 //! else of tactus.
 
 pub mod bus;
+pub mod limits;
 pub mod messages;
+pub mod robot;
 mod vocab;
 
 pub use bus::{Bus, IpcError, Pub, Sub, Topic};
+pub use limits::ArmLimits;
 pub use messages::*;
 pub use vocab::*;

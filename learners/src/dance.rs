@@ -614,6 +614,54 @@ pub struct LearnSummary {
     pub classes: Vec<(f64, f64, u64)>,
 }
 
+/// Time-optimal durations of every move between the poses of `library`, per arm, planned
+/// with the interpolator's own algorithm ([`tactus_rt::MovePlanner`]) within `limits` (left,
+/// right): the table [`learn`] decides its rewards by.
+pub fn planned_move_table(
+    library: &PoseLibrary,
+    limits: [tactus_ipc::ArmLimits; 2],
+) -> Result<MoveTable, DanceError> {
+    let mut planners = limits.map(tactus_rt::MovePlanner::new);
+    MoveTable::build(library.len(), |from, to| {
+        let mut out = [0.0; 2];
+        for (arm, planner) in planners.iter_mut().enumerate() {
+            let start = tactus_rt::ArmState::at_rest(library.poses[from].arm(arm));
+            out[arm] = planner.optimal_duration(&start, &library.poses[to].arm(arm))?;
+        }
+        Ok::<_, tactus_rt::PlanError>(out)
+    })
+}
+
+/// A policy with a trained Q matrix for every tempo class: 1000 moves at the centre tempo of
+/// each, so any music (including music whose tempo changes) finds moves learned for its tempo.
+pub fn policy_for_every_tempo(
+    library: &PoseLibrary,
+    table: &MoveTable,
+) -> Result<DancePolicy, DanceError> {
+    let config = QConfig::default();
+    let classes = config.tempo_classes;
+    let mut merged: Option<DancePolicy> = None;
+    for k in 0..classes.count() {
+        let (lo, hi) = classes.range(k);
+        let (policy, _) = learn(
+            library,
+            table,
+            &BeatSource::Constant((lo * hi).sqrt()),
+            1000,
+            &QConfig {
+                seed: config.seed + k as u64,
+                ..config
+            },
+            |_| {},
+        )?;
+        match &mut merged {
+            None => merged = Some(policy),
+            Some(m) => m.classes.extend(policy.classes),
+        }
+    }
+    merged.ok_or_else(|| DanceError::Policy("no tempo classes".into()))
+}
+
 /// Learns a dance policy over `moves` moves of `source` with the poses of `library` and the
 /// move durations of `table`, calling `progress(done)` every 100 moves.
 pub fn learn(

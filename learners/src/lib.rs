@@ -3,6 +3,7 @@
 //! libraries: k-means with k-means++ seeding, a discrete Bakis HMM (Baum–Welch, Viterbi,
 //! forward likelihood), multi-dimensional DTW and the cubic smoothing spline. Pure computation.
 
+pub mod conductor;
 pub mod dance;
 pub mod dtw;
 pub mod hmm;

@@ -7,7 +7,7 @@
 //! the current commanded position, velocity and acceleration, so replacing a goal mid-motion is
 //! continuous. Waypoint lists are followed segment by segment through each point at its tick.
 //!
-//! Safety rules (DESIGN.md): a goal with NaN/inf, a joint outside its range, an arrival in the
+//! Safety rules (the design's, README "The real-time stack"): a goal with NaN/inf, a joint outside its range, an arrival in the
 //! past or non-increasing waypoint times is rejected with the reason and the arm keeps its
 //! motion; a goal whose sender stops renewing its lease is stopped (decelerate within limits,
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
@@ -18,25 +18,11 @@ use core::fmt::Write as _;
 
 use heapless::{Deque, String as FixedString, Vec as FixedVec};
 use rsruckig::prelude::*;
+pub use tactus_ipc::ArmLimits;
 use tactus_ipc::{
     ARM_JOINTS, ArmMode, GoalKind, GoalReason, GoalState, GoalStatus, JOINT_SUFFIXES, JointCommand,
     JointSample, MAX_WAYPOINTS, MESSAGE_VERSION, Side, Stamp, TICK_S, TrajectoryGoal, arm_bits,
 };
-
-/// Limits of one arm's seven joints.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ArmLimits {
-    /// Lower position limits [rad].
-    pub lower: [f64; ARM_JOINTS],
-    /// Upper position limits [rad].
-    pub upper: [f64; ARM_JOINTS],
-    /// Velocity limits [rad/s].
-    pub velocity: [f64; ARM_JOINTS],
-    /// Acceleration limits [rad/s²].
-    pub acceleration: [f64; ARM_JOINTS],
-    /// Jerk limits [rad/s³].
-    pub jerk: [f64; ARM_JOINTS],
-}
 
 /// Settings of the interpolator.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,6 +31,16 @@ pub struct InterpConfig {
     pub limits: [ArmLimits; 2],
     /// Ticks without a new robot sample after which commanding stops.
     pub sample_timeout_ticks: u64,
+}
+
+impl InterpConfig {
+    /// The interpolator within `limits` (left, right), stopping after 20 ticks without samples.
+    pub fn new(limits: [ArmLimits; 2]) -> InterpConfig {
+        InterpConfig {
+            limits,
+            sample_timeout_ticks: 20,
+        }
+    }
 }
 
 /// Statuses waiting to be published.

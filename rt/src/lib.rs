@@ -1,20 +1,25 @@
 //! Real-time side of tactus: the real-time and lockstep drivers of the 1 kHz loops, their
-//! latency histograms, and the step functions of the sampler and the trajectory interpolator.
+//! latency histograms, the step functions of the sampler and the trajectory interpolator, the
+//! move planner, and [`stack`] — the stack as a library (process roles, lockstep protocol,
+//! supervisor, goal client, in-process lockstep stack).
 //!
-//! Step functions are pure: no I/O, no allocation, no locks, no system calls; the processes in
-//! the `tactus` binary wire them to iceoryx2 and to a driver.
+//! Step functions are pure: no I/O, no allocation, no locks, no system calls; the roles in
+//! [`stack`] wire them to iceoryx2 and to a driver, and the `tactus` binary only parses its
+//! arguments and calls them. The beat tracker (audio analysis, not the 1 kHz loop) is the
+//! `tactus-beat` crate beside this one; MCAP recording is `tactus-record`.
 
 // Lets test helpers shared with the integration tests name this crate the same way.
 #[cfg(test)]
 extern crate self as tactus_rt;
 
-pub mod beat;
 pub mod driver;
+pub mod fsutil;
 pub mod histogram;
 pub mod interp;
 pub mod os;
 pub mod plan;
 pub mod sampler;
+pub mod stack;
 
 pub use driver::{Flow, RtOptions, RtStats};
 pub use histogram::Histogram;

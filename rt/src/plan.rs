@@ -8,7 +8,7 @@
 use rsruckig::prelude::*;
 use tactus_ipc::{ARM_JOINTS, TICK_S};
 
-use crate::interp::ArmLimits;
+use tactus_ipc::ArmLimits;
 
 /// Why a move could not be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -1,6 +1,8 @@
 //! Proof that the 1 kHz step functions allocate nothing: a counting global allocator around
 //! every step of a run that exercises goals, replacement, waypoints, rejections, leases, stops
-//! and a sample drop-out. The same for the beat tracker's per-hop work (resampling, onset
+//! and a sample drop-out; around the simulated robot's step (with the in-process lockstep
+//! stack: robot, sampler and interpolator together) through a move, zero-gravity and a
+//! command timeout. The same for the beat tracker's per-hop work (resampling, onset
 //! function, tempo model, beat score, commits), once it has started. (Locks and system calls: the step code calls neither — no `std::sync`,
 //! no I/O, no clock — which the allocator cannot see but `grep` can.)
 
@@ -15,8 +17,9 @@ use tactus_rt::{Interpolator, Sampler};
 mod common;
 use common::baxter::baxter_config as config;
 use common::drums::{beat_times, render};
-use tactus_rt::beat::{BeatTracker, TrackerConfig, TrackerEvent};
-use tactus_sim::NEUTRAL;
+use tactus_beat::{BeatTracker, TrackerConfig, TrackerEvent};
+use tactus_rt::stack::LockstepStack;
+use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig, SimBaxter};
 
 struct Counting;
 
@@ -136,6 +139,62 @@ fn interpolator_and_sampler_steps_allocate_nothing() {
     }
     assert!(interp.faulted() || commands > 5900, "the schedule ran");
     assert_eq!(total, 0, "step functions allocated {total} times");
+}
+
+#[test]
+fn the_simulated_robot_and_the_lockstep_stack_step_without_allocating() {
+    let model = BaxterModel::builtin();
+    let robot = RobotConfig::default();
+    let sim = SimBaxter::new(model, robot, 5);
+    let mut stack = LockstepStack::new(sim, config()).unwrap();
+    let mut up = NEUTRAL;
+    up[1] = -1.0;
+    up[3] = 1.5;
+    let mut goal = TrajectoryGoal::target(1, Side::Left, up, 1500);
+    goal.add_target(Side::Right, up, 1800);
+    // Warm-up ticks outside the count (first Ruckig solves may size their buffers).
+    for t in 0..20u64 {
+        let goals = if t == 0 {
+            std::slice::from_ref(&goal)
+        } else {
+            &[]
+        };
+        stack.step(goals).unwrap();
+    }
+    let mut back = TrajectoryGoal::target(2, Side::Left, NEUTRAL, 3500);
+    back.add_target(Side::Right, NEUTRAL, 3500);
+    let mut total = 0;
+    for t in 20..4000u64 {
+        let goals = if t == 2000 {
+            std::slice::from_ref(&back)
+        } else {
+            &[]
+        };
+        let (result, n) = allocations(|| {
+            let r = stack.step(goals);
+            while stack.pop_status().is_some() {}
+            r
+        });
+        result.unwrap();
+        total += n;
+    }
+    assert!(
+        (stack.sample().position[1] - NEUTRAL[1]).abs() < 0.05,
+        "the arms came back"
+    );
+    // The robot alone: zero-gravity and a command timeout (no commands for 0.5 s).
+    let sim = stack.robot_mut();
+    sim.set_arm_mode(Side::Left, tactus_ipc::ArmMode::ZeroGravity);
+    let ((), n) = allocations(|| {
+        for _ in 0..500 {
+            sim.step();
+        }
+    });
+    total += n;
+    assert_eq!(
+        total, 0,
+        "robot and lockstep stack steps allocated {total} times"
+    );
 }
 
 #[test]

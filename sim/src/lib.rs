@@ -4,7 +4,6 @@
 //! Pure computation: nothing here does I/O except reading a model or configuration file when
 //! asked to, so every piece is tested and benchmarked on its own.
 
-pub mod backend;
 pub mod config;
 pub mod dh;
 pub mod dynamics;
@@ -16,9 +15,11 @@ pub mod poses;
 pub mod sim;
 pub mod teacher;
 
-pub use backend::{ArmCommand, BackendError, RobotBackend, RobotCommand, RobotState};
 pub use config::RobotConfig;
 pub use frame::Frame;
 pub use kinematics::{Jacobian, Tool};
 pub use model::{ArmModel, BaxterModel};
 pub use sim::{NEUTRAL, SimBaxter, Wrench};
+pub use tactus_ipc::robot::{
+    ArmCommand, BackendError, RobotBackend, RobotClock, RobotCommand, RobotState,
+};

@@ -203,6 +203,22 @@ impl BaxterModel {
     pub fn arm(&self, side: Side) -> &ArmModel {
         &self.arms[side.index()]
     }
+
+    /// The motion limits of both arms (left, right): positions and velocities from the
+    /// URDF, accelerations and jerks from `config` (the URDF has none). These are what the
+    /// interpolator, the planner and the dance learner keep every motion within.
+    pub fn arm_limits(&self, config: &crate::RobotConfig) -> [tactus_ipc::ArmLimits; 2] {
+        Side::BOTH.map(|side| {
+            let arm = self.arm(side);
+            tactus_ipc::ArmLimits {
+                lower: arm.lower(),
+                upper: arm.upper(),
+                velocity: std::array::from_fn(|j| arm.joints[j].velocity),
+                acceleration: config.limits.acceleration,
+                jerk: config.limits.jerk,
+            }
+        })
+    }
 }
 
 /// The URDF as a tree indexed by link name.

@@ -17,11 +17,13 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use tactus_ipc::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side, TICK_S, Tick};
 
-use crate::backend::{ArmCommand, BackendError, RobotBackend, RobotCommand, RobotState};
 use crate::config::RobotConfig;
 use crate::dynamics::{GRAVITY, LinkTransforms, mass_matrix, rnea};
 use crate::kinematics::{Tool, jacobian_from_frames};
 use crate::model::BaxterModel;
+use tactus_ipc::robot::{
+    ArmCommand, BackendError, RobotBackend, RobotClock, RobotCommand, RobotState,
+};
 
 type Vec7 = SVector<f64, ARM_JOINTS>;
 type Mat7 = SMatrix<f64, ARM_JOINTS, ARM_JOINTS>;
@@ -368,6 +370,25 @@ fn solve_spd(a: Mat7, b: Vec7) -> Vec7 {
 }
 
 impl RobotBackend for SimBaxter {
+    fn describe(&self) -> String {
+        "the simulated Baxter".to_string()
+    }
+
+    fn clock(&self) -> RobotClock {
+        RobotClock::Stepped
+    }
+
+    fn tick(&self) -> Tick {
+        SimBaxter::tick(self)
+    }
+
+    fn advance_to(&mut self, tick: Tick) -> Result<(), BackendError> {
+        while SimBaxter::tick(self) < tick {
+            self.step();
+        }
+        Ok(())
+    }
+
     fn read_state(&mut self) -> Result<RobotState, BackendError> {
         Ok(self.sensed)
     }

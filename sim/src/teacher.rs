@@ -17,13 +17,13 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tactus_ipc::{ARM_JOINTS, ArmMode, Side};
 
-use crate::backend::{RobotCommand, RobotState};
 use crate::config::RobotConfig;
 use crate::frame::{Frame, rotation_vector};
 use crate::ik::{IkError, IkOptions, IkTarget, solve};
 use crate::kinematics::{Tool, jacobian_from_frames};
 use crate::model::BaxterModel;
 use crate::sim::{NEUTRAL, SimBaxter, Wrench};
+use tactus_ipc::robot::{RobotCommand, RobotState};
 
 /// The thesis's demonstrated tasks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+use tactus_beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
 
 use crate::audio::{AudioSource, FileSource, RawFormat, RawSource};
 
@@ -323,7 +323,7 @@ fn write_tempo_features(path: &std::path::Path, run: &TrackRun) -> Result<()> {
         });
     let mut file = std::io::BufWriter::new(std::fs::File::create(path)?);
     let header = serde_json::json!({
-        "features": tactus_rt::beat::FEATURE_NAMES,
+        "features": tactus_beat::FEATURE_NAMES,
         "bpms": bpms,
         "updates": updates.len(),
     });
@@ -364,13 +364,13 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
         "beats": beats,
         "tempo": tempo,
         "onset": {
-            "frame_rate": tactus_rt::beat::FRAME_RATE,
+            "frame_rate": tactus_beat::FRAME_RATE,
             "first_time_s": run.frames.first().map_or(0.0, |f| f.time_s),
             "strength": run.frames.iter().map(|f| f.onset).collect::<Vec<_>>(),
-            "bands": (0..tactus_rt::beat::ONSET_BANDS)
+            "bands": (0..tactus_beat::ONSET_BANDS)
                 .map(|b| run.frames.iter().map(|f| f.bands[b]).collect::<Vec<_>>())
                 .collect::<Vec<_>>(),
-            "band_edges_hz": tactus_rt::beat::ONSET_BAND_EDGES_HZ,
+            "band_edges_hz": tactus_beat::ONSET_BAND_EDGES_HZ,
         },
         "warnings": run.warnings,
     })

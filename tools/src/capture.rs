@@ -20,8 +20,8 @@ use tactus_rt::os;
 use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use tactus_sim::{BaxterModel, Tool, frame::canonical};
 
-use crate::ModelArgs;
-use crate::record::{HandPose, RecordedSample, Recorder};
+use crate::args::ModelArgs;
+use tactus_record::{HandPose, RecordedSample, Recorder};
 
 /// Which arms a capture is about (recorded in the file; every joint is always recorded).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -294,7 +294,7 @@ impl CaptureCmd {
             )?
             .with_samples(&info)?;
             for (n, state) in demo.samples.iter().enumerate() {
-                let mut sample = crate::stack::state_message(state, 0);
+                let mut sample = state.to_message(0);
                 sample.sequence = n as u64;
                 let time_ns = state.tick.0 * 1_000_000;
                 rec.sample(
@@ -424,7 +424,7 @@ pub struct InspectCmd {
 impl InspectCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
-        let rec = crate::record::read_recording(&self.file)?;
+        let rec = tactus_record::read_recording(&self.file)?;
         let mut counts = Counts::default();
         for r in &rec.samples {
             counts.see(&r.sample);

@@ -3,28 +3,30 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
-use tactus_ipc::{ARM_JOINTS, Side, TICK_S};
+use anyhow::{Result, bail};
+use tactus_ipc::{ARM_JOINTS, GoalState, Side, TICK_S, TrajectoryGoal, arm_bits};
+use tactus_rt::stack::LockstepStack;
 use tactus_sim::poses::{NAMED_POSES, mirror};
-use tactus_sim::teacher::min_jerk;
-use tactus_sim::{ArmCommand, BaxterModel, NEUTRAL, RobotCommand, RobotConfig, SimBaxter, Tool};
+use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig, SimBaxter, Tool};
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 
 /// The simulated Baxter: `tactus sim --lockstep|--realtime` runs it as the stack's robot
-/// process (publishes robot state, takes commands); `tactus sim demo` runs a self-contained demo.
+/// process (publishes robot state, takes commands; the same as `tactus robot --robot sim`);
+/// `tactus sim demo` runs a self-contained demo on the in-process lockstep stack.
 #[derive(clap::Args, Debug)]
 #[command(args_conflicts_with_subcommands = true)]
 pub struct SimCmd {
     #[command(subcommand)]
     action: Option<SimAction>,
     #[command(flatten)]
-    process: crate::stack::SimProcessArgs,
+    process: crate::stack::RobotProcessArgs,
 }
 
 #[derive(clap::Subcommand, Debug)]
 enum SimAction {
-    /// Move both arms through a few poses in the lockstep simulator and print what happened.
+    /// Move both arms through a few poses (goals to the interpolator, lockstep) and print
+    /// what happened.
     Demo(DemoArgs),
 }
 
@@ -47,12 +49,12 @@ impl SimCmd {
     pub fn run(&self) -> Result<()> {
         match &self.action {
             Some(SimAction::Demo(args)) => args.run(),
-            None => crate::stack::run_sim(&self.process),
+            None => crate::stack::run_robot(&self.process),
         }
     }
 }
 
-/// Minimum-jerk move duration so that no joint exceeds `speed` × its velocity and
+/// Move duration so that no joint exceeds `speed` × its velocity and
 /// acceleration limits (peak velocity 1.875·Δ/T, peak acceleration 5.774·Δ/T²).
 fn move_duration(
     model: &BaxterModel,
@@ -88,7 +90,8 @@ impl DemoArgs {
         );
         let model = self.model.model()?;
         let config = self.model.config()?;
-        let mut sim = SimBaxter::new(model.clone(), config.clone(), self.seed);
+        let sim = SimBaxter::new(model.clone(), config.clone(), self.seed);
+        let mut stack = LockstepStack::new(sim, crate::args::interp_config(&model, &config))?;
         println!(
             "tactus sim demo: lockstep simulated Baxter, 1 ms steps, seed {}",
             self.seed
@@ -121,7 +124,15 @@ impl DemoArgs {
             }
             let duration = move_duration(&model, &config, &from, &to, self.speed);
             let total_ticks = ((duration + self.hold) / TICK_S).round() as u64;
-            let start = sim.tick().0;
+            let start = stack.tick();
+            let mut goal = TrajectoryGoal::target(
+                start + 1,
+                Side::Left,
+                to[0],
+                start + (duration / TICK_S).round() as u64,
+            );
+            goal.add_target(Side::Right, to[1], goal.arrival_tick[0]);
+            goal.arms = arm_bits::BOTH;
             let (mut arrive, mut settle, mut track, mut torque): (
                 Option<f64>,
                 Option<f64>,
@@ -129,32 +140,37 @@ impl DemoArgs {
                 f64,
             ) = (None, None, 0.0, 0.0);
             for k in 0..total_ticks {
-                let t = k as f64 * TICK_S;
-                let (s, ds) = min_jerk(t / duration);
-                let cmd: [ArmCommand; 2] = std::array::from_fn(|a| ArmCommand {
-                    position: std::array::from_fn(|j| from[a][j] + (to[a][j] - from[a][j]) * s),
-                    velocity: std::array::from_fn(|j| (to[a][j] - from[a][j]) * ds / duration),
-                });
-                sim.command(&RobotCommand {
-                    arms: [Some(cmd[0]), Some(cmd[1])],
-                    grippers: [None, None],
-                })?;
-                sim.step();
-                let state = sim.sensed();
+                let goals = if k == 0 {
+                    std::slice::from_ref(&goal)
+                } else {
+                    &[]
+                };
+                let command = stack.step(goals)?;
+                while let Some(status) = stack.pop_status() {
+                    if status.goal_state() == GoalState::Rejected {
+                        bail!(
+                            "demo pose {name:?}: the interpolator rejected the goal: {}",
+                            status.text()
+                        );
+                    }
+                }
+                let state = stack.sample();
                 let mut err_goal: f64 = 0.0;
                 for side in Side::BOTH {
                     let a = side.index();
                     let q = state.arm_position(side);
                     let arm = model.arm(side);
                     for j in 0..ARM_JOINTS {
-                        track = track.max((q[j] - cmd[a].position[j]).abs());
+                        if let Some(c) = &command {
+                            track = track.max((q[j] - c.position[side.joint_offset() + j]).abs());
+                        }
                         err_goal = err_goal.max((q[j] - to[a][j]).abs());
                         torque = torque.max(
                             state.effort[side.joint_offset() + j].abs() / arm.joints[j].effort,
                         );
                     }
                 }
-                let now = (sim.tick().0 - start) as f64 * TICK_S;
+                let now = (stack.tick() - start) as f64 * TICK_S;
                 if arrive.is_none() && err_goal < 0.05 {
                     arrive = Some(now);
                 }
@@ -165,7 +181,7 @@ impl DemoArgs {
                 }
             }
             worst_track = worst_track.max(track);
-            let state = sim.sensed();
+            let state = stack.sample();
             let hands: Vec<String> = Side::BOTH
                 .iter()
                 .map(|&side| {
@@ -187,14 +203,14 @@ impl DemoArgs {
             );
             from = to;
         }
-        let simulated = sim.tick().seconds();
+        let simulated = stack.tick() as f64 * TICK_S;
         let elapsed = wall.elapsed().as_secs_f64();
         println!(
             "simulated {simulated:.3} s in {elapsed:.3} s wall ({:.0}x real time); worst tracking error {worst_track:.4} rad",
             simulated / elapsed.max(1e-9)
         );
         println!(
-            "arrive: every joint of both arms within 0.05 rad of the pose; settle: within 0.01 rad; torque: peak share of the effort limit"
+            "each pose is a goal to the interpolator (arriving at the plan time, within the joint limits); arrive: every joint of both arms within 0.05 rad of the pose; settle: within 0.01 rad; track: robot vs command; torque: peak share of the effort limit"
         );
         Ok(())
     }

@@ -13,7 +13,9 @@ use tactus_rt::os::{self, DmaLatencyGuard};
 use tactus_rt::{Flow, RtOptions, RtStats};
 
 use crate::plot::{HistogramSeries, latency_histogram};
-use crate::stack::summary_json;
+use tactus_rt::stack::{
+    ChildOutput, LatencySummary, ProcessStats, Role, StackClock, StackConfig, Supervisor,
+};
 
 /// Measure the timing of a 1 kHz loop on this machine.
 ///
@@ -57,14 +59,9 @@ pub struct JitterCmd {
     prefix: Option<String>,
 }
 
-fn summary_from_json(v: &serde_json::Value) -> Option<Summary> {
-    Some(Summary {
-        min_us: v.get("min_us")?.as_f64()?,
-        p50_us: v.get("p50_us")?.as_f64()?,
-        p99_us: v.get("p99_us")?.as_f64()?,
-        p999_us: v.get("p999_us")?.as_f64()?,
-        max_us: v.get("max_us")?.as_f64()?,
-    })
+/// The five latency figures as the JSON object scripts read.
+fn summary_json(s: &Summary) -> serde_json::Value {
+    serde_json::to_value(LatencySummary::from(*s)).expect("plain numbers serialise")
 }
 
 /// A cyclictest run: its latency figures and histogram.
@@ -354,49 +351,38 @@ impl JitterCmd {
             .clone()
             .unwrap_or_else(|| format!("tactus-jitter-{}", std::process::id()));
         let ticks = (self.duration * 1000.0).round() as u64;
-        let mut cmd = Command::new(std::env::current_exe()?);
-        cmd.args([
-            "up",
-            "--realtime",
-            "--prefix",
-            &prefix,
-            "--ticks",
-            &ticks.to_string(),
-        ])
-        .arg("--stats-dir")
-        .arg(&dir);
-        if let Some(p) = self.fifo {
-            cmd.args(["--fifo", &p.to_string()]);
-        }
-        if let Some(c) = self.cpu {
-            cmd.args(["--cpu", &c.to_string()]);
-        }
-        if self.spin_us > 0 {
-            cmd.args(["--spin-us", &self.spin_us.to_string()]);
-        }
-        let _dma = DmaLatencyGuard::acquire();
-        let status = cmd.status().context("running the stack")?;
-        if !status.success() {
-            bail!("the stack failed ({status})");
-        }
-        let read = |name: &str| -> Result<serde_json::Value> {
-            let path = dir.join(format!("{name}.json"));
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            Ok(serde_json::from_str(&text)?)
+        let mut config = StackConfig {
+            prefix,
+            clock: StackClock::Realtime,
+            stats_dir: Some(dir.clone()),
+            ..StackConfig::default()
         };
-        let interp = read("interp")?;
-        let sim = read("sim")?;
-        let bad = || anyhow::anyhow!("malformed stack statistics in {}", dir.display());
-        let lateness = summary_from_json(&interp["rt"]["lateness"]).ok_or_else(bad)?;
-        let overruns = interp["rt"]["overruns"].as_u64().ok_or_else(bad)?;
-        let to_interp = summary_from_json(&interp["sampler_to_interp"]).ok_or_else(bad)?;
-        let to_robot = summary_from_json(&sim["sampler_to_robot"]).ok_or_else(bad)?;
-        let buckets = interp["rt"]["lateness_buckets"]
-            .as_array()
-            .ok_or_else(bad)?
+        config.robot.ticks = Some(ticks);
+        config.realtime.fifo = self.fifo;
+        config.realtime.cpu = self.cpu;
+        config.realtime.spin_us = self.spin_us;
+        let _dma = DmaLatencyGuard::acquire();
+        Supervisor::start(&Supervisor::current_exe()?, &config, ChildOutput::Inherit)?
+            .wait()
+            .context("running the stack")?;
+        let read = |role: Role| -> Result<ProcessStats> {
+            let path = config
+                .stats_file(role)
+                .expect("the stack has a stats folder");
+            Ok(ProcessStats::read(&path)?)
+        };
+        let interp = read(Role::Interp)?;
+        let sim = read(Role::Robot)?;
+        let bad = || anyhow::anyhow!("incomplete stack statistics in {}", dir.display());
+        let lateness = interp.rt.lateness.into();
+        let overruns = interp.rt.overruns;
+        let to_interp = interp.sampler_to_interp.ok_or_else(bad)?.into();
+        let to_robot = sim.sampler_to_robot.ok_or_else(bad)?.into();
+        let buckets = interp
+            .rt
+            .lateness_buckets
             .iter()
-            .filter_map(|b| Some((b.get(0)?.as_f64()?, b.get(1)?.as_u64()?)))
+            .map(|&(b, c)| (b as f64, c))
             .collect();
         let _ = std::fs::remove_dir_all(&dir);
         Ok(Measured {

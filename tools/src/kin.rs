@@ -9,7 +9,7 @@ use tactus_sim::frame::quaternion_wxyz;
 use tactus_sim::ik::{IkOptions, IkTarget, solve};
 use tactus_sim::{NEUTRAL, Tool};
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 
 /// Forward kinematics of every row of a CSV.
 ///

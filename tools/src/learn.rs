@@ -18,8 +18,8 @@ use tactus_learners::metrics::{distance_to_path, path_rmse};
 use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
 use tactus_sim::{BaxterModel, Tool};
 
-use crate::ModelArgs;
-use crate::record::read_recording;
+use crate::args::ModelArgs;
+use tactus_record::read_recording;
 
 /// Which arms to learn.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use tactus_beat::Beat;
 use tactus_ipc::bus::{BeatTopic, Bus, Pub};
 use tactus_ipc::messages::{BeatEvent, MAX_BEATS, MESSAGE_VERSION, Stamp};
-use tactus_rt::beat::Beat;
 use tactus_rt::os;
 
 use crate::audio::{AudioSource, FileSource, PacedSource};

@@ -1,6 +1,7 @@
 //! `tactus`: the one command-line program of the tactus control stack for Rethink Baxter.
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
+mod args;
 mod audio;
 mod beats;
 mod bench;
@@ -14,61 +15,23 @@ mod listen;
 mod mic;
 mod model_cmd;
 mod plot;
-mod record;
 mod replay;
+mod robots;
 mod stack;
 mod teach;
 mod teach_sim;
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use tactus_sim::{BaxterModel, RobotConfig};
 
-/// Real-time, deterministic control of a dual-arm Baxter: a simulated robot, kinematics,
-/// demonstrations and (in later releases) dancing to live music.
+/// Real-time, deterministic control of a dual-arm Baxter: a simulated robot on a 1 kHz stack,
+/// kinematics, beat tracking, dancing to live music, and learning tasks from demonstrations.
 #[derive(Parser, Debug)]
 #[command(name = "tactus", version, about, long_about = None, propagate_version = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// Where the robot model and its non-URDF constants come from.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ModelArgs {
-    /// URDF to read instead of the built-in Baxter model.
-    #[arg(long, value_name = "FILE", global = true)]
-    pub urdf: Option<PathBuf>,
-    /// TOML overriding acceleration/jerk limits, controller gains, sensor and gripper models
-    /// (see `tactus model --print-config` for every field and its default).
-    #[arg(long, value_name = "FILE", global = true)]
-    pub config: Option<PathBuf>,
-}
-
-impl ModelArgs {
-    /// Loads the model named on the command line, or the built-in one.
-    pub fn model(&self) -> Result<BaxterModel> {
-        match &self.urdf {
-            Some(path) => BaxterModel::from_urdf_file(path)
-                .with_context(|| format!("loading robot model {}", path.display())),
-            None => Ok(BaxterModel::builtin()),
-        }
-    }
-
-    /// Loads the configuration named on the command line, or the defaults.
-    pub fn config(&self) -> Result<RobotConfig> {
-        match &self.config {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                RobotConfig::from_toml(&text).with_context(|| format!("in {}", path.display()))
-            }
-            None => Ok(RobotConfig::default()),
-        }
-    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -79,8 +42,11 @@ enum Command {
     Fk(kin::FkCmd),
     /// Inverse kinematics: joint angles that put one arm's hand at a pose.
     Ik(kin::IkCmd),
-    /// The simulated Baxter.
+    /// The simulated Baxter: the stack's robot process, or `tactus sim demo`.
     Sim(demo::SimCmd),
+    /// The 1 kHz robot process: publishes the robot's state, passes it the interpolator's
+    /// commands (`--robot` picks the robot).
+    Robot(stack::RobotProcessArgs),
     /// Record demonstrations from the simulated kinesthetic teacher.
     TeachSim(teach_sim::TeachSimCmd),
     /// The 1 kHz sampler process: stamps the robot's state and publishes it as samples.
@@ -125,6 +91,7 @@ fn main() -> ExitCode {
         Command::Fk(cmd) => cmd.run(),
         Command::Ik(cmd) => cmd.run(),
         Command::Sim(cmd) => cmd.run(),
+        Command::Robot(args) => stack::run_robot(&args),
         Command::TeachSim(cmd) => cmd.run(),
         Command::Sampler(args) => stack::run_sampler(&args),
         Command::Interp(args) => stack::run_interp(&args),

@@ -3,7 +3,7 @@
 use anyhow::Result;
 use tactus_ipc::{ARM_JOINTS, Side};
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 
 /// Print the joint table (or the default configuration).
 #[derive(clap::Args, Debug)]

@@ -18,14 +18,14 @@ use tactus_ipc::{
 };
 use tactus_ipc::{Bus, JointSample};
 use tactus_learners::metrics::{distance_to_path, path_rmse};
-use tactus_rt::Interpolator;
 use tactus_rt::plan::slowdown_to_fit;
+use tactus_rt::stack::LockstepStack;
 use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
 use tactus_sim::{BaxterModel, NEUTRAL, SimBaxter, Tool};
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 use crate::learn::{grasp_release_text, mm};
-use crate::record::{RecordedSample, Recorder};
+use tactus_record::{RecordedSample, Recorder};
 
 /// Execute a learned task (a `tactus learn` model folder) on the simulated robot.
 #[derive(clap::Args, Debug)]
@@ -218,7 +218,7 @@ impl ReplayCmd {
         let m = read_model(&self.model_dir)?;
         let model = self.model.model()?;
         let robot = self.model.config()?;
-        let interp_config = crate::stack::interp_config(&model, &robot);
+        let interp_config = crate::args::interp_config(&model, &robot);
         let rate = (m.times.len() - 1) as f64 / m.times[m.times.len() - 1];
         let every = ((0.05 * rate).round() as usize).max(1);
         let needed = m
@@ -297,39 +297,32 @@ impl ReplayCmd {
             },
         };
         let mut record = |sample: &JointSample| -> Result<()> {
-            match recorder.as_mut() {
-                Some(rec) => rec.sample(
+            if let Some(rec) = recorder.as_mut() {
+                rec.sample(
                     &RecordedSample {
                         sample: *sample,
                         hands: crate::capture::hand_poses(&model, sample),
                     },
                     sample.robot.tick * 1_000_000,
-                ),
-                None => Ok(()),
+                )?;
             }
+            Ok(())
         };
         match &self.stack {
             None => {
-                let mut interp = Interpolator::new(interp_config);
-                let mut sim =
-                    SimBaxter::with_pose(model.clone(), robot, self.seed, [NEUTRAL, NEUTRAL]);
+                let sim = SimBaxter::with_pose(model.clone(), robot, self.seed, [NEUTRAL, NEUTRAL]);
+                let mut stack = LockstepStack::new(sim, interp_config)?;
                 loop {
-                    let sample = crate::stack::state_message(sim.sensed(), 0);
+                    let sample = *stack.sample();
                     let (goals, done) = schedule.on_sample(&sample)?;
                     record(&sample)?;
                     if done {
                         break;
                     }
-                    let command = interp
-                        .step(Some(&sample), &goals)
-                        .map(|c| crate::stack::robot_command(&c))
-                        .unwrap_or_default();
-                    while let Some(status) = interp.pop_status() {
+                    stack.step(&goals).context("stepping the simulated robot")?;
+                    while let Some(status) = stack.pop_status() {
                         schedule.status(&status);
                     }
-                    sim.command(&command)
-                        .context("commanding the simulated robot")?;
-                    sim.step();
                 }
             }
             Some(prefix) => {

@@ -28,10 +28,10 @@ use tactus_rt::os;
 use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use tactus_sim::{BaxterModel, NEUTRAL};
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 use crate::learn::{ArmsArg, LearnCmd, mm};
-use crate::record::{RecordedSample, Recorder};
 use crate::replay::ReplayCmd;
+use tactus_record::{RecordedSample, Recorder};
 
 /// BLInK: record, list, delete, learn, preview and replay demonstrations in the terminal.
 #[derive(clap::Args, Debug)]
@@ -582,6 +582,7 @@ impl App {
         let done = rec
             .recorder
             .finish()
+            .map_err(anyhow::Error::from)
             .and_then(|()| std::fs::rename(&rec.partial, &rec.path).map_err(Into::into));
         self.status = match done {
             Ok(()) if samples > 0 => format!(
@@ -784,7 +785,7 @@ fn teacher_source(
         if *next > now + 200_000 {
             std::thread::sleep(Duration::from_nanos(*next - now));
         }
-        let mut sample = crate::stack::state_message(state, 0);
+        let mut sample = state.to_message(0);
         sample.sequence = sequence;
         sample.sampled.monotonic_ns = os::monotonic_ns();
         sequence += 1;

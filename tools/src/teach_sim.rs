@@ -10,7 +10,7 @@ use tactus_sim::teacher::{
     Demonstration, GripperEvent, Task, TaskPath, TeacherConfig, demonstrate,
 };
 
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 
 /// Record demonstrations of a task by the simulated teacher.
 ///

@@ -2,4 +2,5 @@
 #[allow(dead_code)]
 pub mod baxter;
 #[allow(dead_code)]
+#[path = "../../beat/tests/common/drums.rs"]
 pub mod drums;

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tactus_learners::dance::{BeatSource, DancePolicy, QConfig, learn, policy_durations};
 
 use super::{load_poses, move_table, write_atomically};
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 use crate::audio::FileSource;
 use crate::beats::{Keep, TrackerArgs, settings_or_default, track};
 

@@ -15,24 +15,25 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use tactus_beat::{Beat, BeatTracker, TrackerEvent};
 use tactus_ipc::bus::{BeatTopic, ClockTopic, GoalTopic, SampleTopic, StatusTopic};
 use tactus_ipc::{
     Bus, ClockGrant, GoalState, JointSample, MESSAGE_VERSION, NUM_JOINTS, TrajectoryGoal,
 };
-use tactus_learners::dance::{BeatSource, DancePolicy, QConfig, learn};
-use tactus_rt::beat::{Beat, BeatTracker, TrackerEvent};
+use tactus_learners::dance::DancePolicy;
 use tactus_rt::driver::{WaitError, wait_for};
 use tactus_rt::os;
 
-use super::conductor::{BeatGrid, Conductor, ConductorConfig, MoveRecord, MoveStyle};
 use super::{load_poses, move_table, write_atomically};
-use crate::ModelArgs;
+use crate::args::ModelArgs;
 use crate::audio::{AudioSource, FileSource, PacedSource};
 use crate::beats::TrackerArgs;
 use crate::listen::beat_event;
 use crate::mic::MicSource;
-use crate::record::Recorder;
-use crate::stack::interp_config;
+use tactus_learners::conductor::{BeatGrid, Conductor, ConductorConfig, MoveRecord, MoveStyle};
+use tactus_learners::dance::policy_for_every_tempo;
+use tactus_record::Recorder;
+use tactus_rt::stack::{ChildOutput, StackClock, StackConfig, Supervisor};
 
 /// The clip `tactus dance` plays when given no audio (generated; see `tools/assets/music`).
 const BUNDLED_CLIP: &[u8] = include_bytes!("../../assets/music/funk_100-108.wav");
@@ -71,8 +72,9 @@ pub struct DanceCmd {
     /// Pose library for the policy learned when none is given.
     #[arg(long, value_name = "FILE", conflicts_with = "policy")]
     pub poses: Option<PathBuf>,
-    /// How a move fills its beats: `fill` leaves at once and flows, `snap` waits and strikes.
-    #[arg(long, value_enum, default_value_t = MoveStyle::Fill)]
+    /// How a move fills its beats: `fill` leaves at once and flows, `snap` waits and strikes
+    /// [possible values: fill, snap].
+    #[arg(long, value_name = "STYLE", default_value = "fill")]
     pub style: MoveStyle,
     /// Ground-truth beat times (one per line, seconds) for the landing report [default for
     /// the bundled clip: its own].
@@ -160,7 +162,7 @@ impl DanceCmd {
             seed: self.seed,
             ..ConductorConfig::default()
         };
-        let conductor = Conductor::new(policy, interp_config(&model, &robot).limits, config)?;
+        let conductor = Conductor::new(policy, model.arm_limits(&robot), config)?;
         let prefix = self
             .prefix
             .clone()
@@ -254,36 +256,6 @@ impl DanceCmd {
     }
 }
 
-/// A policy with a trained Q matrix for every tempo class: 1000 moves at the centre tempo of
-/// each, so any music (including music whose tempo changes) finds moves learned for its tempo.
-pub fn policy_for_every_tempo(
-    library: &tactus_learners::dance::PoseLibrary,
-    table: &tactus_learners::dance::MoveTable,
-) -> Result<DancePolicy> {
-    let config = QConfig::default();
-    let classes = config.tempo_classes;
-    let mut merged: Option<DancePolicy> = None;
-    for k in 0..classes.count() {
-        let (lo, hi) = classes.range(k);
-        let (policy, _) = learn(
-            library,
-            table,
-            &BeatSource::Constant((lo * hi).sqrt()),
-            1000,
-            &QConfig {
-                seed: config.seed + k as u64,
-                ..config
-            },
-            |_| {},
-        )?;
-        match &mut merged {
-            None => merged = Some(policy),
-            Some(m) => m.classes.extend(policy.classes),
-        }
-    }
-    merged.context("no tempo classes")
-}
-
 const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type":"number"},"emit_s":{"type":"number"},"bpm":{"type":"number"},"confidence":{"type":"number"}}}"#;
 const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"beat_s":{"type":"number"},"bpm":{"type":"number"},"arrival_s":{"type":"number"}}}"#;
 
@@ -317,10 +289,10 @@ fn parse_beats(text: &str, name: &str) -> Result<Vec<f64>> {
     Ok(beats)
 }
 
-/// The robot stack as child processes (`tactus up`), stopped (and its services cleaned up)
-/// when the dance ends.
+/// The robot stack as child processes, started by the library's supervisor and stopped (its
+/// services cleaned up) when the dance ends, however it ends.
 struct Stack {
-    child: std::process::Child,
+    supervisor: Supervisor,
     bus: Bus,
     prefix: String,
 }
@@ -328,31 +300,21 @@ struct Stack {
 impl Stack {
     fn start(prefix: &str, realtime: bool, model: &ModelArgs) -> Result<Stack> {
         let bus = Bus::new(prefix, "tactus-dance").context("joining the iceoryx2 bus")?;
-        let exe = std::env::current_exe().context("locating the tactus binary")?;
-        let mut args = vec!["up".to_string(), "--prefix".into(), prefix.into()];
+        let mut config = StackConfig {
+            prefix: prefix.to_string(),
+            model: model.source(),
+            ..StackConfig::default()
+        };
         if realtime {
-            args.push("--realtime".into());
+            config.clock = StackClock::Realtime;
         } else {
-            args.extend(["--lockstep".into(), "--paused".into()]);
+            config.clock = StackClock::Lockstep;
+            config.robot.paused = true;
         }
-        if let Some(u) = &model.urdf {
-            args.extend(["--urdf".into(), u.display().to_string()]);
-        }
-        if let Some(c) = &model.config {
-            args.extend(["--config".into(), c.display().to_string()]);
-        }
-        let mut command = std::process::Command::new(exe);
-        command
-            .args(&args)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null());
-        // If this process dies, however it dies, the stack stops (and its children with it).
-        crate::stack::stop_with_parent(&mut command);
-        let child = command
-            .spawn()
-            .context("starting the robot stack (tactus up)")?;
+        let supervisor = Supervisor::start(&Supervisor::current_exe()?, &config, ChildOutput::Null)
+            .context("starting the robot stack")?;
         Ok(Stack {
-            child,
+            supervisor,
             bus,
             prefix: prefix.to_string(),
         })
@@ -362,9 +324,7 @@ impl Stack {
 impl Drop for Stack {
     /// Stops the stack on every way out, errors included.
     fn drop(&mut self) {
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let _ = self.child.wait();
+        self.supervisor.stop();
         self.bus.cleanup_dead_nodes();
     }
 }

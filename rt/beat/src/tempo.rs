@@ -2,8 +2,8 @@
 //! (Davies & Plumbley, as in the thesis), followed over time by a forward-filtered tempo HMM
 //! (BTrack's idea, with a small chance of an abrupt jump so that tempo changes are followed).
 
-use super::onset::DEFAULT_LOW_BAND_HZ;
-use super::tempo_model;
+use crate::onset::DEFAULT_LOW_BAND_HZ;
+use crate::tempo_model;
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
@@ -719,6 +719,10 @@ const CHANGE_SHARE: f64 = 0.8;
 
 /// Features per tempo bin of the learned likelihood.
 pub const FEATURES: usize = 24;
+const _: () = assert!(
+    FEATURES == tempo_model::INPUTS,
+    "tempo_model.rs was trained on other features"
+);
 /// Index of the log tempo feature, and of its square.
 const Z: usize = 6;
 const Z2: usize = 7;

@@ -1,6 +1,7 @@
 //! The dance conductor's decisions, as a pure state machine on the control tick: beat
-//! predictions and robot samples in, trajectory goals out. The `dance` process wires it to the
-//! bus (real time) or drives it in lockstep; both give it the same inputs in ticks.
+//! predictions and robot samples in, trajectory goals out. `tactus dance` wires it to the
+//! bus (real time) or drives it in lockstep; both give it the same inputs in ticks. It does no
+//! I/O, so it is tested alone (below, on the in-process lockstep stack).
 //!
 //! A move is chosen from the learned policy when the previous one lands, aimed at the beat
 //! `beats_per_move` beats later (later still if the arms cannot make it), and timed so that the
@@ -10,20 +11,56 @@
 //! controller runs a few ms ahead or behind the commands) is measured on every landing and fed
 //! back into the aim of the next move.
 
-use anyhow::{Result, bail};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tactus_ipc::{ARM_JOINTS, BeatEvent, GoalKind, JointSample, Side, TrajectoryGoal, arm_bits};
-use tactus_learners::dance::DancePolicy;
-use tactus_rt::{ArmLimits, ArmState, MovePlanner};
+use tactus_ipc::{
+    ARM_JOINTS, ArmLimits, BeatEvent, GoalKind, JointSample, Side, TrajectoryGoal, arm_bits,
+};
+use tactus_rt::{ArmState, MovePlanner};
+
+use crate::dance::DancePolicy;
+
+/// Why a conductor cannot be set up.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConductorError {
+    /// A setting is out of its range.
+    #[error("conductor setting {name} = {value}: {reason}")]
+    Setting {
+        /// The setting.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// The allowed range.
+        reason: &'static str,
+    },
+}
 
 /// How a move fills the time up to its beat.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum MoveStyle {
     /// Leave at once and take all the time to the beat (smooth, flowing; the thesis's moves).
     Fill,
     /// Wait, then move as fast as the limits allow, landing on the beat (crisp).
     Snap,
+}
+
+impl MoveStyle {
+    /// Every style, by name.
+    pub const ALL: [(&'static str, MoveStyle); 2] =
+        [("fill", MoveStyle::Fill), ("snap", MoveStyle::Snap)];
+}
+
+impl std::str::FromStr for MoveStyle {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        MoveStyle::ALL
+            .iter()
+            .find(|(name, _)| *name == s)
+            .map(|(_, style)| *style)
+            .ok_or_else(|| format!("unknown move style {s:?}; known: fill, snap"))
+    }
 }
 
 /// Settings of the conductor.
@@ -199,9 +236,20 @@ impl Conductor {
         policy: DancePolicy,
         limits: [ArmLimits; 2],
         config: ConductorConfig,
-    ) -> Result<Conductor> {
-        if !(config.arrival_tolerance > 0.0 && config.correction_gain >= 0.0) {
-            bail!("arrival tolerance must be positive and the correction gain not negative");
+    ) -> Result<Conductor, ConductorError> {
+        if !(config.arrival_tolerance.is_finite() && config.arrival_tolerance > 0.0) {
+            return Err(ConductorError::Setting {
+                name: "arrival_tolerance",
+                value: config.arrival_tolerance,
+                reason: "must be a positive angle [rad]",
+            });
+        }
+        if !(config.correction_gain.is_finite() && (0.0..=1.0).contains(&config.correction_gain)) {
+            return Err(ConductorError::Setting {
+                name: "correction_gain",
+                value: config.correction_gain,
+                reason: "must be within 0 ..= 1",
+            });
         }
         let poses = policy.poses.iter().map(|p| [p.arm(0), p.arm(1)]).collect();
         Ok(Conductor {
@@ -588,11 +636,10 @@ impl Conductor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dance::{move_table, run::policy_for_every_tempo};
-    use crate::stack::{interp_config, robot_command};
+    use crate::dance::{PoseLibrary, planned_move_table, policy_for_every_tempo};
     use tactus_ipc::GoalState;
-    use tactus_learners::dance::PoseLibrary;
-    use tactus_rt::Interpolator;
+    use tactus_rt::InterpConfig;
+    use tactus_rt::stack::LockstepStack;
     use tactus_sim::{BaxterModel, RobotConfig, SimBaxter};
 
     /// A metronome: beats every `period` ticks from `first`, the period changing to
@@ -635,25 +682,23 @@ mod tests {
         let model = BaxterModel::builtin();
         let robot = RobotConfig::default();
         let library = PoseLibrary::builtin();
-        let table = move_table(&library, &model, &robot).unwrap();
+        let limits = model.arm_limits(&robot);
+        let table = planned_move_table(&library, limits).unwrap();
         let policy = policy_for_every_tempo(&library, &table).unwrap();
-        let limits = interp_config(&model, &robot).limits;
         let mut conductor = Conductor::new(policy, limits, ConductorConfig::default()).unwrap();
-        let mut interp = Interpolator::new(interp_config(&model, &robot));
-        let mut sim = SimBaxter::new(model, robot, 7);
+        let sim = SimBaxter::new(model, robot, 7);
+        let mut stack = LockstepStack::new(sim, InterpConfig::new(limits)).unwrap();
         let mut pending: Vec<TrajectoryGoal> = Vec::new();
         let mut rejected = 0;
         for tick in 0..ticks {
-            let sample = crate::stack::state_message(sim.sensed(), 0);
+            let sample = *stack.sample();
             // A new prediction every 50 ticks, as a tracker commits beats.
             if tick >= 3000 && tick % 50 == 0 {
                 conductor.on_beats(grid_at(tick as f64, first, period, change));
             }
             let goals = std::mem::take(&mut pending);
-            if let Some(cmd) = interp.step(Some(&sample), &goals) {
-                sim.command(&robot_command(&cmd)).unwrap();
-            }
-            while let Some(s) = interp.pop_status() {
+            stack.step(&goals).unwrap();
+            while let Some(s) = stack.pop_status() {
                 if s.goal_state() == GoalState::Rejected {
                     rejected += 1;
                 }
@@ -661,7 +706,6 @@ mod tests {
             if let Some(goal) = conductor.on_sample(&sample, tick + 1) {
                 pending.push(goal);
             }
-            sim.step();
         }
         Outcome {
             moves: conductor.moves().to_vec(),

@@ -4,7 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use tactus_rt::beat::{BeatTracker, TrackerConfig, TrackerEvent};
+use tactus_beat::{BeatTracker, TrackerConfig, TrackerEvent};
 
 #[path = "../tests/common/drums.rs"]
 #[allow(dead_code)]

@@ -1,13 +1,13 @@
 //! The streaming tracker: resampler → onset function → tempo model → cumulative beat score →
 //! beats committed ahead of time.
 
-use super::BeatError;
-use super::onset::{
+use crate::BeatError;
+use crate::onset::{
     ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BANDS, OnsetDetector, OnsetFrame,
 };
-use super::phase::{BeatScore, PhaseConfig};
-use super::resample::StreamResampler;
-use super::tempo::{TempoConfig, TempoEstimate, TempoEstimator};
+use crate::phase::{BeatScore, PhaseConfig};
+use crate::resample::StreamResampler;
+use crate::tempo::{TempoConfig, TempoEstimate, TempoEstimator};
 
 /// Settings of the whole tracker; the defaults are what the evaluation in the README measured.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -106,7 +106,7 @@ pub struct TempoFeatures<'a> {
     pub time_s: f64,
     /// Tempo of every bin, BPM.
     pub bpms: &'a [f64],
-    /// [`FEATURES`](super::tempo::FEATURES) values per bin, bins in the order of `bpms`.
+    /// [`FEATURES`](crate::tempo::FEATURES) values per bin, bins in the order of `bpms`.
     pub values: &'a [f32],
 }
 

@@ -1,6 +1,6 @@
 //! Streaming conversion of any input rate to the analysis rate (rubato's FFT resampler).
 
-use super::BeatError;
+use crate::BeatError;
 use audioadapter_buffers::direct::InterleavedSlice;
 use rubato::{Fft, FixedSync, Resampler};
 

@@ -10,8 +10,48 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
 use tactus_ipc::{JointSample, NUM_JOINTS};
+
+/// What went wrong writing or reading a recording; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be created, read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// The MCAP writer or reader failed.
+    #[error("{}: {source}", path.display())]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: mcap::McapError,
+    },
+    /// The file is not an MCAP file at all.
+    #[error("{} is not an MCAP file (no MCAP magic at its start)", path.display())]
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A message was sent to a channel the recording was not created with.
+    #[error("{}: no MCAP channel {topic}", path.display())]
+    NoChannel {
+        /// The file.
+        path: PathBuf,
+        /// The channel.
+        topic: String,
+    },
+    /// The recording was given the wrong number of joint names.
+    #[error("a recording needs {NUM_JOINTS} joint names, got {0}")]
+    JointNames(usize),
+}
+
+/// Results of this crate.
+pub type Result<T, E = RecordError> = std::result::Result<T, E>;
 
 /// `sensor_msgs/msg/JointState` with its dependencies, in the `ros2msg` schema format.
 const JOINT_STATE_SCHEMA: &str = "std_msgs/Header header\nstring[] name\nfloat64[] position\n\
@@ -204,25 +244,41 @@ impl Recorder {
         joint_names: Vec<String>,
         json_topics: &[(&'static str, &'static str)],
     ) -> Result<Recorder> {
-        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut writer = mcap::Writer::new(BufWriter::new(file))
-            .with_context(|| format!("starting the MCAP file {}", path.display()))?;
-        let schema = writer.add_schema(
-            "sensor_msgs/msg/JointState",
-            "ros2msg",
-            JOINT_STATE_SCHEMA.as_bytes(),
-        )?;
-        let joints = writer.add_channel(schema, "/joint_states", "cdr", &BTreeMap::new())?;
+        if joint_names.len() != NUM_JOINTS {
+            return Err(RecordError::JointNames(joint_names.len()));
+        }
+        let mcap_err = |source| RecordError::Mcap {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(|source| RecordError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut writer = mcap::Writer::new(BufWriter::new(file)).map_err(mcap_err)?;
+        let schema = writer
+            .add_schema(
+                "sensor_msgs/msg/JointState",
+                "ros2msg",
+                JOINT_STATE_SCHEMA.as_bytes(),
+            )
+            .map_err(mcap_err)?;
+        let joints = writer
+            .add_channel(schema, "/joint_states", "cdr", &BTreeMap::new())
+            .map_err(mcap_err)?;
         let mut json = BTreeMap::new();
         for (topic, schema_text) in json_topics {
             let name = topic.trim_start_matches('/').replace('/', ".");
-            let schema = writer.add_schema(&name, "jsonschema", schema_text.as_bytes())?;
+            let schema = writer
+                .add_schema(&name, "jsonschema", schema_text.as_bytes())
+                .map_err(mcap_err)?;
             json.insert(
                 *topic,
-                writer.add_channel(schema, topic, "json", &BTreeMap::new())?,
+                writer
+                    .add_channel(schema, topic, "json", &BTreeMap::new())
+                    .map_err(mcap_err)?,
             );
         }
-        assert_eq!(joint_names.len(), NUM_JOINTS);
         Ok(Recorder {
             writer,
             path: path.to_path_buf(),
@@ -248,7 +304,14 @@ impl Recorder {
                 },
                 data,
             )
-            .with_context(|| format!("writing {}", self.path.display()))
+            .map_err(|source| self.mcap_error(source))
+    }
+
+    fn mcap_error(&self, source: mcap::McapError) -> RecordError {
+        RecordError::Mcap {
+            path: self.path.clone(),
+            source,
+        }
     }
 
     /// Records one sample on `/joint_states`.
@@ -260,38 +323,43 @@ impl Recorder {
     /// Adds the `/tactus/samples` channel ([`SAMPLE_SCHEMA`]: every field and both hand
     /// poses) and file metadata `tactus` with `info`.
     pub fn with_samples(mut self, info: &BTreeMap<String, String>) -> Result<Recorder> {
-        let schema =
-            self.writer
-                .add_schema(SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_SCHEMA.as_bytes())?;
-        self.samples =
-            Some(
-                self.writer
-                    .add_channel(schema, "/tactus/samples", "cdr", &BTreeMap::new())?,
-            );
-        self.writer.write_metadata(&mcap::records::Metadata {
-            name: "tactus".into(),
-            metadata: info.clone(),
-        })?;
+        let schema = self
+            .writer
+            .add_schema(SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_SCHEMA.as_bytes())
+            .map_err(|e| self.mcap_error(e))?;
+        let channel = self
+            .writer
+            .add_channel(schema, "/tactus/samples", "cdr", &BTreeMap::new())
+            .map_err(|e| self.mcap_error(e))?;
+        self.samples = Some(channel);
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: "tactus".into(),
+                metadata: info.clone(),
+            })
+            .map_err(|e| self.mcap_error(e))?;
         Ok(self)
     }
 
     /// Records one sample with its hand poses on `/tactus/samples` and `/joint_states`.
     pub fn sample(&mut self, r: &RecordedSample, time_ns: u64) -> Result<()> {
-        let channel = self
-            .samples
-            .context("the recording has no sample channel")?;
+        let channel = self.samples.ok_or_else(|| RecordError::NoChannel {
+            path: self.path.clone(),
+            topic: "/tactus/samples".into(),
+        })?;
         let data = sample_cdr(r);
         self.write(channel, time_ns, &data)?;
         self.joint_state(&r.sample, time_ns)
     }
 
     /// Records a JSON message on one of the JSON topics.
-    pub fn json(&mut self, topic: &str, time_ns: u64, value: &serde_json::Value) -> Result<()> {
-        let channel = *self
-            .json
-            .get(topic)
-            .with_context(|| format!("no MCAP channel {topic}"))?;
-        self.write(channel, time_ns, value.to_string().as_bytes())
+    pub fn json(&mut self, topic: &str, time_ns: u64, value: &impl serde::Serialize) -> Result<()> {
+        let channel = *self.json.get(topic).ok_or_else(|| RecordError::NoChannel {
+            path: self.path.clone(),
+            topic: topic.to_string(),
+        })?;
+        let text = serde_json::to_vec(value).expect("a JSON message always serialises");
+        self.write(channel, time_ns, &text)
     }
 
     /// Messages written so far.
@@ -301,9 +369,7 @@ impl Recorder {
 
     /// Writes the summary and closes the file.
     pub fn finish(mut self) -> Result<()> {
-        self.writer
-            .finish()
-            .with_context(|| format!("finishing {}", self.path.display()))?;
+        self.writer.finish().map_err(|e| self.mcap_error(e))?;
         Ok(())
     }
 }
@@ -324,10 +390,15 @@ pub struct Recording {
 /// not MCAP at all is an error; a truncated or corrupt one gives what was complete and says
 /// where it broke.
 pub fn read_recording(path: &Path) -> Result<Recording> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let shown = path.display();
     if bytes.len() < 8 || &bytes[..8] != b"\x89MCAP0\r\n" {
-        anyhow::bail!("{shown} is not an MCAP file (no MCAP magic at its start)");
+        return Err(RecordError::NotMcap {
+            path: path.to_path_buf(),
+        });
     }
     let mut out = Recording {
         samples: Vec::new(),
@@ -335,8 +406,10 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
         json: BTreeMap::new(),
         damage: None,
     };
-    let stream = mcap::MessageStream::new(&bytes)
-        .with_context(|| format!("{shown}: cannot read its MCAP records"))?;
+    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
     for (k, message) in stream.enumerate() {
         let m = match message {
             Ok(m) => m,

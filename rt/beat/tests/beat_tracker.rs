@@ -2,7 +2,7 @@
 //! counts, beats committed ahead of time, a tempo change followed, strict causality, and bad
 //! input (silence, noise, NaN, very short input) handled without panics.
 
-use tactus_rt::beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
+use tactus_beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
 
 mod common;
 use common::drums::{Noise, beat_times, f_measure, render};

@@ -1,5 +1,7 @@
-//! Streaming beat tracker: strictly causal, allocation-free per hop, committing each beat ahead
-//! of time so that an arm can be told where to be on it.
+//! `tactus-beat`, the streaming beat tracker: strictly causal, allocation-free per hop,
+//! committing each beat ahead of time so that an arm can be told where to be on it. Audio
+//! analysis, not the 1 kHz loop: it is a crate of its own, so the control code in `tactus-rt`
+//! does not pull in rustfft and rubato.
 //!
 //! Pure computation: the `tactus` binary feeds it from files (symphonia), raw PCM or a live
 //! microphone (cpal) through the same [`BeatTracker::push`] path.

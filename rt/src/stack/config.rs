@@ -1,0 +1,260 @@
+//! [`StackConfig`]: one typed description of a stack, read from TOML or built from the command
+//! line, from which the supervisor starts every process.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::RtOptions;
+use crate::stack::{Role, StackError};
+
+/// How a stack's processes keep time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum StackClock {
+    /// The tick is the clock: each process waits for tick N of its input before producing
+    /// tick N, so outputs are bit-identical run to run.
+    #[default]
+    Lockstep,
+    /// The wall clock: 1 kHz absolute deadlines on a shared grid, phase-offset per role.
+    Realtime,
+}
+
+/// Which robot the robot process drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotKind {
+    /// The built-in simulated Baxter.
+    #[default]
+    Sim,
+}
+
+impl RobotKind {
+    /// Every kind, in the order `--help` lists them.
+    pub const ALL: [RobotKind; 1] = [RobotKind::Sim];
+
+    /// The name `--robot` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            RobotKind::Sim => "sim",
+        }
+    }
+}
+
+impl std::str::FromStr for RobotKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        RobotKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = RobotKind::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown robot {s:?}; known robots: {}", names.join(", "))
+            })
+    }
+}
+
+/// Real-time settings (ignored in lockstep).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeSettings {
+    /// SCHED_FIFO priority (warns and continues where not permitted).
+    pub fifo: Option<i32>,
+    /// Pin each loop to this CPU.
+    pub cpu: Option<usize>,
+    /// Busy-wait this long before each deadline [µs].
+    pub spin_us: u64,
+}
+
+/// The robot process's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobotSettings {
+    /// Which robot.
+    pub kind: RobotKind,
+    /// Seed of a simulated robot's sensor noise.
+    pub seed: u64,
+    /// Stop after this many robot ticks (none: run until stopped).
+    pub ticks: Option<u64>,
+    /// Lockstep: step only as far as clock grants allow (a test or conductor drives time).
+    pub paused: bool,
+}
+
+impl Default for RobotSettings {
+    fn default() -> Self {
+        RobotSettings {
+            kind: RobotKind::Sim,
+            seed: 1,
+            ticks: None,
+            paused: false,
+        }
+    }
+}
+
+/// Where the robot model comes from (resolved by the binary, which knows the model crate).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelSource {
+    /// A URDF instead of the built-in Baxter model.
+    pub urdf: Option<PathBuf>,
+    /// A TOML overriding acceleration/jerk limits, controller gains, sensor and gripper models.
+    pub config: Option<PathBuf>,
+}
+
+/// One stack: its name, clock, robot, model and the settings of each process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StackConfig {
+    /// Name prefix of the stack's iceoryx2 services (several stacks can run side by side).
+    pub prefix: String,
+    /// Lockstep or real time.
+    pub clock: StackClock,
+    /// Real-time settings of every process.
+    pub realtime: RealtimeSettings,
+    /// Lockstep: a process gives up when its input stops for this long [s] (a peer died).
+    pub watchdog_s: f64,
+    /// Ticks without robot samples after which the interpolator stops commanding (fault).
+    pub sample_timeout_ticks: u64,
+    /// The robot process.
+    pub robot: RobotSettings,
+    /// The robot model.
+    pub model: ModelSource,
+    /// Each process writes its timing statistics as `<role>.json` into this folder on exit.
+    pub stats_dir: Option<PathBuf>,
+}
+
+impl Default for StackConfig {
+    fn default() -> Self {
+        StackConfig {
+            prefix: tactus_ipc::bus::DEFAULT_PREFIX.to_string(),
+            clock: StackClock::Lockstep,
+            realtime: RealtimeSettings::default(),
+            watchdog_s: 10.0,
+            sample_timeout_ticks: 20,
+            robot: RobotSettings::default(),
+            model: ModelSource::default(),
+            stats_dir: None,
+        }
+    }
+}
+
+/// Each role's place on the shared 1 ms grid [µs]: the robot publishes, then the sampler
+/// stamps, then the interpolator commands, within one period.
+const fn phase_us(role: Role) -> u64 {
+    match role {
+        Role::Robot => 0,
+        Role::Sampler => 200,
+        Role::Interp => 400,
+    }
+}
+
+impl StackConfig {
+    /// Reads a stack description; unknown fields are errors that name them.
+    pub fn from_toml(text: &str) -> Result<StackConfig, StackError> {
+        let config: StackConfig =
+            toml::from_str(text).map_err(|e| StackError::Config(e.to_string()))?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads a stack description from a file.
+    pub fn from_file(path: &Path) -> Result<StackConfig, StackError> {
+        let text = std::fs::read_to_string(path).map_err(|source| StackError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        StackConfig::from_toml(&text)
+            .map_err(|e| StackError::Config(format!("{}: {e}", path.display())))
+    }
+
+    /// The description as TOML (what [`StackConfig::from_toml`] reads back).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a stack description always serialises")
+    }
+
+    /// Checks values a process would otherwise trip over.
+    pub fn validate(&self) -> Result<(), StackError> {
+        if self.prefix.is_empty() {
+            return Err(StackError::Config("the stack prefix is empty".into()));
+        }
+        if !(self.watchdog_s.is_finite() && self.watchdog_s > 0.0 && self.watchdog_s <= 86_400.0) {
+            return Err(StackError::Config(format!(
+                "watchdog {} s must be a number of seconds in (0, 86400]",
+                self.watchdog_s
+            )));
+        }
+        if self.sample_timeout_ticks == 0 {
+            return Err(StackError::Config(
+                "sample_timeout_ticks must be at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether the stack runs on the wall clock.
+    pub fn realtime(&self) -> bool {
+        self.clock == StackClock::Realtime
+    }
+
+    /// The lockstep watchdog (at least 0.1 s).
+    pub fn watchdog(&self) -> Duration {
+        Duration::from_secs_f64(self.watchdog_s.clamp(0.1, 86_400.0))
+    }
+
+    /// The real-time loop options of one role.
+    pub fn rt_options(&self, role: Role) -> RtOptions {
+        RtOptions {
+            period_ns: 1_000_000,
+            phase_ns: phase_us(role) * 1000,
+            spin_ns: self.realtime.spin_us * 1000,
+            fifo: self.realtime.fifo,
+            cpu: self.realtime.cpu,
+            lock_memory: true,
+        }
+    }
+
+    /// Where one role writes its statistics, if anywhere.
+    pub fn stats_file(&self, role: Role) -> Option<PathBuf> {
+        self.stats_dir
+            .as_ref()
+            .map(|d| d.join(format!("{}.json", role.stats_name())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_description_survives_toml_and_unknown_fields_are_named() {
+        let mut config = StackConfig {
+            prefix: "lab".into(),
+            clock: StackClock::Realtime,
+            ..StackConfig::default()
+        };
+        config.realtime.fifo = Some(80);
+        config.robot.paused = true;
+        config.model.urdf = Some("/tmp/baxter.urdf".into());
+        config.stats_dir = Some("/tmp/stats".into());
+        let back = StackConfig::from_toml(&config.to_toml()).unwrap();
+        assert_eq!(back, config);
+        assert_eq!(
+            back.stats_file(Role::Robot),
+            Some(PathBuf::from("/tmp/stats/sim.json"))
+        );
+        let err = StackConfig::from_toml("prefix = \"x\"\nspeed = 3\n").unwrap_err();
+        assert!(err.to_string().contains("speed"), "{err}");
+        let err = StackConfig::from_toml("watchdog_s = -1.0\n").unwrap_err();
+        assert!(err.to_string().contains("watchdog"), "{err}");
+    }
+
+    #[test]
+    fn each_role_has_its_place_on_the_grid() {
+        let config = StackConfig::default();
+        assert_eq!(config.rt_options(Role::Robot).phase_ns, 0);
+        assert_eq!(config.rt_options(Role::Sampler).phase_ns, 200_000);
+        assert_eq!(config.rt_options(Role::Interp).phase_ns, 400_000);
+    }
+}

@@ -1,0 +1,363 @@
+//! The three process roles' bodies: each joins the bus, then runs its step function on the
+//! stack's clock until stopped, and writes its statistics.
+
+use std::path::Path;
+use std::time::Duration;
+
+use tactus_ipc::bus::{
+    ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic,
+};
+use tactus_ipc::robot::{RobotBackend, RobotClock, RobotCommand};
+use tactus_ipc::{Bus, GoalKind, IpcError, JointCommand, Sub, Tick, TrajectoryGoal};
+
+use crate::driver::{WaitError, prepare_thread, run_realtime, wait_for};
+use crate::stack::{ProcessStats, Role, StackConfig, StackError, grid_start};
+use crate::{Flow, Histogram, InterpConfig, Interpolator, RtOptions, RtStats, Sampler, os};
+
+fn warn_all(role: Role, warnings: Vec<String>) {
+    for w in warnings {
+        eprintln!("tactus {role}: warning: {w}");
+    }
+}
+
+/// Runs `body` on the real-time grid from `start_ns` until it says stop, SIGINT/SIGTERM
+/// arrives, or it fails; returns the loop's timing statistics or the failure.
+fn run_on_grid(
+    opts: &RtOptions,
+    start_ns: u64,
+    mut body: impl FnMut(u64, u64) -> Result<Flow, StackError>,
+) -> Result<RtStats, StackError> {
+    let mut stats = RtStats::default();
+    let mut error = None;
+    run_realtime(opts, start_ns, &mut stats, |cycle, deadline| {
+        body(cycle, deadline).unwrap_or_else(|e| {
+            error = Some(e);
+            Flow::Stop
+        })
+    });
+    match error {
+        Some(e) => Err(e),
+        None => Ok(stats),
+    }
+}
+
+/// Commands the robot refused (the interpolator validates them; the robot still checks).
+#[derive(Default)]
+struct Refusals {
+    count: u64,
+}
+
+impl Refusals {
+    /// Passes `cmd` to the robot; a refusal is counted, and the first one reported at once
+    /// (rare: only a broken interpolator sends what the robot refuses).
+    fn send(&mut self, backend: &mut dyn RobotBackend, cmd: &JointCommand) {
+        if let Err(e) = backend.send_command(&RobotCommand::from_message(cmd)) {
+            if self.count == 0 {
+                eprintln!("tactus sim: refused a command: {e}");
+            }
+            self.count += 1;
+        }
+    }
+
+    fn report(&self) {
+        if self.count > 0 {
+            eprintln!("tactus sim: refused {} commands in all", self.count);
+        }
+    }
+}
+
+/// Runs the robot role: publishes the backend's state every tick and passes it the
+/// interpolator's commands. In lockstep the robot (which must step on request) waits for the
+/// command of each tick, and with `robot.paused` for clock grants; in real time it follows
+/// the wall clock, catching up lost steps after an overrun.
+pub fn run_robot(
+    config: &StackConfig,
+    backend: &mut dyn RobotBackend,
+    stats_path: Option<&Path>,
+) -> Result<(), StackError> {
+    os::install_termination_handler();
+    let bus = Bus::new(&config.prefix, "tactus-sim")?;
+    let commands = bus.subscriber::<RobotCommandTopic>()?;
+    let grants = bus.subscriber::<ClockTopic>()?;
+    let states = bus.publisher::<RobotStateTopic>()?;
+    let limit = config.robot.ticks.unwrap_or(u64::MAX);
+    let mut refusals = Refusals::default();
+    if config.realtime() {
+        let mut latency = Histogram::new();
+        let opts = config.rt_options(Role::Robot);
+        warn_all(Role::Robot, prepare_thread(&opts));
+        let start = grid_start();
+        let stats = run_on_grid(&opts, start, |_, deadline| {
+            let now = os::monotonic_ns();
+            if let Some(cmd) = commands.latest()? {
+                if cmd.sample.monotonic_ns > 0 {
+                    latency.record(now.saturating_sub(cmd.sample.monotonic_ns));
+                }
+                refusals.send(backend, &cmd);
+            }
+            // Robot time follows the wall clock: after an overrun, catch up the lost steps.
+            let target_tick = (deadline - start) / 1_000_000 + 1;
+            backend.advance_to(Tick(target_tick.min(limit)))?;
+            states.send(&backend.read_state()?.to_message(os::monotonic_ns()))?;
+            Ok(if backend.tick().0 >= limit {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            })
+        })?;
+        refusals.report();
+        if let Some(path) = stats_path {
+            let mut s = ProcessStats::new(Role::Robot.stats_name(), &stats);
+            s.sampler_to_robot = Some((&latency).into());
+            s.latency_samples = Some(latency.count());
+            s.refused_commands = Some(refusals.count);
+            s.write(path)?;
+        }
+        return Ok(());
+    }
+    if backend.clock() != RobotClock::Stepped {
+        return Err(StackError::NoLockstep {
+            robot: backend.describe(),
+        });
+    }
+    states.send(&backend.read_state()?.to_message(0))?;
+    let watchdog = config.watchdog();
+    let mut granted = if config.robot.paused { 0 } else { u64::MAX };
+    let mut saw_interp = false;
+    let mut polls = 0u32;
+    // On the first tick, give a starting interpolator 2 s to appear.
+    let mut startup_grace = Some(os::monotonic_ns() + 2_000_000_000);
+    while backend.tick().0 < limit && !os::termination_requested() {
+        let n = backend.tick().0;
+        if granted <= n {
+            granted = match wait_for(watchdog.max(Duration::from_secs(3600)), || {
+                states.update_connections()?;
+                grants
+                    .latest()
+                    .map(|g| g.map(|g| g.run_until_tick).filter(|&t| t > n))
+            }) {
+                Ok(t) => t,
+                // Stopped while paused: a normal end.
+                Err(WaitError::Terminated) => break,
+                Err(e) => return Err(StackError::stalled("clock grant")(e)),
+            };
+        }
+        // Wait for the interpolator's command for tick n, unless no interpolator is there
+        // (then the robot runs on and holds after its command timeout, as the real one would).
+        let grace_until = startup_grace.take();
+        let command = wait_for(
+            watchdog,
+            || -> Result<Option<Option<JointCommand>>, IpcError> {
+                while let Some(cmd) = commands.next()? {
+                    if cmd.stamp.tick == n {
+                        return Ok(Some(Some(cmd)));
+                    }
+                }
+                states.update_connections()?;
+                if commands.publishers() > 0 {
+                    saw_interp = true;
+                    polls += 1;
+                    if polls.is_multiple_of(5000) {
+                        // A crashed interpolator stays listed until its node is cleaned up.
+                        bus.cleanup_dead_nodes();
+                    }
+                    return Ok(None);
+                }
+                let waiting_for_start =
+                    !saw_interp && grace_until.is_some_and(|t| os::monotonic_ns() < t);
+                Ok(if waiting_for_start { None } else { Some(None) })
+            },
+        )
+        .map_err(StackError::stalled("command"))?;
+        if let Some(cmd) = command {
+            refusals.send(backend, &cmd);
+        }
+        backend.advance_to(Tick(n + 1))?;
+        states.send(&backend.read_state()?.to_message(0))?;
+    }
+    refusals.report();
+    Ok(())
+}
+
+/// Runs the sampler role: stamps each new robot state and publishes it as a sample.
+pub fn run_sampler(config: &StackConfig, stats_path: Option<&Path>) -> Result<(), StackError> {
+    os::install_termination_handler();
+    let bus = Bus::new(&config.prefix, "tactus-sampler")?;
+    let robot = bus.subscriber::<RobotStateTopic>()?;
+    let samples = bus.publisher::<SampleTopic>()?;
+    let mut sampler = Sampler::new();
+    if config.realtime() {
+        let opts = config.rt_options(Role::Sampler);
+        warn_all(Role::Sampler, prepare_thread(&opts));
+        let stats = run_on_grid(&opts, grid_start(), |_, _| {
+            if let Some(s) = sampler.step(robot.latest()?.as_ref(), os::monotonic_ns()) {
+                samples.send(&s)?;
+            }
+            Ok(Flow::Continue)
+        })?;
+        if let Some(path) = stats_path {
+            let mut s = ProcessStats::new(Role::Sampler.stats_name(), &stats);
+            s.produced = Some(sampler.produced);
+            s.skipped_robot_ticks = Some(sampler.skipped);
+            s.write(path)?;
+        }
+        return Ok(());
+    }
+    let watchdog = config.watchdog();
+    while !os::termination_requested() {
+        let state = match wait_for(watchdog, || {
+            samples.update_connections()?;
+            robot.next()
+        }) {
+            Ok(s) => s,
+            Err(WaitError::Terminated) => break,
+            Err(WaitError::Timeout(_)) => {
+                eprintln!("tactus sampler: robot state stopped for {watchdog:?}; exiting");
+                break;
+            }
+            Err(WaitError::Poll(e)) => return Err(e.into()),
+        };
+        if let Some(s) = sampler.step(Some(&state), 0) {
+            samples.send(&s)?;
+        }
+    }
+    if sampler.skipped > 0 {
+        eprintln!(
+            "tactus sampler: {} robot ticks never reached the sampler",
+            sampler.skipped
+        );
+    }
+    Ok(())
+}
+
+/// Goals received this tick, in a fixed buffer (no allocation on the loop): at most
+/// [`GoalBatch::CAPACITY`] per tick, the rest wait in the subscriber's buffer for the next.
+pub struct GoalBatch {
+    goals: [TrajectoryGoal; GoalBatch::CAPACITY],
+    len: usize,
+}
+
+impl Default for GoalBatch {
+    fn default() -> Self {
+        GoalBatch::new()
+    }
+}
+
+impl GoalBatch {
+    /// Goals the interpolator takes in one tick; this bounds one tick's work.
+    pub const CAPACITY: usize = 16;
+
+    /// An empty batch.
+    pub fn new() -> GoalBatch {
+        GoalBatch {
+            goals: [TrajectoryGoal::empty(GoalKind::KeepAlive, 0); GoalBatch::CAPACITY],
+            len: 0,
+        }
+    }
+
+    /// Takes up to [`GoalBatch::CAPACITY`] waiting goals from `sub`.
+    pub fn fill(&mut self, sub: &Sub<GoalTopic>) -> Result<(), IpcError> {
+        self.len = 0;
+        while self.len < self.goals.len() {
+            match sub.next()? {
+                Some(g) => {
+                    self.goals[self.len] = g;
+                    self.len += 1;
+                }
+                None => break,
+            }
+        }
+        Ok(())
+    }
+
+    /// The goals taken.
+    pub fn as_slice(&self) -> &[TrajectoryGoal] {
+        &self.goals[..self.len]
+    }
+}
+
+/// Runs the interpolator role: takes goals, commands the robot within `interp_config`'s
+/// limits, reports goal statuses.
+pub fn run_interp(
+    config: &StackConfig,
+    interp_config: InterpConfig,
+    stats_path: Option<&Path>,
+) -> Result<(), StackError> {
+    os::install_termination_handler();
+    let mut interp = Interpolator::new(InterpConfig {
+        sample_timeout_ticks: config.sample_timeout_ticks,
+        ..interp_config
+    });
+    let bus = Bus::new(&config.prefix, "tactus-interp")?;
+    let samples = bus.subscriber::<SampleTopic>()?;
+    let goals = bus.subscriber::<GoalTopic>()?;
+    let commands = bus.publisher::<RobotCommandTopic>()?;
+    let statuses = bus.publisher::<StatusTopic>()?;
+    let mut batch = Box::new(GoalBatch::new());
+    let mut latency = Histogram::new();
+    let publish = |interp: &mut Interpolator,
+                   cmd: Option<JointCommand>,
+                   now_ns: u64|
+     -> Result<(), IpcError> {
+        if let Some(mut c) = cmd {
+            c.stamp.monotonic_ns = now_ns;
+            commands.send(&c)?;
+        }
+        while let Some(mut s) = interp.pop_status() {
+            s.stamp.monotonic_ns = now_ns;
+            statuses.send(&s)?;
+        }
+        Ok(())
+    };
+    if config.realtime() {
+        let opts = config.rt_options(Role::Interp);
+        warn_all(Role::Interp, prepare_thread(&opts));
+        let mut was_faulted = false;
+        let stats = run_on_grid(&opts, grid_start(), |_, _| {
+            if interp.faulted() != was_faulted {
+                // Rare (a transition), so reporting from the loop costs nothing in steady state.
+                was_faulted = interp.faulted();
+                if was_faulted {
+                    eprintln!("tactus interp: fault: robot samples stopped; commanding stopped");
+                } else {
+                    eprintln!("tactus interp: samples are back; holding where the robot is");
+                }
+            }
+            let sample = samples.latest()?;
+            batch.fill(&goals)?;
+            let now = os::monotonic_ns();
+            if let Some(s) = &sample
+                && s.sampled.monotonic_ns > 0
+            {
+                latency.record(now.saturating_sub(s.sampled.monotonic_ns));
+            }
+            let cmd = interp.step(sample.as_ref(), batch.as_slice());
+            publish(&mut interp, cmd, now)?;
+            Ok(Flow::Continue)
+        })?;
+        if let Some(path) = stats_path {
+            let mut s = ProcessStats::new(Role::Interp.stats_name(), &stats);
+            s.sampler_to_interp = Some((&latency).into());
+            s.dropped_statuses = Some(interp.dropped_statuses());
+            s.latency_samples = Some(latency.count());
+            s.write(path)?;
+        }
+        return Ok(());
+    }
+    let watchdog = config.watchdog();
+    while !os::termination_requested() {
+        let sample = match wait_for(watchdog, || samples.next()) {
+            Ok(s) => s,
+            Err(WaitError::Terminated) => break,
+            Err(WaitError::Timeout(_)) => {
+                eprintln!("tactus interp: samples stopped for {watchdog:?}; exiting");
+                break;
+            }
+            Err(WaitError::Poll(e)) => return Err(e.into()),
+        };
+        batch.fill(&goals)?;
+        let cmd = interp.step(Some(&sample), batch.as_slice());
+        publish(&mut interp, cmd, 0)?;
+    }
+    Ok(())
+}
