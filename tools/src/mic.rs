@@ -27,8 +27,49 @@ pub struct DeviceInfo {
     pub is_default: bool,
 }
 
+/// Runs `f` with standard error sent to /dev/null: ALSA's plugins and JACK print screens of
+/// their own diagnostics ("ALSA lib confmisc.c … Cannot get card index", "jack server is not
+/// running") while devices are probed, before any line of tactus's. What tactus has to say
+/// comes back as errors and is printed afterwards. `TACTUS_AUDIO_DEBUG=1` keeps the
+/// libraries' output, for debugging a sound set-up.
+fn without_library_noise<T>(f: impl FnOnce() -> T) -> T {
+    if std::env::var_os("TACTUS_AUDIO_DEBUG").is_some() {
+        return f();
+    }
+    // SAFETY: dup/open/dup2/close on the process's own descriptors; fd 2 is restored when
+    // `_restore` drops, on return and on unwinding alike.
+    unsafe {
+        let saved = libc::dup(2);
+        let null = libc::open(c"/dev/null".as_ptr(), libc::O_WRONLY | libc::O_CLOEXEC);
+        if saved < 0 || null < 0 {
+            if saved >= 0 {
+                libc::close(saved);
+            }
+            return f();
+        }
+        libc::dup2(null, 2);
+        libc::close(null);
+        struct Restore(i32);
+        impl Drop for Restore {
+            fn drop(&mut self) {
+                // SAFETY: puts the saved descriptor back as fd 2 and closes the copy.
+                unsafe {
+                    libc::dup2(self.0, 2);
+                    libc::close(self.0);
+                }
+            }
+        }
+        let _restore = Restore(saved);
+        f()
+    }
+}
+
 /// Every input device of the default host.
 pub fn list_devices() -> Result<Vec<DeviceInfo>> {
+    without_library_noise(list_devices_noisy)
+}
+
+fn list_devices_noisy() -> Result<Vec<DeviceInfo>> {
     let host = cpal::default_host();
     let default_id = host
         .default_input_device()
@@ -112,6 +153,10 @@ impl MicSource {
     /// Opens `device` (an id or description from `--list-devices`, or the default input device)
     /// and starts capturing; stops after `duration_s` seconds of audio when given.
     pub fn open(device: Option<&str>, duration_s: Option<f64>) -> Result<Self> {
+        without_library_noise(|| MicSource::open_noisy(device, duration_s))
+    }
+
+    fn open_noisy(device: Option<&str>, duration_s: Option<f64>) -> Result<Self> {
         let host = cpal::default_host();
         let chosen = match device {
             Some(wanted) => host
