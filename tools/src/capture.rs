@@ -72,7 +72,7 @@ pub struct CaptureCmd {
     #[arg(long)]
     pub lockstep: bool,
     /// Record demonstrations by the simulated teacher instead: pick-and-place or stack-cups.
-    #[arg(long, value_name = "TASK", value_parser = parse_task)]
+    #[arg(long, value_name = "TASK")]
     pub teacher: Option<Task>,
     /// With --teacher: how many demonstrations.
     #[arg(long, default_value_t = 5)]
@@ -89,10 +89,6 @@ pub struct CaptureCmd {
     pub stats: Option<PathBuf>,
     #[command(flatten)]
     pub model: ModelArgs,
-}
-
-fn parse_task(s: &str) -> Result<Task, String> {
-    s.parse()
 }
 
 /// The two hand poses of a sample.

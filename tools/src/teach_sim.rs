@@ -22,7 +22,7 @@ use crate::args::ModelArgs;
 #[derive(clap::Args, Debug)]
 pub struct TeachSimCmd {
     /// The task: pick-and-place or stack-cups.
-    #[arg(long, value_parser = parse_task)]
+    #[arg(long)]
     task: Task,
     /// Number of demonstrations.
     #[arg(long, default_value_t = 5)]
@@ -35,10 +35,6 @@ pub struct TeachSimCmd {
     out: PathBuf,
     #[command(flatten)]
     model: ModelArgs,
-}
-
-fn parse_task(s: &str) -> Result<Task, String> {
-    s.parse()
 }
 
 impl TeachSimCmd {
