@@ -6,32 +6,10 @@
 //! (the processes are the `tactus` binary's `robot`, `sampler` and `interp` subcommands; set
 //! `TACTUS_BIN` to use another build of it).
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use tactus_ipc::{Side, TrajectoryGoal};
 use tactus_rt::stack::{ChildOutput, GoalClient, GoalOutcome, StackClock, StackConfig, Supervisor};
-
-/// The `tactus` binary beside this example's (`target/<profile>/examples/..` → `target/<profile>/tactus`).
-fn tactus_binary() -> Result<PathBuf, Box<dyn std::error::Error>> {
-    if let Some(path) = std::env::var_os("TACTUS_BIN") {
-        return Ok(path.into());
-    }
-    let exe = std::env::current_exe()?;
-    let bin = exe
-        .parent()
-        .and_then(|examples| examples.parent())
-        .map(|dir| dir.join("tactus"))
-        .ok_or("cannot locate the tactus binary")?;
-    if !bin.is_file() {
-        return Err(format!(
-            "{} not found: build it first (cargo build -p tactus)",
-            bin.display()
-        )
-        .into());
-    }
-    Ok(bin)
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let config = StackConfig {
@@ -40,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..StackConfig::default()
     };
     println!("stack description:\n{}", config.to_toml());
-    let mut stack = Supervisor::start(&tactus_binary()?, &config, ChildOutput::Null)?;
+    let mut stack = Supervisor::start(&Supervisor::locate_tactus()?, &config, ChildOutput::Null)?;
 
     let (client, sample) = GoalClient::connect(&config.prefix, Duration::from_secs(20))?;
     let target = tactus_sim::poses::named_pose("wave", Side::Right).ok_or("no wave pose")?;

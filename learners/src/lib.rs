@@ -9,6 +9,7 @@ pub mod dtw;
 pub mod hmm;
 pub mod keypoints;
 pub mod kmeans;
+pub mod landing;
 pub mod lasa;
 pub mod lfd;
 pub mod metrics;

@@ -47,6 +47,19 @@ impl InterpConfig {
 const STATUS_QUEUE: usize = 64;
 /// Goals waiting for their apply tick.
 const PENDING_GOALS: usize = 8;
+/// Goals that arrived but were deferred to a later tick by the solve budget.
+pub const GOAL_INTAKE: usize = 16;
+/// Most Ruckig solves one goal can take: a two-arm waypoint goal plans each arm's first
+/// segment with up to four options and the chosen one again (5 per arm), and stops an arm it
+/// replaces (1).
+pub const MAX_SOLVES_PER_GOAL: u32 = 11;
+/// Ruckig solves the goals of one tick may use. A goal is taken only while its worst case
+/// still fits, so at least two of the heaviest goals are taken per tick; the rest wait in the
+/// intake, in order, for the next tick.
+pub const GOAL_SOLVE_BUDGET: u32 = 2 * MAX_SOLVES_PER_GOAL;
+/// The bound on Ruckig solves in any one tick: the goals' budget, a lease stop per arm, and
+/// per arm a waypoint segment (5) with the stop of a goal whose segment cannot be planned (2).
+pub const MAX_SOLVES_PER_TICK: u32 = GOAL_SOLVE_BUDGET + 2 + 2 * (5 + 2);
 /// Ticks a gripper goal's opening is repeated in the commands (a lost command is not fatal).
 const GRIPPER_COMMAND_TICKS: u64 = 50;
 
@@ -104,6 +117,8 @@ struct Arm {
     motion: Motion,
     goal: Option<ActiveGoal>,
     commanded: bool,
+    /// Ruckig solves made (all time; the interpolator takes differences per tick).
+    solves: u32,
 }
 
 impl Arm {
@@ -122,6 +137,7 @@ impl Arm {
             motion: Motion::Hold,
             goal: None,
             commanded: true,
+            solves: 0,
         }
     }
 
@@ -151,6 +167,7 @@ impl Arm {
         } else {
             &mut self.traj
         };
+        self.solves = self.solves.wrapping_add(1);
         match self.otg.calculate(&self.input, traj) {
             Ok(RuckigResult::Working) | Ok(RuckigResult::Finished) => Ok(traj.get_duration()),
             _ => Err(()),
@@ -172,6 +189,7 @@ impl Arm {
             self.input.target_acceleration[j] = 0.0;
         }
         self.input.minimum_duration = None;
+        self.solves = self.solves.wrapping_add(1);
         let ok = matches!(
             self.otg.calculate(&self.input, &mut self.traj),
             Ok(RuckigResult::Working | RuckigResult::Finished)
@@ -232,6 +250,11 @@ pub struct Interpolator {
     gripper: [Option<(f64, u64)>; 2],
     statuses: Deque<GoalStatus, STATUS_QUEUE>,
     dropped_statuses: u64,
+    /// Goals deferred by the solve budget, oldest first.
+    intake: Deque<TrajectoryGoal, GOAL_INTAKE>,
+    /// Solves of the last tick, and the most in any tick so far.
+    last_tick_solves: u32,
+    max_tick_solves: u32,
 }
 
 impl Interpolator {
@@ -252,6 +275,9 @@ impl Interpolator {
             gripper: [None, None],
             statuses: Deque::new(),
             dropped_statuses: 0,
+            intake: Deque::new(),
+            last_tick_solves: 0,
+            max_tick_solves: 0,
         })
     }
 
@@ -268,6 +294,32 @@ impl Interpolator {
     /// Whether commanding stopped because robot samples stopped.
     pub fn faulted(&self) -> bool {
         self.faulted
+    }
+
+    /// How many more goals the interpolator can take next tick without rejecting any: a
+    /// process reads at most this many from its subscriber, leaving the rest queued there.
+    pub fn goal_room(&self) -> usize {
+        GOAL_INTAKE - self.intake.len()
+    }
+
+    /// Ruckig solves in the last tick, and the most in any tick so far (never above
+    /// [`MAX_SOLVES_PER_TICK`]).
+    pub fn solves(&self) -> (u32, u32) {
+        (self.last_tick_solves, self.max_tick_solves)
+    }
+
+    fn total_solves(&self) -> u32 {
+        self.arms[0].solves.wrapping_add(self.arms[1].solves)
+    }
+
+    /// The worst-case solves of taking `goal` now.
+    fn cost(goal: &TrajectoryGoal) -> u32 {
+        match GoalKind::from_u8(goal.kind) {
+            Some(GoalKind::Waypoints) => MAX_SOLVES_PER_GOAL,
+            Some(GoalKind::Target) => 5,
+            Some(GoalKind::Cancel) => 2,
+            Some(GoalKind::KeepAlive | GoalKind::Gripper) | None => 0,
+        }
     }
 
     fn push_status(&mut self, status: GoalStatus) {
@@ -305,105 +357,164 @@ impl Interpolator {
     /// One tick. `sample` is the robot sample that arrived this tick (if any), `goals` the goals
     /// received since the last tick. Returns the command for the robot, or `None` while there is
     /// nothing safe to command (before the first sample, or after samples stopped).
+    ///
+    /// The phases, in order: intake of the sample (or the count of ticks without one, and the
+    /// fault after too many), the goals (deferred ones first, then those with an apply tick
+    /// that has come, then the new ones, within [`GOAL_SOLVE_BUDGET`]), the leases, one tick
+    /// along the trajectories, the command.
     pub fn step(
         &mut self,
         sample: Option<&JointSample>,
         goals: &[TrajectoryGoal],
     ) -> Option<JointCommand> {
-        match sample {
+        let solves_before = self.total_solves();
+        let commanding = match sample {
             Some(s) => {
-                self.now = s.robot.tick;
-                self.last_sample = s.sampled;
-                self.ticks_without_sample = 0;
-                if !self.initialized || self.faulted {
-                    for arm in &mut self.arms {
-                        arm.p = s.arm_position(arm.side);
-                        arm.v = [0.0; ARM_JOINTS];
-                        arm.a = [0.0; ARM_JOINTS];
-                        arm.motion = Motion::Hold;
-                    }
-                    self.initialized = true;
-                    self.faulted = false;
-                }
-                for a in 0..2 {
-                    let side = self.arms[a].side;
-                    let free = s.arm_mode(side) == ArmMode::ZeroGravity;
-                    if free {
-                        // Someone moves this arm by hand: follow it, command nothing.
-                        let id = self.arms[a].goal.map(|g| g.id);
-                        if let Some(id) = id {
-                            self.abort_goal(
-                                id,
-                                GoalReason::Cancelled,
-                                "arm switched to zero-gravity mode",
-                            );
-                        }
-                        let arm = &mut self.arms[a];
-                        arm.p = s.arm_position(side);
-                        arm.v = [0.0; ARM_JOINTS];
-                        arm.a = [0.0; ARM_JOINTS];
-                        arm.motion = Motion::Hold;
-                    }
-                    self.arms[a].commanded = !free;
-                }
+                self.take_sample(s);
+                true
             }
-            None => {
-                if !self.initialized {
-                    return None;
-                }
-                self.now += 1;
-                self.ticks_without_sample += 1;
-                if self.ticks_without_sample > self.config.sample_timeout_ticks {
-                    if !self.faulted {
-                        self.faulted = true;
-                        for a in 0..2 {
-                            if let Some(id) = self.arms[a].goal.map(|g| g.id) {
-                                self.abort_goal(
-                                    id,
-                                    GoalReason::SamplesStale,
-                                    "robot samples stopped: commanding stopped",
-                                );
-                            }
-                        }
-                    }
-                    return None;
-                }
+            None => self.count_missing_sample(),
+        };
+        let command = if commanding && self.initialized {
+            self.take_goals(goals, solves_before);
+            self.check_leases();
+            self.advance();
+            Some(self.command())
+        } else {
+            None
+        };
+        self.last_tick_solves = self.total_solves().wrapping_sub(solves_before);
+        self.max_tick_solves = self.max_tick_solves.max(self.last_tick_solves);
+        command
+    }
+
+    /// Intake: the robot's state, the mode of each arm.
+    fn take_sample(&mut self, s: &JointSample) {
+        self.now = s.robot.tick;
+        self.last_sample = s.sampled;
+        self.ticks_without_sample = 0;
+        if !self.initialized || self.faulted {
+            for arm in &mut self.arms {
+                arm.p = s.arm_position(arm.side);
+                arm.v = [0.0; ARM_JOINTS];
+                arm.a = [0.0; ARM_JOINTS];
+                arm.motion = Motion::Hold;
             }
+            self.initialized = true;
+            self.faulted = false;
         }
-        if !self.initialized {
-            return None;
-        }
-        for goal in goals {
-            if goal.apply_tick > self.now
-                && GoalKind::from_u8(goal.kind) != Some(GoalKind::KeepAlive)
-            {
-                if self.pending.push(*goal).is_err() {
-                    let now = self.now;
-                    self.say(
-                        goal.goal_id,
-                        GoalState::Rejected,
-                        GoalReason::Malformed,
-                        "too many goals waiting for their apply tick",
-                        now,
-                        0.0,
+        for a in 0..2 {
+            let side = self.arms[a].side;
+            let free = s.arm_mode(side) == ArmMode::ZeroGravity;
+            if free {
+                // Someone moves this arm by hand: follow it, command nothing.
+                let id = self.arms[a].goal.map(|g| g.id);
+                if let Some(id) = id {
+                    self.abort_goal(
+                        id,
+                        GoalReason::Cancelled,
+                        "arm switched to zero-gravity mode",
                     );
                 }
-            } else {
-                self.handle_goal(goal);
+                let arm = &mut self.arms[a];
+                arm.p = s.arm_position(side);
+                arm.v = [0.0; ARM_JOINTS];
+                arm.a = [0.0; ARM_JOINTS];
+                arm.motion = Motion::Hold;
+            }
+            self.arms[a].commanded = !free;
+        }
+    }
+
+    /// Faults: a tick without a sample. Returns whether commanding goes on (false before the
+    /// first sample and once samples have been missing for too long).
+    fn count_missing_sample(&mut self) -> bool {
+        if !self.initialized {
+            return false;
+        }
+        self.now += 1;
+        self.ticks_without_sample += 1;
+        if self.ticks_without_sample <= self.config.sample_timeout_ticks {
+            return true;
+        }
+        if !self.faulted {
+            self.faulted = true;
+            for a in 0..2 {
+                if let Some(id) = self.arms[a].goal.map(|g| g.id) {
+                    self.abort_goal(
+                        id,
+                        GoalReason::SamplesStale,
+                        "robot samples stopped: commanding stopped",
+                    );
+                }
+            }
+        }
+        false
+    }
+
+    /// Whether a goal of worst-case `cost` still fits this tick's budget.
+    fn fits(&self, cost: u32, solves_before: u32) -> bool {
+        let used = self.total_solves().wrapping_sub(solves_before);
+        cost == 0 || used + cost <= GOAL_SOLVE_BUDGET
+    }
+
+    /// Queue: deferred goals, then this tick's, then pending goals whose apply tick has come,
+    /// each taken only while the solve budget allows; the others wait (in the intake or the
+    /// pending list), in order.
+    fn take_goals(&mut self, goals: &[TrajectoryGoal], solves_before: u32) {
+        while let Some(goal) = self.intake.front().copied() {
+            if !self.fits(Self::cost(&goal), solves_before) {
+                break;
+            }
+            self.intake.pop_front();
+            self.route_goal(&goal);
+        }
+        for goal in goals {
+            if self.intake.is_empty() && self.fits(Self::cost(goal), solves_before) {
+                self.route_goal(goal);
+            } else if self.intake.push_back(*goal).is_err() {
+                let now = self.now;
+                self.say(
+                    goal.goal_id,
+                    GoalState::Rejected,
+                    GoalReason::Malformed,
+                    "too many goals at once: the interpolator's intake is full",
+                    now,
+                    0.0,
+                );
             }
         }
         let mut i = 0;
         while i < self.pending.len() {
-            if self.pending[i].apply_tick <= self.now {
+            if self.pending[i].apply_tick <= self.now
+                && self.fits(Self::cost(&self.pending[i]), solves_before)
+            {
                 let goal = self.pending.remove(i);
                 self.handle_goal(&goal);
             } else {
                 i += 1;
             }
         }
-        self.check_leases();
-        self.advance();
-        Some(self.command())
+    }
+
+    /// A goal taken now: into the pending list if its apply tick is still to come, else
+    /// handled.
+    fn route_goal(&mut self, goal: &TrajectoryGoal) {
+        if goal.apply_tick > self.now && GoalKind::from_u8(goal.kind) != Some(GoalKind::KeepAlive) {
+            if self.pending.push(*goal).is_err() {
+                let now = self.now;
+                self.say(
+                    goal.goal_id,
+                    GoalState::Rejected,
+                    GoalReason::Malformed,
+                    "too many goals waiting for their apply tick",
+                    now,
+                    0.0,
+                );
+            }
+        } else {
+            self.handle_goal(goal);
+        }
     }
 
     fn command(&self) -> JointCommand {

@@ -23,6 +23,9 @@ pub mod stack;
 
 pub use driver::{Flow, RtOptions, RtStats};
 pub use histogram::Histogram;
-pub use interp::{ArmLimits, InterpConfig, Interpolator};
+pub use interp::{
+    ArmLimits, GOAL_INTAKE, GOAL_SOLVE_BUDGET, InterpConfig, Interpolator, MAX_SOLVES_PER_GOAL,
+    MAX_SOLVES_PER_TICK,
+};
 pub use plan::{ArmState, MovePlanner, PlanError};
 pub use sampler::Sampler;

@@ -8,12 +8,14 @@ use anyhow::{Context, Result};
 use clap::Args;
 use tactus_beat::Beat;
 use tactus_ipc::bus::{BeatTopic, Bus, Pub};
-use tactus_ipc::messages::{BeatEvent, MAX_BEATS, MESSAGE_VERSION, Stamp};
 use tactus_rt::os;
 
-use crate::audio::{AudioSource, FileSource, PacedSource};
-use crate::beats::{Keep, TrackerArgs, track};
+use crate::beats::TrackerArgs;
 use crate::mic::{MicSource, list_devices};
+use crate::pacing::PacedSource;
+use tactus_beat::source::{AudioSource, FileSource};
+use tactus_beat::track::{Keep, track};
+use tactus_dance::beat_event;
 
 /// Listen live: print tempo and beats as they are committed and publish them over iceoryx2.
 #[derive(Args, Debug)]
@@ -43,28 +45,6 @@ pub struct ListenCmd {
     pub prefix: String,
     #[command(flatten)]
     pub tracker: TrackerArgs,
-}
-
-/// The `BeatEvent` announcing `beat` and the beats predicted after it at its period, on the
-/// monotonic clock given by `to_monotonic` (audio seconds → ns).
-pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
-    let mut beats_ns = [0u64; MAX_BEATS];
-    for (k, slot) in beats_ns.iter_mut().enumerate() {
-        *slot = to_monotonic(beat.time_s + k as f64 * beat.period_s);
-    }
-    BeatEvent {
-        version: MESSAGE_VERSION,
-        count: MAX_BEATS as u16,
-        confidence: beat.confidence as f32,
-        stamp: Stamp {
-            tick: 0,
-            monotonic_ns: to_monotonic(beat.emit_s),
-        },
-        period_ns: (beat.period_s * 1e9) as u64,
-        index: beat.index,
-        audio_origin_ns: to_monotonic(0.0),
-        beats_ns,
-    }
 }
 
 impl ListenCmd {

@@ -2,7 +2,6 @@
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
 mod args;
-mod audio;
 mod beats;
 mod bench;
 mod capture;
@@ -14,6 +13,7 @@ mod learn;
 mod listen;
 mod mic;
 mod model_cmd;
+mod pacing;
 mod plot;
 mod replay;
 mod robots;

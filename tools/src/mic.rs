@@ -10,7 +10,7 @@ use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
 use cpal::{FromSample, SampleFormat, SizedSample};
 use tactus_rt::os;
 
-use crate::audio::{AudioSource, BLOCK_FRAMES, StreamSpec};
+use tactus_beat::source::{AudioError, AudioSource, BLOCK_FRAMES, StreamSpec};
 
 /// Seconds of audio the ring between callback and analysis holds.
 const RING_S: f64 = 2.0;
@@ -325,7 +325,7 @@ impl AudioSource for MicSource {
         self.spec
     }
 
-    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool> {
+    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool, AudioError> {
         let want = BLOCK_FRAMES * self.spec.channels;
         loop {
             if os::termination_requested() {
@@ -347,7 +347,7 @@ impl AudioSource for MicSource {
         let chunk = self
             .consumer
             .read_chunk(want)
-            .map_err(|e| anyhow!("audio ring: {e}"))?;
+            .map_err(|e| AudioError::Device(format!("audio ring: {e}")))?;
         let (a, b) = chunk.as_slices();
         block.extend_from_slice(a);
         block.extend_from_slice(b);

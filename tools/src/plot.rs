@@ -153,7 +153,7 @@ pub fn latency_histogram(path: &Path, title: &str, series: &[HistogramSeries<'_>
 
 /// Beat tracker timeline: waveform, onset function and tempo over time, committed beats as
 /// vertical lines (and the moment each was committed as a tick on the onset panel).
-pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> Result<()> {
+pub fn beat_timeline(path: &Path, title: &str, run: &tactus_beat::track::TrackRun) -> Result<()> {
     register_font();
     let end = run.duration_s.max(0.1);
     let root = BitMapBackend::new(path, (1400, 900)).into_drawing_area();
@@ -255,7 +255,7 @@ pub fn beat_timeline(path: &Path, title: &str, run: &crate::beats::TrackRun) -> 
 pub fn dance_timeline(
     path: &Path,
     title: &str,
-    run: &crate::dance::run::DanceRun,
+    run: &tactus_learners::landing::DanceRun,
     truth: Option<&[f64]>,
 ) -> Result<()> {
     register_font();

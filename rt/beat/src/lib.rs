@@ -9,8 +9,10 @@
 mod onset;
 mod phase;
 mod resample;
+pub mod source;
 mod tempo;
 pub mod tempo_model;
+pub mod track;
 mod tracker;
 
 pub use onset::{

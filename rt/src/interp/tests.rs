@@ -429,6 +429,99 @@ fn stopped_samples_stop_the_commands_and_report_a_fault() {
     assert_eq!(cmd.position, neutral14());
 }
 
+/// Sixteen two-arm waypoint goals in one tick, each of whose first waypoint comes too soon
+/// for its pass-through velocity (a reversal 5 ms away), so every one would take the fallback
+/// options: the worst tick the process layer can hand the interpolator.
+pub(crate) fn worst_tick_goals() -> Vec<TrajectoryGoal> {
+    (0..16u64)
+        .map(|k| {
+            let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, 100 + k);
+            g.arms = arm_bits::BOTH;
+            g.waypoint_count = 3;
+            for w in 0..3 {
+                let sign = if w % 2 == 0 { 1.0 } else { -1.0 };
+                let mut q = neutral14();
+                for j in [0, 3, 7, 10] {
+                    q[j] += sign * (0.3 + 0.01 * k as f64);
+                }
+                g.waypoints[w] = GoalWaypoint {
+                    tick: 5 + 5 * w as u64,
+                    position: q,
+                };
+            }
+            g
+        })
+        .collect()
+}
+
+#[test]
+fn a_flood_of_goals_in_one_tick_stays_within_the_solve_bound_and_every_goal_is_answered() {
+    let mut interp = Interpolator::new(baxter_config());
+    interp.step(Some(&sample(0, neutral14())), &[]);
+    let goals = worst_tick_goals();
+    let mut statuses = Vec::new();
+    for t in 1..400u64 {
+        let now: &[TrajectoryGoal] = if t == 1 { &goals } else { &[] };
+        interp
+            .step(Some(&sample(t, neutral14())), now)
+            .expect("commanding");
+        let (solves, _) = interp.solves();
+        assert!(
+            solves <= MAX_SOLVES_PER_TICK,
+            "tick {t}: {solves} solves (bound {MAX_SOLVES_PER_TICK})"
+        );
+        if t == 1 {
+            // The budget took only the goals whose worst case fits; the rest wait, in order.
+            assert!(solves <= GOAL_SOLVE_BUDGET + 2 * (5 + 2) + 2);
+            assert!(interp.goal_room() < GOAL_INTAKE, "some goals were deferred");
+        }
+        while let Some(s) = interp.pop_status() {
+            statuses.push(s);
+        }
+    }
+    let (_, most) = interp.solves();
+    assert!(
+        most > MAX_SOLVES_PER_GOAL,
+        "the flood did cost: {most} solves in a tick"
+    );
+    assert_eq!(
+        interp.goal_room(),
+        GOAL_INTAKE,
+        "every deferred goal was taken"
+    );
+    for k in 0..16u64 {
+        let states = states_of(&statuses, 100 + k);
+        assert!(!states.is_empty(), "goal {} got no status", 100 + k);
+    }
+    // Only the last goal is left driving the arms; all others were replaced (or rejected as
+    // in the past once deferred past their first waypoint), never dropped without a word.
+    let last = states_of(&statuses, 115);
+    assert!(last.contains(&GoalState::Accepted) || last.contains(&GoalState::Rejected));
+}
+
+#[test]
+fn a_full_intake_rejects_with_a_status_instead_of_dropping() {
+    let mut interp = Interpolator::new(baxter_config());
+    interp.step(Some(&sample(0, neutral14())), &[]);
+    let mut goals = worst_tick_goals();
+    goals.extend(worst_tick_goals().into_iter().map(|mut g| {
+        g.goal_id += 100;
+        g
+    }));
+    interp.step(Some(&sample(1, neutral14())), &goals);
+    let mut rejected = 0;
+    while let Some(s) = interp.pop_status() {
+        if s.goal_state() == GoalState::Rejected && s.text().contains("intake is full") {
+            rejected += 1;
+        }
+    }
+    assert!(
+        rejected > 0,
+        "32 heavy goals in one tick overflow the intake of {GOAL_INTAKE}"
+    );
+    assert_eq!(interp.goal_room(), 0);
+}
+
 #[test]
 fn goals_wait_for_their_apply_tick() {
     let mut goal = TrajectoryGoal::target(40, Side::Right, target(Side::Right), 1800);

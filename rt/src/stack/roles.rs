@@ -255,10 +255,12 @@ impl GoalBatch {
         }
     }
 
-    /// Takes up to [`GoalBatch::CAPACITY`] waiting goals from `sub`.
-    pub fn fill(&mut self, sub: &Sub<GoalTopic>) -> Result<(), IpcError> {
+    /// Takes up to `room` (at most [`GoalBatch::CAPACITY`]) waiting goals from `sub`; the
+    /// rest stay queued in the subscriber for a later tick.
+    pub fn fill(&mut self, sub: &Sub<GoalTopic>, room: usize) -> Result<(), IpcError> {
         self.len = 0;
-        while self.len < self.goals.len() {
+        let room = room.min(self.goals.len());
+        while self.len < room {
             match sub.next()? {
                 Some(g) => {
                     self.goals[self.len] = g;
@@ -324,7 +326,7 @@ pub fn run_interp(
                 }
             }
             let sample = samples.latest()?;
-            batch.fill(&goals)?;
+            batch.fill(&goals, interp.goal_room())?;
             let now = os::monotonic_ns();
             if let Some(s) = &sample
                 && s.sampled.monotonic_ns > 0
@@ -355,7 +357,7 @@ pub fn run_interp(
             }
             Err(WaitError::Poll(e)) => return Err(e.into()),
         };
-        batch.fill(&goals)?;
+        batch.fill(&goals, interp.goal_room())?;
         let cmd = interp.step(Some(&sample), batch.as_slice());
         publish(&mut interp, cmd, 0)?;
     }

@@ -93,6 +93,27 @@ impl Supervisor {
         })
     }
 
+    /// The `tactus` binary for a program that is not it (an example, a test, another tool):
+    /// `$TACTUS_BIN` when set, else `tactus` beside this program or one folder up (cargo puts
+    /// examples in `target/<profile>/examples/`, the binary in `target/<profile>/`).
+    pub fn locate_tactus() -> Result<PathBuf, StackError> {
+        if let Some(path) = std::env::var_os("TACTUS_BIN") {
+            return Ok(path.into());
+        }
+        let exe = Supervisor::current_exe()?;
+        exe.ancestors()
+            .skip(1)
+            .take(2)
+            .map(|dir| dir.join("tactus"))
+            .find(|bin| bin.is_file())
+            .ok_or_else(|| {
+                StackError::NotRunning(format!(
+                    "no tactus binary beside {} (build it: cargo build -p tactus, or set TACTUS_BIN)",
+                    exe.display()
+                ))
+            })
+    }
+
     fn say(&self, text: &str) {
         if self.output == ChildOutput::Inherit {
             eprintln!("tactus up: {text}");

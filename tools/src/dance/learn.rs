@@ -9,8 +9,9 @@ use tactus_learners::dance::{BeatSource, DancePolicy, QConfig, learn, policy_dur
 
 use super::{load_poses, move_table, write_atomically};
 use crate::args::ModelArgs;
-use crate::audio::FileSource;
-use crate::beats::{Keep, TrackerArgs, settings_or_default, track};
+use crate::beats::{TrackerArgs, settings_or_default};
+use tactus_beat::source::FileSource;
+use tactus_beat::track::{Keep, track};
 
 /// Learn which moves between the dance poses fit the music: Q-learning with the thesis's
 /// rewards (+2 both arms reach the next pose within four beats, +1 one arm, −1 neither),
@@ -92,7 +93,7 @@ impl LearnDanceCmd {
             (Some(bpm), _) => BeatSource::Constant(*bpm),
             (None, Some(path)) => {
                 let mut file = FileSource::open(path)?;
-                let run = track(
+                let run = track::<anyhow::Error>(
                     &mut file,
                     self.tracker.config()?,
                     Keep::default(),

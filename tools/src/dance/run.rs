@@ -1,39 +1,25 @@
-//! `tactus dance`: the robot dances to music, landing each move on a beat.
-//!
-//! The audio streams through the beat tracker, whose `BeatEvent`s (the next beats, predicted
-//! ahead) drive the conductor; the conductor sends goals to the interpolator of a stack of
-//! separate processes (simulated robot, sampler, interpolator). Two clocks:
-//! - real time (default): the audio plays at real speed (a file as if heard live, or the
-//!   microphone) and the stack runs on 1 kHz deadlines; beats travel over iceoryx2 from the
-//!   listening thread to the conductor;
-//! - `--lockstep`: audio time is the tick (1 ms per tick); the conductor feeds the tracker and
-//!   grants the robot its ticks, so a run gives bit-identical results on any machine.
+//! `tactus dance`: the robot dances to music, landing each move on a beat. The job itself is
+//! `tactus_dance::dance` (real time by default, `--lockstep` deterministic); this module picks
+//! the music, the policy and the conductor's settings, prints the moves and the landing
+//! report, and draws the timeline.
 
-use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use tactus_beat::{Beat, BeatTracker, TrackerEvent};
-use tactus_ipc::bus::{BeatTopic, ClockTopic, GoalTopic, SampleTopic, StatusTopic};
-use tactus_ipc::{
-    Bus, ClockGrant, GoalState, JointSample, MESSAGE_VERSION, NUM_JOINTS, TrajectoryGoal,
-};
-use tactus_learners::dance::DancePolicy;
-use tactus_rt::driver::{WaitError, wait_for};
+use tactus_beat::source::{AudioSource, FileSource};
+use tactus_dance::{DanceSetup, MoveEvent, Music, dance};
+use tactus_learners::conductor::{Conductor, ConductorConfig, MoveStyle};
+use tactus_learners::dance::{DancePolicy, policy_for_every_tempo};
+use tactus_learners::landing::{LandingReport, landing_report};
 use tactus_rt::os;
+use tactus_rt::stack::Supervisor;
 
 use super::{load_poses, move_table, write_atomically};
 use crate::args::ModelArgs;
-use crate::audio::{AudioSource, FileSource, PacedSource};
 use crate::beats::TrackerArgs;
-use crate::listen::beat_event;
 use crate::mic::MicSource;
-use tactus_learners::conductor::{BeatGrid, Conductor, ConductorConfig, MoveRecord, MoveStyle};
-use tactus_learners::dance::policy_for_every_tempo;
-use tactus_record::Recorder;
-use tactus_rt::stack::{ChildOutput, StackClock, StackConfig, Supervisor};
+use crate::pacing::PacedSource;
 
 /// The clip `tactus dance` plays when given no audio (generated; see `tools/assets/music`).
 const BUNDLED_CLIP: &[u8] = include_bytes!("../../assets/music/funk_100-108.wav");
@@ -113,26 +99,6 @@ pub struct DanceCmd {
     pub model: ModelArgs,
 }
 
-/// What a dance produced.
-pub struct DanceRun {
-    /// The moves, in order.
-    pub moves: Vec<MoveRecord>,
-    /// Committed beats on the audio time line: (beat s, emit s, BPM).
-    pub beats: Vec<(f64, f64, f64)>,
-    /// Joint angles every 10 ms: (tick, 14 angles).
-    pub trace: Vec<(f64, [f64; NUM_JOINTS])>,
-    /// The tick at audio time zero.
-    pub audio_zero_tick: f64,
-    /// Seconds of audio played.
-    pub duration_s: f64,
-    /// Goals the interpolator rejected, with its reason.
-    pub rejections: Vec<String>,
-    /// Poses of the policy, for labels.
-    pub pose_names: Vec<String>,
-    /// Correction the conductor ended with [ms].
-    pub correction_ms: f64,
-}
-
 impl DanceCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
@@ -167,41 +133,38 @@ impl DanceCmd {
             .prefix
             .clone()
             .unwrap_or_else(|| format!("tactus-dance-{}", std::process::id()));
-        let mut recorder = if self.no_record {
-            None
-        } else {
-            Some(Recorder::create(
-                &self.record,
-                tactus_ipc::joint_names().to_vec(),
-                &[
-                    ("/tactus/beats", BEAT_SCHEMA),
-                    ("/tactus/moves", MOVE_SCHEMA),
-                ],
-            )?)
-        };
         let name = match (&self.audio, self.mic) {
             (Some(p), _) => p.display().to_string(),
             (None, true) => "microphone".to_string(),
             (None, false) => BUNDLED_NAME.to_string(),
         };
-        let stack = Stack::start(&prefix, !self.lockstep, &self.model)?;
-        let result = if self.lockstep {
-            let source = self.open_source(false)?;
-            run_lockstep(self, source, conductor, &stack, recorder.as_mut())
-        } else {
-            run_realtime(self, conductor, &stack, recorder.as_mut())
+        let setup = DanceSetup {
+            exe: Supervisor::current_exe()?,
+            prefix,
+            model: self.model.source(),
+            tracker: self.tracker.config()?,
+            duration_s: self.duration,
+            recording: (!self.no_record).then(|| self.record.clone()),
         };
-        // Stopping the stack (its Drop) before reporting: the robot's part is over.
-        drop(stack);
-        let run = result?;
-        if let Some(rec) = recorder {
-            let messages = rec.messages();
-            rec.finish()?;
+        let music = if self.lockstep {
+            Music::Lockstep(self.open_source(false)?)
+        } else {
+            let opener = self.source_opener();
+            Music::Live(Box::new(move || opener().map_err(Into::into)))
+        };
+        let quiet = self.quiet;
+        let outcome = dance(&setup, conductor, music, &mut |m| {
+            if !quiet {
+                say_move(m)
+            }
+        })?;
+        if let Some(messages) = outcome.recorded_messages {
             eprintln!(
                 "tactus dance: recorded {messages} messages to {}",
                 self.record.display()
             );
         }
+        let run = outcome.run;
         for r in &run.rejections {
             eprintln!("tactus dance: warning: the interpolator rejected a goal: {r}");
         }
@@ -218,46 +181,69 @@ impl DanceCmd {
         Ok(())
     }
 
-    /// The audio to dance to; `paced` plays a file at real speed.
-    fn open_source(&self, paced: bool) -> Result<Box<dyn AudioSource + Send>> {
-        if self.mic {
-            let mic = MicSource::open(self.device.as_deref(), self.duration)?;
-            eprintln!(
-                "tactus dance: listening to {}; Ctrl-C stops",
-                mic.describe()
-            );
-            return Ok(Box::new(mic));
-        }
-        let file = match &self.audio {
-            Some(path) => FileSource::open(path)?,
-            None => FileSource::from_bytes("funk_100-108.wav", BUNDLED_CLIP)?,
-        };
-        Ok(if paced {
-            Box::new(PacedSource::new(file))
-        } else {
-            Box::new(file)
-        })
+    /// Opens the real-time music when the stack is ready: the microphone, or a file at real
+    /// speed.
+    fn source_opener(&self) -> impl FnOnce() -> Result<Box<dyn AudioSource + Send>> + 'static {
+        let (mic, device, duration, audio) = (
+            self.mic,
+            self.device.clone(),
+            self.duration,
+            self.audio.clone(),
+        );
+        move || open_music(mic, device.as_deref(), duration, audio.as_deref(), true)
     }
 
-    fn say_move(&self, conductor: &Conductor, number: usize, m: &MoveRecord, audio_zero: f64) {
-        if self.quiet {
-            return;
-        }
-        let beat_s = (m.beat_tick - audio_zero) / 1000.0;
-        println!(
-            "move {:>3}: {:>22} → {:<22} on the beat at {:7.3} s ({:5.1} BPM{})",
-            number,
-            conductor.pose_name(m.from),
-            conductor.pose_name(m.to),
-            beat_s,
-            m.bpm,
-            if m.late { ", too far: late" } else { "" }
-        );
+    /// The audio to dance to; `paced` plays a file at real speed.
+    fn open_source(&self, paced: bool) -> Result<Box<dyn AudioSource + Send>> {
+        open_music(
+            self.mic,
+            self.device.as_deref(),
+            self.duration,
+            self.audio.as_deref(),
+            paced,
+        )
     }
 }
 
-const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type":"number"},"emit_s":{"type":"number"},"bpm":{"type":"number"},"confidence":{"type":"number"}}}"#;
-const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"beat_s":{"type":"number"},"bpm":{"type":"number"},"arrival_s":{"type":"number"}}}"#;
+/// The microphone, a file or the bundled clip; `paced` plays a file at real speed.
+fn open_music(
+    mic: bool,
+    device: Option<&str>,
+    duration: Option<f64>,
+    audio: Option<&Path>,
+    paced: bool,
+) -> Result<Box<dyn AudioSource + Send>> {
+    if mic {
+        let mic = MicSource::open(device, duration)?;
+        eprintln!(
+            "tactus dance: listening to {}; Ctrl-C stops",
+            mic.describe()
+        );
+        return Ok(Box::new(mic));
+    }
+    let file = match audio {
+        Some(path) => FileSource::open(path)?,
+        None => FileSource::from_bytes("funk_100-108.wav", BUNDLED_CLIP)?,
+    };
+    Ok(if paced {
+        Box::new(PacedSource::new(file))
+    } else {
+        Box::new(file)
+    })
+}
+
+/// One line per move as it is chosen.
+fn say_move(m: &MoveEvent<'_>) {
+    println!(
+        "move {:>3}: {:>22} → {:<22} on the beat at {:7.3} s ({:5.1} BPM{})",
+        m.number,
+        m.from,
+        m.to,
+        m.beat_s,
+        m.record.bpm,
+        if m.record.late { ", too far: late" } else { "" }
+    );
+}
 
 /// Reads ground-truth beats: one time in seconds per line (further columns ignored).
 pub fn read_beats(path: &Path) -> Result<Vec<f64>> {
@@ -289,481 +275,22 @@ fn parse_beats(text: &str, name: &str) -> Result<Vec<f64>> {
     Ok(beats)
 }
 
-/// The robot stack as child processes, started by the library's supervisor and stopped (its
-/// services cleaned up) when the dance ends, however it ends.
-struct Stack {
-    supervisor: Supervisor,
-    bus: Bus,
-    prefix: String,
-}
-
-impl Stack {
-    fn start(prefix: &str, realtime: bool, model: &ModelArgs) -> Result<Stack> {
-        let bus = Bus::new(prefix, "tactus-dance").context("joining the iceoryx2 bus")?;
-        let mut config = StackConfig {
-            prefix: prefix.to_string(),
-            model: model.source(),
-            ..StackConfig::default()
-        };
-        if realtime {
-            config.clock = StackClock::Realtime;
-        } else {
-            config.clock = StackClock::Lockstep;
-            config.robot.paused = true;
-        }
-        let supervisor = Supervisor::start(&Supervisor::current_exe()?, &config, ChildOutput::Null)
-            .context("starting the robot stack")?;
-        Ok(Stack {
-            supervisor,
-            bus,
-            prefix: prefix.to_string(),
-        })
-    }
-}
-
-impl Drop for Stack {
-    /// Stops the stack on every way out, errors included.
-    fn drop(&mut self) {
-        self.supervisor.stop();
-        self.bus.cleanup_dead_nodes();
-    }
-}
-
-/// Waits for the stack's first sample.
-fn first_sample(samples: &tactus_ipc::Sub<SampleTopic>) -> Result<JointSample> {
-    wait_for(Duration::from_secs(20), || samples.next()).map_err(|e| match e {
-        WaitError::Timeout(_) => anyhow::anyhow!(
-            "the robot stack sent no samples within 20 s (run `tactus up` alone to see why)"
-        ),
-        other => anyhow::Error::new(other).context("waiting for the robot stack"),
-    })
-}
-
-/// Records what the conductor hears and decides, for the report, the MCAP file and the plot.
-struct Log<'a> {
-    run: DanceRun,
-    recorder: Option<&'a mut Recorder>,
-    reported_moves: usize,
-    arrivals_recorded: usize,
-}
-
-impl Log<'_> {
-    fn beat(&mut self, beat: &Beat, time_ns: u64) -> Result<()> {
-        let bpm = 60.0 / beat.period_s;
-        self.run.beats.push((beat.time_s, beat.emit_s, bpm));
-        if let Some(rec) = self.recorder.as_deref_mut() {
-            rec.json(
-                "/tactus/beats",
-                time_ns,
-                &serde_json::json!({"beat_s": beat.time_s, "emit_s": beat.emit_s, "bpm": bpm, "confidence": beat.confidence}),
-            )?;
-        }
-        Ok(())
-    }
-
-    fn sample(&mut self, s: &JointSample, time_ns: u64) -> Result<()> {
-        if s.robot.tick.is_multiple_of(10) {
-            self.run.trace.push((s.robot.tick as f64, s.position));
-        }
-        if let Some(rec) = self.recorder.as_deref_mut() {
-            rec.joint_state(s, time_ns)?;
-        }
-        Ok(())
-    }
-
-    /// Reports new moves and arrivals.
-    fn moves(&mut self, cmd: &DanceCmd, conductor: &Conductor, time_ns: u64) -> Result<()> {
-        let zero = self.run.audio_zero_tick;
-        while self.reported_moves < conductor.moves().len() {
-            let m = &conductor.moves()[self.reported_moves];
-            cmd.say_move(conductor, self.reported_moves + 1, m, zero);
-            self.reported_moves += 1;
-        }
-        while self.arrivals_recorded < conductor.moves().len() {
-            let m = &conductor.moves()[self.arrivals_recorded];
-            let Some(arrival) = m.arrival_tick else { break };
-            if let Some(rec) = self.recorder.as_deref_mut() {
-                rec.json(
-                    "/tactus/moves",
-                    time_ns,
-                    &serde_json::json!({
-                        "from": conductor.pose_name(m.from), "to": conductor.pose_name(m.to),
-                        "beat_s": (m.beat_tick - zero) / 1000.0, "bpm": m.bpm,
-                        "arrival_s": (arrival as f64 - zero) / 1000.0,
-                    }),
-                )?;
-            }
-            self.arrivals_recorded += 1;
-        }
-        Ok(())
-    }
-}
-
-fn new_log<'a>(recorder: Option<&'a mut Recorder>, conductor: &Conductor, zero: f64) -> Log<'a> {
-    Log {
-        run: DanceRun {
-            moves: Vec::new(),
-            beats: Vec::new(),
-            trace: Vec::new(),
-            audio_zero_tick: zero,
-            duration_s: 0.0,
-            rejections: Vec::new(),
-            pose_names: (0..conductor.pose_count())
-                .map(|k| conductor.pose_name(k).to_string())
-                .collect(),
-            correction_ms: 0.0,
-        },
-        recorder,
-        reported_moves: 0,
-        arrivals_recorded: 0,
-    }
-}
-
-fn drain_statuses(statuses: &tactus_ipc::Sub<StatusTopic>, log: &mut Log<'_>) -> Result<()> {
-    while let Some(s) = statuses.next()? {
-        if s.goal_state() == GoalState::Rejected {
-            log.run.rejections.push(s.text().to_string());
-        }
-    }
-    Ok(())
-}
-
-/// Lockstep: audio time is the tick. Per 10-tick step: feed the tracker the audio up to the
-/// step's end, grant the robot those ticks, give the conductor every sample (and the beats
-/// committed by then) in order, and send its goals to take effect after the step.
-fn run_lockstep(
-    cmd: &DanceCmd,
-    mut source: Box<dyn AudioSource + Send>,
-    mut conductor: Conductor,
-    stack: &Stack,
-    recorder: Option<&mut Recorder>,
-) -> Result<DanceRun> {
-    const STEP: u64 = 10;
-    let bus = &stack.bus;
-    let grants = bus.publisher::<ClockTopic>()?;
-    let goals = bus.publisher::<GoalTopic>()?;
-    let beats_out = bus.publisher::<BeatTopic>()?;
-    let samples = bus.subscriber::<SampleTopic>()?;
-    let statuses = bus.subscriber::<StatusTopic>()?;
-    let spec = source.spec();
-    let mut tracker =
-        BeatTracker::new(spec.rate, cmd.tracker.config()?).context("starting the beat tracker")?;
-    let first = first_sample(&samples)?;
-    // The interpolator must be listening before a goal is worth sending.
-    wait_for(Duration::from_secs(20), || {
-        bus.subscriber_count::<GoalTopic>()
-            .map(|n| (n > 0).then_some(()))
-    })
-    .context("the interpolator did not come up")?;
-    let mut log = new_log(recorder, &conductor, first.robot.tick as f64);
-    let zero = first.robot.tick;
-    let limit_ticks = cmd.duration.map(|d| (d * 1000.0) as u64);
-    let mut block = Vec::new();
-    let mut pending: VecDeque<Beat> = VecDeque::new();
-    let mut outgoing: Vec<TrajectoryGoal> = Vec::new();
-    let mut granted = zero;
-    let mut audio_end: Option<u64> = None;
-    log.sample(&first, 0)?;
-    loop {
-        if os::termination_requested() {
-            bail!("interrupted");
-        }
-        let next = granted + STEP;
-        while audio_end.is_none() && tracker.consumed_s() * 1000.0 < (next - zero) as f64 {
-            let more = source.next_block(&mut block)?;
-            let past_limit = limit_ticks.is_some_and(|l| tracker.consumed_s() * 1000.0 >= l as f64);
-            if !more || past_limit {
-                audio_end = Some(zero + (tracker.consumed_s() * 1000.0).ceil() as u64);
-                conductor.stop();
-                break;
-            }
-            tracker.push_interleaved(&block, spec.channels, &mut |ev| {
-                if let TrackerEvent::Beat(b) = ev {
-                    pending.push_back(b);
-                }
-            });
-        }
-        grants.send(&ClockGrant {
-            version: MESSAGE_VERSION,
-            reserved: [0; 3],
-            run_until_tick: next,
-        })?;
-        for n in granted + 1..=next {
-            let sample = loop {
-                let s = wait_for(Duration::from_secs(20), || samples.next())
-                    .context("the robot stack stopped sending samples")?;
-                if s.robot.tick >= n {
-                    break s;
-                }
-            };
-            let now_ns = (n - zero) * 1_000_000;
-            while pending
-                .front()
-                .is_some_and(|b| zero as f64 + b.emit_s * 1000.0 <= n as f64)
-            {
-                let beat = pending.pop_front().expect("checked");
-                let to_ns = |t: f64| ((zero as f64 + t * 1000.0).max(0.0) * 1e6) as u64;
-                let event = beat_event(&beat, to_ns);
-                beats_out.send(&event)?;
-                if let Some(grid) = BeatGrid::from_event(&event, |ns| ns as f64 / 1e6) {
-                    conductor.on_beats(grid);
-                }
-                log.beat(&beat, now_ns)?;
-            }
-            if let Some(goal) = conductor.on_sample(&sample, next + 1) {
-                outgoing.push(goal);
-            }
-            log.sample(&sample, now_ns)?;
-            log.moves(cmd, &conductor, now_ns)?;
-        }
-        for g in outgoing.drain(..) {
-            goals.send(&g)?;
-        }
-        drain_statuses(&statuses, &mut log)?;
-        granted = next;
-        if let Some(end) = audio_end {
-            // Let the last move land (or give up 8 s after the music).
-            if (conductor.idle() && granted > end) || granted > end + 8000 {
-                break;
-            }
-        }
-    }
-    log.run.duration_s = tracker.consumed_s();
-    log.run.moves = conductor.moves().to_vec();
-    log.run.correction_ms = conductor.correction();
-    Ok(log.run)
-}
-
-/// Real time: a listening thread streams the audio (at real speed) through the tracker and
-/// publishes `BeatEvent`s; the conductor polls samples and beats every half millisecond.
-fn run_realtime(
-    cmd: &DanceCmd,
-    mut conductor: Conductor,
-    stack: &Stack,
-    recorder: Option<&mut Recorder>,
-) -> Result<DanceRun> {
-    let bus = &stack.bus;
-    let goals = bus.publisher::<GoalTopic>()?;
-    let samples = bus.subscriber::<SampleTopic>()?;
-    let statuses = bus.subscriber::<StatusTopic>()?;
-    let beats_in = bus.subscriber::<BeatTopic>()?;
-    let first = first_sample(&samples)?;
-    wait_for(Duration::from_secs(20), || {
-        bus.subscriber_count::<GoalTopic>()
-            .map(|n| (n > 0).then_some(()))
-    })
-    .context("the interpolator did not come up")?;
-    let source = cmd.open_source(true)?;
-    let tracker_config = cmd.tracker.config()?;
-    let prefix = stack.prefix.clone();
-    // Beats with audio times, for the log (the bus carries them on the monotonic clock).
-    let (beat_tx, beat_rx) = std::sync::mpsc::channel::<Beat>();
-    let listener = std::thread::Builder::new()
-        .name("listen".into())
-        .spawn(move || -> Result<f64> {
-            let mut source = source;
-            let bus = Bus::new(&prefix, "tactus-dance-listen")?;
-            let publisher = bus.publisher::<BeatTopic>()?;
-            let run = crate::beats::track(
-                source.as_mut(),
-                tracker_config,
-                crate::beats::Keep::default(),
-                &mut |beat, src| {
-                    let clock = |t: f64| src.monotonic_ns_at(t).unwrap_or(0);
-                    publisher
-                        .send(&beat_event(beat, clock))
-                        .context("publishing a beat")?;
-                    let _ = beat_tx.send(*beat);
-                    Ok(())
-                },
-            )?;
-            Ok(run.duration_s)
-        })
-        .context("starting the listening thread")?;
-    // Ticks and the monotonic clock, from the newest sample (1 tick = 1 ms).
-    let mut clock = (first.robot.tick, first.sampled.monotonic_ns);
-    let to_tick = |c: (u64, u64), ns: u64| c.0 as f64 + (ns as f64 - c.1 as f64) / 1e6;
-    let mut log = new_log(recorder, &conductor, f64::NAN);
-    let realtime_offset = realtime_minus_monotonic();
-    let mut ended_at: Option<u64> = None;
-    let mut duration_s = 0.0;
-    let mut listener = Some(listener);
-    loop {
-        if os::termination_requested() {
-            conductor.stop();
-            if ended_at.is_none() {
-                ended_at = Some(clock.0);
-            }
-        }
-        while let Some(event) = beats_in.next()? {
-            if log.run.audio_zero_tick.is_nan() && event.audio_origin_ns > 0 {
-                log.run.audio_zero_tick = to_tick(clock, event.audio_origin_ns);
-            }
-            if let Some(grid) = BeatGrid::from_event(&event, |ns| to_tick(clock, ns)) {
-                conductor.on_beats(grid);
-            }
-        }
-        while let Ok(beat) = beat_rx.try_recv() {
-            log.beat(&beat, clock.1.saturating_add_signed(realtime_offset))?;
-        }
-        while let Some(s) = samples.next()? {
-            clock = (s.robot.tick, s.sampled.monotonic_ns);
-            // Three ticks of headroom for the goal to reach the interpolator on time.
-            if let Some(goal) = conductor.on_sample(&s, s.robot.tick + 3) {
-                goals.send(&goal)?;
-            }
-            let time_ns = s
-                .sampled
-                .monotonic_ns
-                .saturating_add_signed(realtime_offset);
-            log.sample(&s, time_ns)?;
-            log.moves(cmd, &conductor, time_ns)?;
-        }
-        drain_statuses(&statuses, &mut log)?;
-        if listener.as_ref().is_some_and(|l| l.is_finished()) {
-            let handle = listener.take().expect("checked");
-            duration_s = handle
-                .join()
-                .map_err(|_| anyhow::anyhow!("the listening thread panicked"))??;
-            conductor.stop();
-            ended_at = Some(clock.0);
-        }
-        if let Some(end) = ended_at
-            && ((conductor.idle() && clock.0 > end) || clock.0 > end + 8000)
-        {
-            break;
-        }
-        std::thread::sleep(Duration::from_micros(500));
-    }
-    if let Some(handle) = listener {
-        // Interrupted: the source sees the termination request and ends.
-        duration_s = handle.join().ok().and_then(|r| r.ok()).unwrap_or(0.0);
-    }
-    if log.run.audio_zero_tick.is_nan() {
-        log.run.audio_zero_tick = first.robot.tick as f64;
-    }
-    log.run.duration_s = duration_s;
-    log.run.moves = conductor.moves().to_vec();
-    log.run.correction_ms = conductor.correction();
-    Ok(log.run)
-}
-
-/// CLOCK_REALTIME − CLOCK_MONOTONIC [ns], to stamp recordings with wall-clock time.
-fn realtime_minus_monotonic() -> i64 {
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64);
-    wall - os::monotonic_ns() as i64
-}
-
-/// Median, 95th percentile and maximum of `v` (sorted in place).
-fn spread(v: &mut [f64]) -> (f64, f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let q = |p: f64| {
-        let x = p * (v.len() - 1) as f64;
-        let (i, f) = (x.floor() as usize, x.fract());
-        v[i] + f * (v[(i + 1).min(v.len() - 1)] - v[i])
-    };
-    (q(0.5), q(0.95), v[v.len() - 1])
-}
-
-/// The landing report: per move, the arrival against the nearest true beat (with `truth`)
-/// and against the beat it was aimed at.
-pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> serde_json::Value {
-    let zero = run.audio_zero_tick;
-    let mut to_truth = Vec::new();
-    let mut to_aim = Vec::new();
-    let mut signed = Vec::new();
-    let mut per_move = Vec::new();
-    let mut missed = 0;
-    let mut after_music = 0;
-    // A move still in flight when the music ends lands in silence: it has no beat to land on.
-    let last_beat = truth
-        .and_then(|b| b.last().copied())
-        .unwrap_or(f64::INFINITY)
-        .min(run.duration_s);
-    for m in &run.moves {
-        let Some(arrival) = m.arrival_tick else {
-            missed += 1;
-            continue;
-        };
-        let t = (arrival as f64 - zero) / 1000.0;
-        let period = 60.0 / m.bpm;
-        if t > last_beat + 0.5 * period {
-            after_music += 1;
-            continue;
-        }
-        let aim = (m.beat_tick - zero) / 1000.0;
-        to_aim.push((t - aim).abs() * 1000.0);
-        let truth_error = truth.map(|beats| {
-            let nearest = beats
-                .iter()
-                .copied()
-                .min_by(|a, b| (a - t).abs().total_cmp(&(b - t).abs()))
-                .unwrap_or(f64::NAN);
-            (t - nearest) * 1000.0
-        });
-        if let Some(e) = truth_error {
-            to_truth.push(e.abs());
-            signed.push(e);
-        }
-        per_move.push(serde_json::json!({
-            "from": run.pose_names[m.from], "to": run.pose_names[m.to], "bpm": m.bpm,
-            "aimed_s": aim, "planned_entry_s": (m.planned_entry_tick - zero) / 1000.0, "arrival_s": t, "error_ms": truth_error, "retimed": m.retimed, "late": m.late,
-        }));
-    }
-    let landed = to_aim.len();
-    let (aim_median, aim_p95, aim_max) = spread(&mut to_aim);
-    let mut out = serde_json::json!({
-        "audio": name,
-        "moves": landed,
-        "moves_not_landed": missed,
-        "moves_after_music": after_music,
-        "duration_s": run.duration_s,
-        "beats_committed": run.beats.len(),
-        "vs_aimed_beat": {"median_ms": aim_median, "p95_ms": aim_p95, "max_ms": aim_max},
-        "correction_ms": run.correction_ms,
-        "rejected_goals": run.rejections.len(),
-        "per_move": per_move,
-    });
-    if truth.is_some() {
-        let within = to_truth.iter().filter(|e| **e <= 50.0).count() as f64 / landed.max(1) as f64;
-        let mean_signed = signed.iter().sum::<f64>() / signed.len().max(1) as f64;
-        let (median, p95, max) = spread(&mut to_truth);
-        out["median_ms"] = median.into();
-        out["p95_ms"] = p95.into();
-        out["max_ms"] = max.into();
-        out["within_50ms"] = within.into();
-        out["mean_signed_ms"] = mean_signed.into();
-    }
-    out
-}
-
-fn print_summary(r: &serde_json::Value) {
-    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+fn print_summary(r: &LandingReport) {
     println!(
         "danced {} moves to {} ({:.1} s, {} beats committed)",
-        r["moves"],
-        r["audio"].as_str().unwrap_or("?"),
-        f(&r["duration_s"]),
-        r["beats_committed"]
+        r.moves, r.audio, r.duration_s, r.beats_committed
     );
-    if r.get("median_ms").is_some() {
+    if let Some(t) = &r.vs_truth {
         println!(
             "landing error vs the true beats: median {:.1} ms, p95 {:.1} ms, max {:.1} ms; {:.0} % within 50 ms",
-            f(&r["median_ms"]),
-            f(&r["p95_ms"]),
-            f(&r["max_ms"]),
-            100.0 * f(&r["within_50ms"])
+            t.median_ms,
+            t.p95_ms,
+            t.max_ms,
+            100.0 * t.within_50ms
         );
     }
     println!(
         "landing vs the predicted beat aimed at: median {:.1} ms, p95 {:.1} ms, max {:.1} ms",
-        f(&r["vs_aimed_beat"]["median_ms"]),
-        f(&r["vs_aimed_beat"]["p95_ms"]),
-        f(&r["vs_aimed_beat"]["max_ms"])
+        r.vs_aimed_beat.median_ms, r.vs_aimed_beat.p95_ms, r.vs_aimed_beat.max_ms
     );
 }

@@ -1,18 +1,48 @@
-//! Audio inputs for the beat tracker: files (symphonia), raw PCM on stdin, and the live microphone
-//! (cpal). All of them deliver the same thing, interleaved `f32` blocks of [`BLOCK_FRAMES`]
-//! frames, so a file goes through exactly the path live audio takes.
+//! Audio inputs for the beat tracker: files (symphonia) and raw PCM from any reader; the
+//! `tactus` binary adds the live microphone (cpal) and real-speed pacing. All of them deliver
+//! the same thing, interleaved `f32` blocks of [`BLOCK_FRAMES`] frames, so a file goes through
+//! exactly the path live audio takes.
 
 use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow, bail};
 use symphonia::core::codecs::audio::{AudioDecoder, AudioDecoderOptions};
 use symphonia::core::errors::Error as SymphoniaError;
 use symphonia::core::formats::probe::Hint;
 use symphonia::core::formats::{FormatOptions, FormatReader, TrackType};
 use symphonia::core::io::MediaSourceStream;
 use symphonia::core::meta::MetadataOptions;
+
+/// Why audio could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum AudioError {
+    /// The file could not be opened or read.
+    #[error("cannot open {path}: {source}")]
+    Open {
+        /// The input.
+        path: String,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// The input is not audio this crate decodes, or its stream is unusable.
+    #[error("{0}")]
+    Format(String),
+    /// Reading failed mid-way.
+    #[error("{what}: {source}")]
+    Read {
+        /// What was being read.
+        what: String,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// A live device failed (raised by sources outside this crate).
+    #[error("{0}")]
+    Device(String),
+}
+
+/// Results of audio sources.
+pub type Result<T, E = AudioError> = std::result::Result<T, E>;
 
 /// Frames per block handed to the tracker: what a live capture callback typically delivers
 /// (11.6 ms at 44.1 kHz).
@@ -44,54 +74,6 @@ pub trait AudioSource {
     }
 }
 
-/// Plays another source at real speed: each block is released when its audio would have been
-/// captured live, so a file drives the tracker exactly like a microphone does.
-pub struct PacedSource<S: AudioSource> {
-    inner: S,
-    start_ns: Option<u64>,
-    frames: u64,
-}
-
-impl<S: AudioSource> PacedSource<S> {
-    /// Paces `inner`; the clock starts at the first block.
-    pub fn new(inner: S) -> Self {
-        Self {
-            inner,
-            start_ns: None,
-            frames: 0,
-        }
-    }
-}
-
-impl<S: AudioSource> AudioSource for PacedSource<S> {
-    fn spec(&self) -> StreamSpec {
-        self.inner.spec()
-    }
-
-    fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool> {
-        if tactus_rt::os::termination_requested() || !self.inner.next_block(block)? {
-            return Ok(false);
-        }
-        let start = *self
-            .start_ns
-            .get_or_insert_with(tactus_rt::os::monotonic_ns);
-        let spec = self.inner.spec();
-        self.frames += (block.len() / spec.channels) as u64;
-        // A block is available once its last sample has been "captured".
-        let due = start + (self.frames as f64 / f64::from(spec.rate) * 1e9) as u64;
-        tactus_rt::os::sleep_until(due);
-        Ok(true)
-    }
-
-    fn warnings(&self) -> Vec<String> {
-        self.inner.warnings()
-    }
-
-    fn monotonic_ns_at(&self, audio_s: f64) -> Option<u64> {
-        self.start_ns.map(|s| s + (audio_s * 1e9).max(0.0) as u64)
-    }
-}
-
 /// A decoded audio file (WAV, FLAC, MP3, OGG/Vorbis and the rest symphonia reads).
 pub struct FileSource {
     path: String,
@@ -111,7 +93,10 @@ impl FileSource {
     /// Opens and probes `path`; fails with a message naming the file when it is not audio.
     pub fn open(path: &Path) -> Result<Self> {
         let shown = path.display().to_string();
-        let file = File::open(path).with_context(|| format!("cannot open {shown}"))?;
+        let file = File::open(path).map_err(|source| AudioError::Open {
+            path: shown.clone(),
+            source,
+        })?;
         let extension = path.extension().and_then(|e| e.to_str());
         Self::from_stream(shown.clone(), Box::new(file), extension)
     }
@@ -145,26 +130,30 @@ impl FileSource {
                 MetadataOptions::default(),
             )
             .map_err(|e| {
-                anyhow!("{shown} is not an audio file tactus can read (WAV, FLAC, MP3, OGG): {e}")
+                AudioError::Format(format!(
+                    "{shown} is not an audio file tactus can read (WAV, FLAC, MP3, OGG): {e}"
+                ))
             })?;
         let track = format
             .default_track(TrackType::Audio)
-            .ok_or_else(|| anyhow!("{shown} has no audio track"))?;
+            .ok_or_else(|| AudioError::Format(format!("{shown} has no audio track")))?;
         let params = track
             .codec_params
             .as_ref()
             .and_then(|p| p.audio())
-            .ok_or_else(|| anyhow!("{shown}: the audio track has no codec parameters"))?;
-        let rate = params
-            .sample_rate
-            .ok_or_else(|| anyhow!("{shown}: the audio track has no sample rate"))?;
+            .ok_or_else(|| {
+                AudioError::Format(format!("{shown}: the audio track has no codec parameters"))
+            })?;
+        let rate = params.sample_rate.ok_or_else(|| {
+            AudioError::Format(format!("{shown}: the audio track has no sample rate"))
+        })?;
         let channels = params.channels.as_ref().map_or(0, |c| c.count());
         let track_id = track.id;
         let decoder = symphonia::default::get_codecs()
             .make_audio_decoder(params, &AudioDecoderOptions::default())
-            .map_err(|e| anyhow!("{shown}: cannot decode its audio: {e}"))?;
+            .map_err(|e| AudioError::Format(format!("{shown}: cannot decode its audio: {e}")))?;
         if rate == 0 {
-            bail!("{shown}: sample rate 0");
+            return Err(AudioError::Format(format!("{shown}: sample rate 0")));
         }
         Ok(Self {
             path: shown,
@@ -205,7 +194,12 @@ impl FileSource {
                     self.skipped_packets += 1;
                     continue;
                 }
-                Err(e) => return Err(anyhow!("{}: reading failed: {e}", self.path)),
+                Err(e) => {
+                    return Err(AudioError::Format(format!(
+                        "{}: reading failed: {e}",
+                        self.path
+                    )));
+                }
             };
             if packet.track_id != self.track_id {
                 continue;
@@ -214,14 +208,14 @@ impl FileSource {
                 Ok(buffer) => {
                     let got_channels = buffer.spec().channels().count().max(1);
                     if got_channels != channels || buffer.spec().rate() != self.spec.rate {
-                        bail!(
+                        return Err(AudioError::Format(format!(
                             "{}: the stream changes format mid-way ({} ch {} Hz after {} ch {} Hz)",
                             self.path,
                             got_channels,
                             buffer.spec().rate(),
                             channels,
                             self.spec.rate
-                        );
+                        )));
                     }
                     if self.pending_pos > 0 {
                         self.pending.drain(..self.pending_pos);
@@ -239,7 +233,12 @@ impl FileSource {
                     self.truncated_at_s = Some(self.decoded_s());
                     self.finished = true;
                 }
-                Err(e) => return Err(anyhow!("{}: decoding failed: {e}", self.path)),
+                Err(e) => {
+                    return Err(AudioError::Format(format!(
+                        "{}: decoding failed: {e}",
+                        self.path
+                    )));
+                }
             }
         }
         Ok(())
@@ -291,12 +290,24 @@ impl AudioSource for FileSource {
 }
 
 /// Sample encodings accepted on stdin.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum RawFormat {
     /// Signed 16-bit little-endian.
     S16le,
     /// 32-bit float little-endian.
     F32le,
+}
+
+impl std::str::FromStr for RawFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "s16le" => Ok(RawFormat::S16le),
+            "f32le" => Ok(RawFormat::F32le),
+            _ => Err(format!("unknown raw format {s:?}; known: s16le, f32le")),
+        }
+    }
 }
 
 /// Raw interleaved PCM from a reader (stdin).
@@ -313,7 +324,9 @@ impl<R: Read> RawSource<R> {
     /// Raw PCM of the given encoding, rate and channel count.
     pub fn new(reader: R, format: RawFormat, rate: u32, channels: usize) -> Result<Self> {
         if rate == 0 || channels == 0 {
-            bail!("raw PCM needs a sample rate and channel count above zero");
+            return Err(AudioError::Format(
+                "raw PCM needs a sample rate and channel count above zero".into(),
+            ));
         }
         Ok(Self {
             reader,
@@ -348,7 +361,12 @@ impl<R: Read> AudioSource for RawSource<R> {
                 Ok(0) => break,
                 Ok(n) => filled += n,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(e).context("reading raw PCM from stdin"),
+                Err(source) => {
+                    return Err(AudioError::Read {
+                        what: "reading raw PCM from stdin".into(),
+                        source,
+                    });
+                }
             }
         }
         let whole = filled / frame_bytes * frame_bytes;

@@ -1,0 +1,272 @@
+//! What a dance did and how well it landed: [`DanceRun`] is the record of one performance
+//! (moves, committed beats, a joint trace), [`landing_report`] measures every move's arrival
+//! against the true beats and against the beat it was aimed at. Pure computation: `tactus
+//! dance` prints and writes the report, `scripts/landing_eval.py` reads its field names.
+
+use serde::Serialize;
+use tactus_ipc::NUM_JOINTS;
+
+use crate::conductor::MoveRecord;
+
+/// One performance, as the dance runner recorded it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DanceRun {
+    /// The moves, in order.
+    pub moves: Vec<MoveRecord>,
+    /// Committed beats on the audio time line: (beat s, emit s, BPM).
+    pub beats: Vec<(f64, f64, f64)>,
+    /// Joint angles every 10 ms: (tick, 14 angles).
+    pub trace: Vec<(f64, [f64; NUM_JOINTS])>,
+    /// The tick at audio time zero.
+    pub audio_zero_tick: f64,
+    /// Seconds of audio played.
+    pub duration_s: f64,
+    /// Goals the interpolator rejected, with its reason.
+    pub rejections: Vec<String>,
+    /// Poses of the policy, for labels.
+    pub pose_names: Vec<String>,
+    /// Correction the conductor ended with [ms].
+    pub correction_ms: f64,
+}
+
+/// Median, 95th percentile and maximum of a set of errors [ms] (NaN, written `null`, when
+/// there are none).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Spread {
+    /// Median.
+    pub median_ms: f64,
+    /// 95th percentile (linear interpolation between ranks).
+    pub p95_ms: f64,
+    /// Largest.
+    pub max_ms: f64,
+}
+
+impl Spread {
+    /// The spread of `v` (sorted in place).
+    pub fn of(v: &mut [f64]) -> Spread {
+        if v.is_empty() {
+            return Spread {
+                median_ms: f64::NAN,
+                p95_ms: f64::NAN,
+                max_ms: f64::NAN,
+            };
+        }
+        v.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            let x = p * (v.len() - 1) as f64;
+            let (i, f) = (x.floor() as usize, x.fract());
+            v[i] + f * (v[(i + 1).min(v.len() - 1)] - v[i])
+        };
+        Spread {
+            median_ms: q(0.5),
+            p95_ms: q(0.95),
+            max_ms: v[v.len() - 1],
+        }
+    }
+}
+
+/// One landed move in the report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MoveLanding {
+    /// Pose left.
+    pub from: String,
+    /// Pose reached.
+    pub to: String,
+    /// Tempo when chosen [BPM].
+    pub bpm: f64,
+    /// The beat it was aimed at [s of audio].
+    pub aimed_s: f64,
+    /// When the plan had the arms enter the tolerance [s of audio].
+    pub planned_entry_s: f64,
+    /// When every joint was within the tolerance [s of audio].
+    pub arrival_s: f64,
+    /// Arrival minus the nearest true beat [ms] (with ground truth).
+    pub error_ms: Option<f64>,
+    /// How often the goal was re-timed.
+    pub retimed: u32,
+    /// Whether the arms could not make the beat in time.
+    pub late: bool,
+}
+
+/// The landing report of one dance (`tactus dance --report`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LandingReport {
+    /// What was danced to.
+    pub audio: String,
+    /// Moves that landed while the music played.
+    pub moves: usize,
+    /// Moves that never arrived.
+    pub moves_not_landed: usize,
+    /// Moves that arrived after the music ended (no beat to land on).
+    pub moves_after_music: usize,
+    /// Seconds of audio played.
+    pub duration_s: f64,
+    /// Beats the tracker committed.
+    pub beats_committed: usize,
+    /// Arrivals against the predicted beat each move was aimed at.
+    pub vs_aimed_beat: Spread,
+    /// What the conductor ended up taking off each aim [ms].
+    pub correction_ms: f64,
+    /// Goals the interpolator rejected.
+    pub rejected_goals: usize,
+    /// Every landed move.
+    pub per_move: Vec<MoveLanding>,
+    /// Against the true beats (with ground truth).
+    #[serde(flatten)]
+    pub vs_truth: Option<TruthFigures>,
+}
+
+/// Arrivals against the true beats.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TruthFigures {
+    /// Median absolute error [ms].
+    pub median_ms: f64,
+    /// 95th percentile [ms].
+    pub p95_ms: f64,
+    /// Largest [ms].
+    pub max_ms: f64,
+    /// Share of moves within 50 ms of a true beat.
+    pub within_50ms: f64,
+    /// Mean signed error [ms] (positive: late).
+    pub mean_signed_ms: f64,
+}
+
+/// The landing report: per move, the arrival against the nearest true beat (with `truth`,
+/// beat times in seconds) and against the beat it was aimed at. `name` is what was danced to.
+pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> LandingReport {
+    let zero = run.audio_zero_tick;
+    let mut to_truth = Vec::new();
+    let mut to_aim = Vec::new();
+    let mut signed = Vec::new();
+    let mut per_move = Vec::new();
+    let mut missed = 0;
+    let mut after_music = 0;
+    // A move still in flight when the music ends lands in silence: it has no beat to land on.
+    let last_beat = truth
+        .and_then(|b| b.last().copied())
+        .unwrap_or(f64::INFINITY)
+        .min(run.duration_s);
+    for m in &run.moves {
+        let Some(arrival) = m.arrival_tick else {
+            missed += 1;
+            continue;
+        };
+        let t = (arrival as f64 - zero) / 1000.0;
+        let period = 60.0 / m.bpm;
+        if t > last_beat + 0.5 * period {
+            after_music += 1;
+            continue;
+        }
+        let aim = (m.beat_tick - zero) / 1000.0;
+        to_aim.push((t - aim).abs() * 1000.0);
+        let truth_error = truth.map(|beats| {
+            let nearest = beats
+                .iter()
+                .copied()
+                .min_by(|a, b| (a - t).abs().total_cmp(&(b - t).abs()))
+                .unwrap_or(f64::NAN);
+            (t - nearest) * 1000.0
+        });
+        if let Some(e) = truth_error {
+            to_truth.push(e.abs());
+            signed.push(e);
+        }
+        per_move.push(MoveLanding {
+            from: run.pose_names[m.from].clone(),
+            to: run.pose_names[m.to].clone(),
+            bpm: m.bpm,
+            aimed_s: aim,
+            planned_entry_s: (m.planned_entry_tick - zero) / 1000.0,
+            arrival_s: t,
+            error_ms: truth_error,
+            retimed: m.retimed,
+            late: m.late,
+        });
+    }
+    let landed = to_aim.len();
+    let vs_truth = truth.map(|_| {
+        let within = to_truth.iter().filter(|e| **e <= 50.0).count() as f64 / landed.max(1) as f64;
+        let mean_signed_ms = signed.iter().sum::<f64>() / signed.len().max(1) as f64;
+        let s = Spread::of(&mut to_truth);
+        TruthFigures {
+            median_ms: s.median_ms,
+            p95_ms: s.p95_ms,
+            max_ms: s.max_ms,
+            within_50ms: within,
+            mean_signed_ms,
+        }
+    });
+    LandingReport {
+        audio: name.to_string(),
+        moves: landed,
+        moves_not_landed: missed,
+        moves_after_music: after_music,
+        duration_s: run.duration_s,
+        beats_committed: run.beats.len(),
+        vs_aimed_beat: Spread::of(&mut to_aim),
+        correction_ms: run.correction_ms,
+        rejected_goals: run.rejections.len(),
+        per_move,
+        vs_truth,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(beat_tick: f64, arrival: Option<u64>) -> MoveRecord {
+        MoveRecord {
+            goal_id: 1,
+            from: 0,
+            to: 1,
+            chosen_tick: 0,
+            start_tick: 0,
+            beat_tick,
+            bpm: 120.0,
+            arrival_tick: arrival,
+            retimed: 0,
+            late: false,
+            planned_entry_tick: beat_tick,
+        }
+    }
+
+    #[test]
+    fn arrivals_are_measured_against_the_nearest_true_beat_and_the_aim() {
+        let run = DanceRun {
+            // Zero at tick 1000; beats every 0.5 s of audio.
+            moves: vec![
+                record(3000.0, Some(3010)),
+                record(5000.0, Some(4990)),
+                record(7000.0, None),
+                // After the music (5 s of audio): not counted.
+                record(9000.0, Some(9000)),
+            ],
+            beats: vec![(0.5, 0.25, 120.0); 3],
+            trace: Vec::new(),
+            audio_zero_tick: 1000.0,
+            duration_s: 5.0,
+            rejections: vec!["late".into()],
+            pose_names: vec!["a".into(), "b".into()],
+            correction_ms: 2.0,
+        };
+        let truth: Vec<f64> = (1..=10).map(|k| k as f64 * 0.5).collect();
+        let r = landing_report(&run, Some(&truth), "clip");
+        assert_eq!(
+            (r.moves, r.moves_not_landed, r.moves_after_music),
+            (2, 1, 1)
+        );
+        let t = r.vs_truth.unwrap();
+        assert!((t.median_ms - 10.0).abs() < 1e-9 && (t.max_ms - 10.0).abs() < 1e-9);
+        assert_eq!(t.within_50ms, 1.0);
+        assert!(t.mean_signed_ms.abs() < 1e-9, "+10 and −10 ms");
+        assert!((r.vs_aimed_beat.max_ms - 10.0).abs() < 1e-9);
+        assert!((r.per_move[1].error_ms.unwrap() + 10.0).abs() < 1e-9);
+        assert_eq!(r.rejected_goals, 1);
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["within_50ms"], 1.0);
+        assert!((json["vs_aimed_beat"]["median_ms"].as_f64().unwrap() - 10.0).abs() < 1e-9);
+        let no_truth = serde_json::to_value(landing_report(&run, None, "clip")).unwrap();
+        assert!(no_truth.get("median_ms").is_none());
+    }
+}

@@ -1,0 +1,105 @@
+//! The interpolator's worst tick: sixteen two-arm waypoint goals arrive at once (the most the
+//! process layer takes in one tick), each needing the waypoint fallback. Prints the Ruckig
+//! solves of that tick and of the ticks after it (the deferred goals), against the bound.
+//!
+//! `cargo bench -p tactus-rt --bench interp_worst_tick`
+
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use tactus_ipc::{
+    GoalKind, GoalWaypoint, JointSample, NUM_JOINTS, Stamp, TrajectoryGoal, arm_bits,
+};
+use tactus_rt::{Interpolator, MAX_SOLVES_PER_TICK};
+use tactus_sim::NEUTRAL;
+
+#[path = "../tests/common/baxter.rs"]
+mod baxter;
+
+fn neutral14() -> [f64; NUM_JOINTS] {
+    std::array::from_fn(|i| NEUTRAL[i % 7])
+}
+
+fn sample(tick: u64) -> JointSample {
+    let stamp = Stamp {
+        tick,
+        monotonic_ns: 0,
+    };
+    JointSample {
+        robot: stamp,
+        sampled: stamp,
+        position: neutral14(),
+        ..JointSample::default()
+    }
+}
+
+/// As `worst_tick_goals` in the interpolator's tests: reversals 5 ms apart.
+fn goals() -> Vec<TrajectoryGoal> {
+    (0..16u64)
+        .map(|k| {
+            let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, 100 + k);
+            g.arms = arm_bits::BOTH;
+            g.waypoint_count = 3;
+            for w in 0..3 {
+                let sign = if w % 2 == 0 { 1.0 } else { -1.0 };
+                let mut q = neutral14();
+                for j in [0, 3, 7, 10] {
+                    q[j] += sign * (0.3 + 0.01 * k as f64);
+                }
+                g.waypoints[w] = GoalWaypoint {
+                    tick: 5 + 5 * w as u64,
+                    position: q,
+                };
+            }
+            g
+        })
+        .collect()
+}
+
+fn fresh() -> Box<Interpolator> {
+    let mut interp = Interpolator::new(baxter::baxter_config());
+    interp.step(Some(&sample(0)), &[]);
+    interp
+}
+
+fn worst_tick(c: &mut Criterion) {
+    let goals = goals();
+    let mut interp = fresh();
+    interp.step(Some(&sample(1)), &goals);
+    let first = interp.solves().0;
+    let mut per_tick = vec![first];
+    for t in 2..40 {
+        interp.step(Some(&sample(t)), &[]);
+        per_tick.push(interp.solves().0);
+    }
+    println!(
+        "worst tick: {first} Ruckig solves in the flood's tick (bound {MAX_SOLVES_PER_TICK}); \
+         solves of the next ticks: {:?}",
+        &per_tick[1..12]
+    );
+    c.bench_function("interp: tick with 16 waypoint goals (worst case)", |b| {
+        b.iter_batched(
+            fresh,
+            |mut interp| {
+                interp.step(Some(&sample(1)), &goals);
+                interp
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    c.bench_function("interp: tick while moving, no goals", |b| {
+        b.iter_batched(
+            || {
+                let mut i = fresh();
+                i.step(Some(&sample(1)), &goals[..1]);
+                i
+            },
+            |mut interp| {
+                interp.step(Some(&sample(2)), &[]);
+                interp
+            },
+            BatchSize::SmallInput,
+        )
+    });
+}
+
+criterion_group!(benches, worst_tick);
+criterion_main!(benches);

@@ -1,0 +1,567 @@
+//! `tactus-dance`, the dance job as a library: the audio streams through the beat tracker,
+//! whose `BeatEvent`s (the next beats, predicted ahead) drive the conductor
+//! (`tactus_learners::conductor`); the conductor sends goals to the interpolator of a stack of
+//! separate processes started by the stack library's supervisor. Two clocks:
+//! - real time: the audio plays at real speed (a file as if heard live, or a microphone) and
+//!   the stack runs on 1 kHz deadlines; beats travel over iceoryx2 from the listening thread
+//!   to the conductor;
+//! - lockstep: audio time is the tick (1 ms per tick); the runner feeds the tracker and grants
+//!   the robot its ticks, so a run gives bit-identical results on any machine.
+//!
+//! What happened comes back as a [`DanceRun`] (`tactus_learners::landing` measures it), and,
+//! when asked, as an MCAP recording (joint states, beats, moves).
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use tactus_beat::source::{AudioError, AudioSource};
+use tactus_beat::track::{Keep, track};
+use tactus_beat::{Beat, BeatError, BeatTracker, TrackerConfig, TrackerEvent};
+use tactus_ipc::bus::{BeatTopic, ClockTopic, GoalTopic, SampleTopic, StatusTopic};
+use tactus_ipc::{
+    BeatEvent, Bus, ClockGrant, GoalState, IpcError, JointSample, MAX_BEATS, MESSAGE_VERSION,
+    Stamp, Sub, TrajectoryGoal,
+};
+use tactus_learners::conductor::{BeatGrid, Conductor, MoveRecord};
+use tactus_learners::landing::DanceRun;
+use tactus_record::{RecordError, Recorder};
+use tactus_rt::driver::{WaitError, wait_for};
+use tactus_rt::os;
+use tactus_rt::stack::{ChildOutput, StackClock, StackConfig, StackError, Supervisor};
+
+/// What can end a dance early.
+#[derive(Debug, thiserror::Error)]
+pub enum DanceError {
+    /// The stack could not be started or stopped answering.
+    #[error("robot stack: {0}")]
+    Stack(String),
+    /// The stack library failed.
+    #[error(transparent)]
+    StackLibrary(#[from] StackError),
+    /// The bus failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The audio could not be read.
+    #[error(transparent)]
+    Audio(#[from] AudioError),
+    /// The audio source could not be opened.
+    #[error("{0}")]
+    Source(Box<dyn std::error::Error + Send + Sync>),
+    /// The tracker could not be set up.
+    #[error("starting the beat tracker: {0}")]
+    Beat(#[from] BeatError),
+    /// The recording failed.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// SIGINT/SIGTERM arrived.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// Opens the audio once the stack is up (a microphone starts capturing when opened).
+pub type SourceOpener = Box<
+    dyn FnOnce() -> Result<Box<dyn AudioSource + Send>, Box<dyn std::error::Error + Send + Sync>>,
+>;
+
+/// Where the music comes from.
+pub enum Music {
+    /// Lockstep: the whole source is the clock (audio time = ticks), read as fast as the
+    /// machine allows.
+    Lockstep(Box<dyn AudioSource + Send>),
+    /// Real time: a source that delivers at real speed (a paced file or a microphone),
+    /// opened when the stack is ready.
+    Live(SourceOpener),
+}
+
+/// Everything a dance needs besides the conductor and the music.
+#[derive(Debug, Clone)]
+pub struct DanceSetup {
+    /// The `tactus` binary the stack's processes run from.
+    pub exe: PathBuf,
+    /// Name prefix of the dance's iceoryx2 services.
+    pub prefix: String,
+    /// The robot model the stack loads.
+    pub model: tactus_rt::stack::ModelSource,
+    /// The beat tracker's settings.
+    pub tracker: TrackerConfig,
+    /// Stop after this many seconds of audio.
+    pub duration_s: Option<f64>,
+    /// Write an MCAP recording (joint states, beats, moves) here.
+    pub recording: Option<PathBuf>,
+}
+
+/// A move as it is chosen, for a running commentary.
+pub struct MoveEvent<'a> {
+    /// 1 for the first move.
+    pub number: usize,
+    /// Name of the pose left.
+    pub from: &'a str,
+    /// Name of the pose aimed at.
+    pub to: &'a str,
+    /// The beat it is aimed at [s of audio].
+    pub beat_s: f64,
+    /// The conductor's record of it.
+    pub record: &'a MoveRecord,
+}
+
+/// What a dance produced.
+pub struct DanceOutcome {
+    /// The performance.
+    pub run: DanceRun,
+    /// Messages written to the recording, if one was made.
+    pub recorded_messages: Option<u64>,
+}
+
+/// JSON schema of the `/tactus/beats` channel.
+pub const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type":"number"},"emit_s":{"type":"number"},"bpm":{"type":"number"},"confidence":{"type":"number"}}}"#;
+/// JSON schema of the `/tactus/moves` channel.
+pub const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"beat_s":{"type":"number"},"bpm":{"type":"number"},"arrival_s":{"type":"number"}}}"#;
+
+/// Dances `conductor` to `music` on a stack of its own (started here and stopped before this
+/// returns, however it returns); `on_move` hears of every move as it is chosen.
+pub fn dance(
+    setup: &DanceSetup,
+    conductor: Conductor,
+    music: Music,
+    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+) -> Result<DanceOutcome, DanceError> {
+    let mut recorder = match &setup.recording {
+        Some(path) => Some(Recorder::create(
+            path,
+            tactus_ipc::joint_names().to_vec(),
+            &[
+                ("/tactus/beats", BEAT_SCHEMA),
+                ("/tactus/moves", MOVE_SCHEMA),
+            ],
+        )?),
+        None => None,
+    };
+    let realtime = matches!(music, Music::Live(_));
+    let stack = Stack::start(setup, realtime)?;
+    let result = match music {
+        Music::Lockstep(source) => {
+            run_lockstep(setup, source, conductor, &stack, recorder.as_mut(), on_move)
+        }
+        Music::Live(open) => {
+            run_realtime(setup, open, conductor, &stack, recorder.as_mut(), on_move)
+        }
+    };
+    // Stopping the stack (its Drop) before finishing the file: the robot's part is over.
+    drop(stack);
+    let run = result?;
+    let recorded_messages = match recorder {
+        Some(rec) => {
+            let messages = rec.messages();
+            rec.finish()?;
+            Some(messages)
+        }
+        None => None,
+    };
+    Ok(DanceOutcome {
+        run,
+        recorded_messages,
+    })
+}
+
+/// The `BeatEvent` announcing `beat` and the beats predicted after it at its period, on the
+/// monotonic clock given by `to_monotonic` (audio seconds → ns).
+pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
+    let mut beats_ns = [0u64; MAX_BEATS];
+    for (k, slot) in beats_ns.iter_mut().enumerate() {
+        *slot = to_monotonic(beat.time_s + k as f64 * beat.period_s);
+    }
+    BeatEvent {
+        version: MESSAGE_VERSION,
+        count: MAX_BEATS as u16,
+        confidence: beat.confidence as f32,
+        stamp: Stamp {
+            tick: 0,
+            monotonic_ns: to_monotonic(beat.emit_s),
+        },
+        period_ns: (beat.period_s * 1e9) as u64,
+        index: beat.index,
+        audio_origin_ns: to_monotonic(0.0),
+        beats_ns,
+    }
+}
+
+/// The robot stack as child processes, started by the library's supervisor and stopped (its
+/// services cleaned up) when the dance ends, however it ends.
+struct Stack {
+    supervisor: Supervisor,
+    bus: Bus,
+    prefix: String,
+}
+
+impl Stack {
+    fn start(setup: &DanceSetup, realtime: bool) -> Result<Stack, DanceError> {
+        let bus = Bus::new(&setup.prefix, "tactus-dance")?;
+        let mut config = StackConfig {
+            prefix: setup.prefix.clone(),
+            model: setup.model.clone(),
+            ..StackConfig::default()
+        };
+        if realtime {
+            config.clock = StackClock::Realtime;
+        } else {
+            config.clock = StackClock::Lockstep;
+            config.robot.paused = true;
+        }
+        let supervisor = Supervisor::start(&setup.exe, &config, ChildOutput::Null)?;
+        Ok(Stack {
+            supervisor,
+            bus,
+            prefix: setup.prefix.clone(),
+        })
+    }
+}
+
+impl Drop for Stack {
+    /// Stops the stack on every way out, errors included.
+    fn drop(&mut self) {
+        self.supervisor.stop();
+        self.bus.cleanup_dead_nodes();
+    }
+}
+
+/// Waits for the stack's first sample.
+fn first_sample(samples: &Sub<SampleTopic>) -> Result<JointSample, DanceError> {
+    wait_for(Duration::from_secs(20), || samples.next()).map_err(|e| match e {
+        WaitError::Timeout(_) => DanceError::Stack(
+            "the robot stack sent no samples within 20 s (run `tactus up` alone to see why)".into(),
+        ),
+        other => DanceError::Stack(format!("waiting for the robot stack: {other}")),
+    })
+}
+
+/// Records what the conductor hears and decides, for the report, the MCAP file and the plot.
+struct Log<'a> {
+    run: DanceRun,
+    recorder: Option<&'a mut Recorder>,
+    on_move: &'a mut dyn FnMut(&MoveEvent<'_>),
+    reported_moves: usize,
+    arrivals_recorded: usize,
+}
+
+impl Log<'_> {
+    fn beat(&mut self, beat: &Beat, time_ns: u64) -> Result<(), DanceError> {
+        let bpm = 60.0 / beat.period_s;
+        self.run.beats.push((beat.time_s, beat.emit_s, bpm));
+        if let Some(rec) = self.recorder.as_deref_mut() {
+            rec.json(
+                "/tactus/beats",
+                time_ns,
+                &serde_json::json!({"beat_s": beat.time_s, "emit_s": beat.emit_s, "bpm": bpm, "confidence": beat.confidence}),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn sample(&mut self, s: &JointSample, time_ns: u64) -> Result<(), DanceError> {
+        if s.robot.tick.is_multiple_of(10) {
+            self.run.trace.push((s.robot.tick as f64, s.position));
+        }
+        if let Some(rec) = self.recorder.as_deref_mut() {
+            rec.joint_state(s, time_ns)?;
+        }
+        Ok(())
+    }
+
+    /// Reports new moves and arrivals.
+    fn moves(&mut self, conductor: &Conductor, time_ns: u64) -> Result<(), DanceError> {
+        let zero = self.run.audio_zero_tick;
+        while self.reported_moves < conductor.moves().len() {
+            let m = &conductor.moves()[self.reported_moves];
+            (self.on_move)(&MoveEvent {
+                number: self.reported_moves + 1,
+                from: conductor.pose_name(m.from),
+                to: conductor.pose_name(m.to),
+                beat_s: (m.beat_tick - zero) / 1000.0,
+                record: m,
+            });
+            self.reported_moves += 1;
+        }
+        while self.arrivals_recorded < conductor.moves().len() {
+            let m = &conductor.moves()[self.arrivals_recorded];
+            let Some(arrival) = m.arrival_tick else { break };
+            if let Some(rec) = self.recorder.as_deref_mut() {
+                rec.json(
+                    "/tactus/moves",
+                    time_ns,
+                    &serde_json::json!({
+                        "from": conductor.pose_name(m.from), "to": conductor.pose_name(m.to),
+                        "beat_s": (m.beat_tick - zero) / 1000.0, "bpm": m.bpm,
+                        "arrival_s": (arrival as f64 - zero) / 1000.0,
+                    }),
+                )?;
+            }
+            self.arrivals_recorded += 1;
+        }
+        Ok(())
+    }
+}
+
+fn new_log<'a>(
+    recorder: Option<&'a mut Recorder>,
+    on_move: &'a mut dyn FnMut(&MoveEvent<'_>),
+    conductor: &Conductor,
+    zero: f64,
+) -> Log<'a> {
+    Log {
+        run: DanceRun {
+            moves: Vec::new(),
+            beats: Vec::new(),
+            trace: Vec::new(),
+            audio_zero_tick: zero,
+            duration_s: 0.0,
+            rejections: Vec::new(),
+            pose_names: (0..conductor.pose_count())
+                .map(|k| conductor.pose_name(k).to_string())
+                .collect(),
+            correction_ms: 0.0,
+        },
+        recorder,
+        on_move,
+        reported_moves: 0,
+        arrivals_recorded: 0,
+    }
+}
+
+fn drain_statuses(statuses: &Sub<StatusTopic>, log: &mut Log<'_>) -> Result<(), DanceError> {
+    while let Some(s) = statuses.next()? {
+        if s.goal_state() == GoalState::Rejected {
+            log.run.rejections.push(s.text().to_string());
+        }
+    }
+    Ok(())
+}
+
+/// Lockstep: audio time is the tick. Per 10-tick step: feed the tracker the audio up to the
+/// step's end, grant the robot those ticks, give the conductor every sample (and the beats
+/// committed by then) in order, and send its goals to take effect after the step.
+fn run_lockstep(
+    setup: &DanceSetup,
+    mut source: Box<dyn AudioSource + Send>,
+    mut conductor: Conductor,
+    stack: &Stack,
+    recorder: Option<&mut Recorder>,
+    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+) -> Result<DanceRun, DanceError> {
+    const STEP: u64 = 10;
+    let bus = &stack.bus;
+    let grants = bus.publisher::<ClockTopic>()?;
+    let goals = bus.publisher::<GoalTopic>()?;
+    let beats_out = bus.publisher::<BeatTopic>()?;
+    let samples = bus.subscriber::<SampleTopic>()?;
+    let statuses = bus.subscriber::<StatusTopic>()?;
+    let spec = source.spec();
+    let mut tracker = BeatTracker::new(spec.rate, setup.tracker.clone())?;
+    let first = first_sample(&samples)?;
+    // The interpolator must be listening before a goal is worth sending.
+    wait_for(Duration::from_secs(20), || {
+        bus.subscriber_count::<GoalTopic>()
+            .map(|n| (n > 0).then_some(()))
+    })
+    .map_err(|e| DanceError::Stack(format!("the interpolator did not come up: {e}")))?;
+    let mut log = new_log(recorder, on_move, &conductor, first.robot.tick as f64);
+    let zero = first.robot.tick;
+    let limit_ticks = setup.duration_s.map(|d| (d * 1000.0) as u64);
+    let mut block = Vec::new();
+    let mut pending: VecDeque<Beat> = VecDeque::new();
+    let mut outgoing: Vec<TrajectoryGoal> = Vec::new();
+    let mut granted = zero;
+    let mut audio_end: Option<u64> = None;
+    log.sample(&first, 0)?;
+    loop {
+        if os::termination_requested() {
+            return Err(DanceError::Interrupted);
+        }
+        let next = granted + STEP;
+        while audio_end.is_none() && tracker.consumed_s() * 1000.0 < (next - zero) as f64 {
+            let more = source.next_block(&mut block)?;
+            let past_limit = limit_ticks.is_some_and(|l| tracker.consumed_s() * 1000.0 >= l as f64);
+            if !more || past_limit {
+                audio_end = Some(zero + (tracker.consumed_s() * 1000.0).ceil() as u64);
+                conductor.stop();
+                break;
+            }
+            tracker.push_interleaved(&block, spec.channels, &mut |ev| {
+                if let TrackerEvent::Beat(b) = ev {
+                    pending.push_back(b);
+                }
+            });
+        }
+        grants.send(&ClockGrant {
+            version: MESSAGE_VERSION,
+            reserved: [0; 3],
+            run_until_tick: next,
+        })?;
+        for n in granted + 1..=next {
+            let sample = loop {
+                let s = wait_for(Duration::from_secs(20), || samples.next()).map_err(|e| {
+                    DanceError::Stack(format!("the robot stack stopped sending samples: {e}"))
+                })?;
+                if s.robot.tick >= n {
+                    break s;
+                }
+            };
+            let now_ns = (n - zero) * 1_000_000;
+            while pending
+                .front()
+                .is_some_and(|b| zero as f64 + b.emit_s * 1000.0 <= n as f64)
+            {
+                let beat = pending.pop_front().expect("checked");
+                let to_ns = |t: f64| ((zero as f64 + t * 1000.0).max(0.0) * 1e6) as u64;
+                let event = beat_event(&beat, to_ns);
+                beats_out.send(&event)?;
+                if let Some(grid) = BeatGrid::from_event(&event, |ns| ns as f64 / 1e6) {
+                    conductor.on_beats(grid);
+                }
+                log.beat(&beat, now_ns)?;
+            }
+            if let Some(goal) = conductor.on_sample(&sample, next + 1) {
+                outgoing.push(goal);
+            }
+            log.sample(&sample, now_ns)?;
+            log.moves(&conductor, now_ns)?;
+        }
+        for g in outgoing.drain(..) {
+            goals.send(&g)?;
+        }
+        drain_statuses(&statuses, &mut log)?;
+        granted = next;
+        if let Some(end) = audio_end {
+            // Let the last move land (or give up 8 s after the music).
+            if (conductor.idle() && granted > end) || granted > end + 8000 {
+                break;
+            }
+        }
+    }
+    log.run.duration_s = tracker.consumed_s();
+    log.run.moves = conductor.moves().to_vec();
+    log.run.correction_ms = conductor.correction();
+    Ok(log.run)
+}
+
+/// Real time: a listening thread streams the audio (at real speed) through the tracker and
+/// publishes `BeatEvent`s; the conductor polls samples and beats every half millisecond.
+fn run_realtime(
+    setup: &DanceSetup,
+    open_source: SourceOpener,
+    mut conductor: Conductor,
+    stack: &Stack,
+    recorder: Option<&mut Recorder>,
+    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+) -> Result<DanceRun, DanceError> {
+    let bus = &stack.bus;
+    let goals = bus.publisher::<GoalTopic>()?;
+    let samples = bus.subscriber::<SampleTopic>()?;
+    let statuses = bus.subscriber::<StatusTopic>()?;
+    let beats_in = bus.subscriber::<BeatTopic>()?;
+    let first = first_sample(&samples)?;
+    wait_for(Duration::from_secs(20), || {
+        bus.subscriber_count::<GoalTopic>()
+            .map(|n| (n > 0).then_some(()))
+    })
+    .map_err(|e| DanceError::Stack(format!("the interpolator did not come up: {e}")))?;
+    let source = open_source().map_err(DanceError::Source)?;
+    let tracker_config = setup.tracker.clone();
+    let prefix = stack.prefix.clone();
+    // Beats with audio times, for the log (the bus carries them on the monotonic clock).
+    let (beat_tx, beat_rx) = std::sync::mpsc::channel::<Beat>();
+    let listener = std::thread::Builder::new()
+        .name("listen".into())
+        .spawn(move || -> Result<f64, DanceError> {
+            let mut source = source;
+            let bus = Bus::new(&prefix, "tactus-dance-listen")?;
+            let publisher = bus.publisher::<BeatTopic>()?;
+            let run = track::<DanceError>(
+                source.as_mut(),
+                tracker_config,
+                Keep::default(),
+                &mut |beat, src| {
+                    let clock = |t: f64| src.monotonic_ns_at(t).unwrap_or(0);
+                    publisher.send(&beat_event(beat, clock))?;
+                    let _ = beat_tx.send(*beat);
+                    Ok(())
+                },
+            )?;
+            Ok(run.duration_s)
+        })
+        .map_err(|e| DanceError::Stack(format!("starting the listening thread: {e}")))?;
+    // Ticks and the monotonic clock, from the newest sample (1 tick = 1 ms).
+    let mut clock = (first.robot.tick, first.sampled.monotonic_ns);
+    let to_tick = |c: (u64, u64), ns: u64| c.0 as f64 + (ns as f64 - c.1 as f64) / 1e6;
+    let mut log = new_log(recorder, on_move, &conductor, f64::NAN);
+    let realtime_offset = realtime_minus_monotonic();
+    let mut ended_at: Option<u64> = None;
+    let mut duration_s = 0.0;
+    let mut listener = Some(listener);
+    loop {
+        if os::termination_requested() {
+            conductor.stop();
+            if ended_at.is_none() {
+                ended_at = Some(clock.0);
+            }
+        }
+        while let Some(event) = beats_in.next()? {
+            if log.run.audio_zero_tick.is_nan() && event.audio_origin_ns > 0 {
+                log.run.audio_zero_tick = to_tick(clock, event.audio_origin_ns);
+            }
+            if let Some(grid) = BeatGrid::from_event(&event, |ns| to_tick(clock, ns)) {
+                conductor.on_beats(grid);
+            }
+        }
+        while let Ok(beat) = beat_rx.try_recv() {
+            log.beat(&beat, clock.1.saturating_add_signed(realtime_offset))?;
+        }
+        while let Some(s) = samples.next()? {
+            clock = (s.robot.tick, s.sampled.monotonic_ns);
+            // Three ticks of headroom for the goal to reach the interpolator on time.
+            if let Some(goal) = conductor.on_sample(&s, s.robot.tick + 3) {
+                goals.send(&goal)?;
+            }
+            let time_ns = s
+                .sampled
+                .monotonic_ns
+                .saturating_add_signed(realtime_offset);
+            log.sample(&s, time_ns)?;
+            log.moves(&conductor, time_ns)?;
+        }
+        drain_statuses(&statuses, &mut log)?;
+        if listener.as_ref().is_some_and(|l| l.is_finished()) {
+            let handle = listener.take().expect("checked");
+            duration_s = handle
+                .join()
+                .map_err(|_| DanceError::Stack("the listening thread panicked".into()))??;
+            conductor.stop();
+            ended_at = Some(clock.0);
+        }
+        if let Some(end) = ended_at
+            && ((conductor.idle() && clock.0 > end) || clock.0 > end + 8000)
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    if let Some(handle) = listener {
+        // Interrupted: the source sees the termination request and ends.
+        duration_s = handle.join().ok().and_then(|r| r.ok()).unwrap_or(0.0);
+    }
+    if log.run.audio_zero_tick.is_nan() {
+        log.run.audio_zero_tick = first.robot.tick as f64;
+    }
+    log.run.duration_s = duration_s;
+    log.run.moves = conductor.moves().to_vec();
+    log.run.correction_ms = conductor.correction();
+    Ok(log.run)
+}
+
+/// CLOCK_REALTIME − CLOCK_MONOTONIC [ns], to stamp recordings with wall-clock time.
+fn realtime_minus_monotonic() -> i64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i64);
+    wall - os::monotonic_ns() as i64
+}
