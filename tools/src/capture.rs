@@ -15,13 +15,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use tactus_ipc::bus::{ClockTopic, SampleTopic};
-use tactus_ipc::{Bus, ClockGrant, JointSample, MESSAGE_VERSION, Side};
+use tactus_ipc::{Bus, ClockGrant, JointSample, MESSAGE_VERSION};
 use tactus_rt::os;
+use tactus_sim::BaxterModel;
 use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
-use tactus_sim::{BaxterModel, Tool, frame::canonical};
 
 use crate::args::ModelArgs;
-use tactus_record::{HandPose, RecordedSample, Recorder};
+use tactus_record::{RecordedSample, Recorder};
+use tactus_tasks::hand_poses;
 
 /// Which arms a capture is about (recorded in the file; every joint is always recorded).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -89,18 +90,6 @@ pub struct CaptureCmd {
     pub stats: Option<PathBuf>,
     #[command(flatten)]
     pub model: ModelArgs,
-}
-
-/// The two hand poses of a sample.
-pub(crate) fn hand_poses(model: &BaxterModel, sample: &JointSample) -> [HandPose; 2] {
-    Side::BOTH.map(|side| {
-        let frame = model.arm(side).fk(&sample.arm_position(side), Tool::Hand);
-        let q = canonical(frame.quaternion());
-        HandPose {
-            position: [frame.pos.x, frame.pos.y, frame.pos.z],
-            orientation: [q.i, q.j, q.k, q.w],
-        }
-    })
 }
 
 /// Counts what a capture saw.

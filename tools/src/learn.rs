@@ -7,19 +7,16 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
-use tactus_ipc::{NUM_JOINTS, Side};
+use tactus_ipc::Side;
 use tactus_learners::lasa;
-use tactus_learners::lfd::kin::{hand_features, hand_layout, joint_trajectory};
-use tactus_learners::lfd::{Demo, LearnedTask, LfdConfig, Stage, Timeline, learn};
-use tactus_learners::metrics::{distance_to_path, path_rmse};
-use tactus_sim::teacher::{GripperEvent as TeacherEvent, Task, TaskPath};
-use tactus_sim::{BaxterModel, Tool};
+use tactus_learners::lfd::{Demo, LearnedTask, LfdConfig, Stage, Timeline};
+use tactus_tasks::learn::{ArmChoice, Learned, expand, learn_from_recordings};
+use tactus_tasks::model::EventError;
 
 use crate::args::ModelArgs;
-use tactus_record::read_recording;
 
 /// Which arms to learn.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,100 +100,6 @@ pub struct LearnCmd {
     pub model: ModelArgs,
 }
 
-/// One demonstration file as read.
-struct Loaded {
-    path: PathBuf,
-    times: Vec<f64>,
-    joints: Vec<[f64; NUM_JOINTS]>,
-    gripper: Vec<[f64; 2]>,
-    source: Option<String>,
-}
-
-fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for p in paths {
-        if p.is_dir() {
-            let mut inside: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("reading folder {}", p.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
-                .collect();
-            inside.sort();
-            if inside.is_empty() {
-                bail!("folder {} holds no .mcap demonstrations", p.display());
-            }
-            out.extend(inside);
-        } else if p.exists() {
-            out.push(p.clone());
-        } else {
-            bail!("demonstration {} does not exist", p.display());
-        }
-    }
-    Ok(out)
-}
-
-fn load(path: &Path) -> Result<Loaded> {
-    let rec = read_recording(path)
-        .with_context(|| format!("reading demonstration {}", path.display()))?;
-    if let Some(damage) = &rec.damage {
-        eprintln!(
-            "tactus: warning: {} is damaged ({damage}); learning from its {} complete samples",
-            path.display(),
-            rec.samples.len()
-        );
-    }
-    if rec.samples.len() < 3 {
-        bail!(
-            "{} holds {} samples of /tactus/samples; a demonstration needs at least 3 \
-             (was it recorded by `tactus capture`?)",
-            path.display(),
-            rec.samples.len()
-        );
-    }
-    let first = rec.samples[0].sample.robot.tick;
-    Ok(Loaded {
-        path: path.to_path_buf(),
-        times: rec
-            .samples
-            .iter()
-            .map(|s| (s.sample.robot.tick - first) as f64 * tactus_ipc::TICK_S)
-            .collect(),
-        joints: rec.samples.iter().map(|s| s.sample.position).collect(),
-        gripper: rec.samples.iter().map(|s| s.sample.gripper).collect(),
-        source: rec.info.get("source").cloned(),
-    })
-}
-
-/// The arms that move more than 2 cm or change their gripper in any demonstration.
-fn moving_arms(model: &BaxterModel, demos: &[Loaded]) -> Vec<Side> {
-    Side::BOTH
-        .into_iter()
-        .filter(|&side| {
-            demos.iter().any(|d| {
-                let f0 = hand_features(model, &[side], Tool::Gripper, &d.joints[0], &d.gripper[0]);
-                d.joints.iter().zip(&d.gripper).step_by(10).any(|(q, g)| {
-                    let f = hand_features(model, &[side], Tool::Gripper, q, g);
-                    let moved = (0..3).map(|k| (f[k] - f0[k]).powi(2)).sum::<f64>().sqrt();
-                    moved > 0.02 || (f[7] - f0[7]).abs() > 0.25
-                })
-            })
-        })
-        .collect()
-}
-
-/// The simulated teacher's task when every demonstration came from it.
-fn teacher_task(demos: &[Loaded]) -> Option<Task> {
-    let tasks: Vec<Option<Task>> = demos
-        .iter()
-        .map(|d| {
-            let s = d.source.as_deref()?.strip_prefix("simulated teacher, ")?;
-            s.split(',').next()?.trim().parse().ok()
-        })
-        .collect();
-    let first = tasks.first().copied().flatten()?;
-    tasks.iter().all(|t| *t == Some(first)).then_some(first)
-}
-
 fn progress_bar(len: u64) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
@@ -206,10 +109,6 @@ fn progress_bar(len: u64) -> ProgressBar {
     );
     bar
 }
-
-/// Inverse kinematics every this many samples of the 1 kHz trajectory (see
-/// [`joint_trajectory`]).
-const IK_EVERY: usize = 5;
 
 /// `base` with what the TOML file at `path` sets (tables merge field by field).
 fn layered_settings(base: &LfdConfig, path: &Path) -> Result<LfdConfig> {
@@ -237,35 +136,12 @@ fn layered_settings(base: &LfdConfig, path: &Path) -> Result<LfdConfig> {
     })
 }
 
-/// What a pipeline stage is called on a progress display.
-fn stage_text(stage: Stage) -> String {
-    match stage {
-        Stage::Keypoints(d) => format!("key-points of demonstration {}", d + 1),
-        Stage::Clustered(k) => format!("k-means: {k} clusters"),
-        Stage::Hmm(i, ll) => format!("Baum–Welch {} (log L {ll:.1})", i + 1),
-        Stage::Aligned(d) => format!("DTW: demonstration {}", d + 1),
-        Stage::Fitted => "smoothing spline".into(),
-    }
-}
-
 /// Reports pipeline stages on a progress bar, one step each.
 fn stage_reporter(bar: &ProgressBar) -> impl FnMut(Stage) + '_ {
     move |stage| {
-        bar.set_message(stage_text(stage));
+        bar.set_message(tactus_tasks::learn::stage_text(stage));
         bar.inc(1);
     }
-}
-
-/// What `tactus learn` produced from demonstrations, for callers that show it themselves.
-pub struct Learned {
-    /// model.json's content.
-    pub summary: serde_json::Value,
-    /// The pipeline's result.
-    pub task: LearnedTask,
-    /// The demonstrations as learned from (hand features).
-    pub demos: Vec<Demo>,
-    /// The learned arms.
-    pub sides: Vec<Side>,
 }
 
 impl LearnCmd {
@@ -411,288 +287,58 @@ impl LearnCmd {
         })?;
         bar.finish_and_clear();
         if let Some(path) = &self.report {
-            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&learned.summary)?)?;
+            crate::dance::write_atomically(path, &serde_json::to_string_pretty(&learned.meta)?)?;
         }
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&learned.summary)?);
+            println!("{}", serde_json::to_string_pretty(&learned.meta)?);
         } else {
             print_summary(&self.out, &files, &learned);
         }
         Ok(())
     }
 
-    /// Learns from `files` and writes the model folder, reporting each step to `progress`.
+    /// Which arms the options name.
+    fn arm_choice(&self) -> ArmChoice {
+        match self.arm {
+            ArmsArg::Auto => ArmChoice::Auto,
+            ArmsArg::Left => ArmChoice::Only(&[Side::Left]),
+            ArmsArg::Right => ArmChoice::Only(&[Side::Right]),
+            ArmsArg::Both => ArmChoice::Only(&Side::BOTH),
+        }
+    }
+
+    /// Learns from `files` and writes the model folder (with its figure), reporting each
+    /// step to `progress`.
     pub fn learn_files(
         &self,
         files: &[PathBuf],
         progress: &mut dyn FnMut(&str),
     ) -> Result<Learned> {
-        let started = Instant::now();
         let model = self.model.model()?;
         let cfg = self.config(LfdConfig::default())?;
-        let mut loaded = Vec::with_capacity(files.len());
-        for f in files {
-            progress(&format!(
-                "reading {}",
-                f.file_name().unwrap_or_default().to_string_lossy()
-            ));
-            loaded.push(load(f)?);
-        }
-        let read_s = started.elapsed().as_secs_f64();
-        let sides = match self.arm {
-            ArmsArg::Auto => moving_arms(&model, &loaded),
-            ArmsArg::Left => vec![Side::Left],
-            ArmsArg::Right => vec![Side::Right],
-            ArmsArg::Both => vec![Side::Left, Side::Right],
-        };
-        if sides.is_empty() {
-            bail!(
-                "neither arm moves more than 2 cm or uses its gripper in these demonstrations; \
-                 name the arm with --arm"
-            );
-        }
-        let layout = hand_layout(&sides);
-        let mut demos = Vec::with_capacity(loaded.len());
-        for (i, d) in loaded.iter().enumerate() {
-            let features = d
-                .joints
-                .iter()
-                .zip(&d.gripper)
-                .map(|(q, g)| hand_features(&model, &sides, Tool::Gripper, q, g))
-                .collect();
-            demos.push(
-                Demo::new(&layout, i, d.times.clone(), features)
-                    .with_context(|| format!("in {}", d.path.display()))?,
-            );
-        }
-        let learn_started = Instant::now();
-        let task = learn(&layout, &demos, &cfg, &mut |stage| {
-            progress(&stage_text(stage))
-        })
-        .context("learning from the demonstrations")?;
-        let learn_s = learn_started.elapsed().as_secs_f64();
-        progress("inverse kinematics");
-        let ik_started = Instant::now();
-        // The reference demonstration's posture at the same fraction of the way through.
-        let reference = &loaded[task.reference];
-        let span = task.duration().max(1e-9);
-        let posture = |i: usize| {
-            let f = (task.times[i] / span).clamp(0.0, 1.0);
-            reference.joints[((reference.joints.len() - 1) as f64 * f).round() as usize]
-        };
-        let joints = joint_trajectory(
-            &model,
-            &sides,
-            Tool::Gripper,
-            &task.times,
-            &task.trajectory,
-            &posture,
-            IK_EVERY,
-        )
-        .context("turning the learned hand path into joint angles")?;
-        let ik_s = ik_started.elapsed().as_secs_f64();
-        progress("writing the model");
-        let quality = teacher_task(&loaded).map(|t| teacher_quality(t, &sides, &task));
-        let timing = json!({
-            "read_s": read_s,
-            "learn_s": learn_s,
-            "ik_s": ik_s,
-            "total_s": started.elapsed().as_secs_f64(),
-        });
-        let summary = model_json(files, &loaded, &sides, &task, &cfg, &quality, &timing);
         let plot = self.plot.clone();
-        write_model(&self.out, &summary, &task, &sides, &joints, |dir| {
-            let png = plot.clone().unwrap_or_else(|| dir.join("learned.png"));
-            figure(&png, &demos, &sides, &task)
-        })?;
-        Ok(Learned {
-            summary,
-            task,
-            demos,
-            sides,
-        })
-    }
-}
-
-/// How the learned path compares with the simulated teacher's intended one, per arm: path
-/// RMSE and largest distance [m], and each grasp/release point's distance [m].
-fn teacher_quality(task_kind: Task, sides: &[Side], task: &LearnedTask) -> serde_json::Value {
-    let path = TaskPath::of(task_kind);
-    let changes = tactus_learners::lfd::gripper_changes(&task.layout, &task.trajectory);
-    let arms: Vec<serde_json::Value> = sides
-        .iter()
-        .enumerate()
-        .map(|(a, side)| {
-            let p = task.layout.position_range(a);
-            let intended: Vec<Vec<f64>> = path.waypoints[side.index()]
-                .iter()
-                .map(|w| w.position.iter().copied().collect())
-                .collect();
-            if intended.is_empty() {
-                return json!({"arm": side.name(), "used_by_task": false});
-            }
-            let positions: Vec<Vec<f64>> =
-                task.trajectory.iter().map(|r| r[p.clone()].to_vec()).collect();
-            let events: Vec<_> = path.waypoints[side.index()]
-                .iter()
-                .filter(|w| w.event != TeacherEvent::None)
-                .collect();
-            let mine: Vec<_> = changes.iter().filter(|c| c.arm == a).collect();
-            let points: Vec<serde_json::Value> = mine
-                .iter()
-                .zip(&events)
-                .map(|(c, w)| {
-                    let q = &positions[c.sample];
-                    let err = (0..3).map(|k| (q[k] - w.position[k]).powi(2)).sum::<f64>().sqrt();
-                    json!({
-                        "event": if c.closes { "grasp" } else { "release" },
-                        "intended": format!("{:?}", w.event).to_lowercase(),
-                        "time_s": task.times[c.sample],
-                        "error_m": err,
-                    })
-                })
-                .collect();
-            json!({
-                "arm": side.name(),
-                "path_rmse_m": path_rmse(&positions, &intended),
-                "path_max_m": positions.iter().map(|q| distance_to_path(q, &intended)).fold(0.0, f64::max),
-                "gripper_events": mine.len(),
-                "intended_gripper_events": events.len(),
-                "events_in_order": mine.len() == events.len()
-                    && mine.iter().zip(&events).all(|(c, w)| c.closes == (w.event == TeacherEvent::Grasp)),
-                "grasp_release": points,
-            })
-        })
-        .collect();
-    json!({"task": task_kind.name(), "arms": arms})
-}
-
-fn model_json(
-    files: &[PathBuf],
-    loaded: &[Loaded],
-    sides: &[Side],
-    task: &LearnedTask,
-    cfg: &LfdConfig,
-    quality: &Option<serde_json::Value>,
-    timing: &serde_json::Value,
-) -> serde_json::Value {
-    json!({
-        "schema": "tactus-lfd-model-v1",
-        "version": env!("CARGO_PKG_VERSION"),
-        "arms": sides.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        "tool": "gripper",
-        "rate_hz": cfg.output_rate_hz,
-        "duration_s": task.duration(),
-        "samples": task.times.len(),
-        "demos": files.iter().zip(loaded).zip(&task.keypoints).map(|((f, d), k)| json!({
-            "file": f.display().to_string(),
-            "source": d.source,
-            "samples": d.times.len(),
-            "duration_s": d.times.last(),
-            "keypoints": k.len(),
-        })).collect::<Vec<_>>(),
-        "reference_demo": task.reference,
-        "clusters": task.centroids.len(),
-        "kept_states": task.kept_states,
-        "hmm_iterations": task.hmm_history.len(),
-        "hmm_log_likelihood": task.hmm_history,
-        "demo_log_likelihood": task.log_likelihood,
-        "anchors": task.anchors.iter().map(|a| json!({
-            "time_s": a.time, "value": a.value, "weight": a.weight, "state": a.state,
-        })).collect::<Vec<_>>(),
-        "gripper_outliers": task.gripper_outliers.iter().map(|&d| files[d].display().to_string()).collect::<Vec<_>>(),
-        "gripper_events": task.gripper_events.iter().map(|e| json!({
-            "time_s": e.time, "arm": sides[e.arm].name(), "event": if e.closes { "grasp" } else { "release" },
-        })).collect::<Vec<_>>(),
-        "settings": {
-            "keypoint_distance_m": cfg.position.distance,
-            "orientation_weight": cfg.orientation_weight,
-            "gripper_weight": cfg.gripper_weight,
-            "alignment_gripper_weight": cfg.alignment_gripper_weight,
-            "timeline": format!("{:?}", cfg.timeline).to_lowercase(),
-            "smoothing": cfg.smoothing,
-            "alignment_samples": cfg.alignment_samples,
-            "seed": cfg.seed,
-        },
-        "teacher_quality": quality,
-        "timing": timing,
-    })
-}
-
-/// The CSV header of `trajectory.csv`.
-fn trajectory_header(sides: &[Side]) -> Vec<String> {
-    let mut h = vec!["t".to_string()];
-    for s in sides {
-        for c in ["x", "y", "z", "qw", "qx", "qy", "qz", "gripper"] {
-            h.push(format!("{}_{c}", s.name()));
+        let learned = learn_from_recordings(
+            files,
+            &model,
+            self.arm_choice(),
+            &cfg,
+            &self.out,
+            progress,
+            |dir, demos, sides, task| {
+                let png = plot.clone().unwrap_or_else(|| dir.join("learned.png"));
+                figure(&png, demos, sides, task).map_err(Into::into)
+            },
+        )?;
+        for w in &learned.warnings {
+            eprintln!("tactus: warning: {w}");
         }
+        Ok(learned)
     }
-    h.extend(tactus_ipc::joint_names());
-    h
 }
 
-/// Writes the model into a fresh folder beside `out`, then swaps it in, so a crash never
-/// leaves half a model; refuses to replace a folder that is not a model.
-fn write_model(
-    out: &Path,
-    summary: &serde_json::Value,
-    task: &LearnedTask,
-    sides: &[Side],
-    joints: &[[f64; NUM_JOINTS]],
-    extra: impl FnOnce(&Path) -> Result<()>,
-) -> Result<()> {
-    if out.exists() && !out.join("model.json").exists() {
-        let empty = out
-            .read_dir()
-            .map(|mut d| d.next().is_none())
-            .unwrap_or(false);
-        if !empty {
-            bail!(
-                "{} exists and is not a tactus model folder (no model.json): choose another --out",
-                out.display()
-            );
-        }
-    }
-    let name = out
-        .file_name()
-        .map_or("model".into(), |n| n.to_string_lossy().into_owned());
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let result = (|| -> Result<()> {
-        std::fs::write(
-            tmp.join("model.json"),
-            serde_json::to_string_pretty(summary)?,
-        )
-        .context("writing model.json")?;
-        let mut w = csv::Writer::from_path(tmp.join("trajectory.csv"))
-            .context("creating trajectory.csv")?;
-        w.write_record(trajectory_header(sides))?;
-        for ((t, row), q) in task.times.iter().zip(&task.trajectory).zip(joints) {
-            let mut rec = Vec::with_capacity(1 + row.len() + NUM_JOINTS);
-            rec.push(format!("{t:.3}"));
-            rec.extend(row.iter().map(|v| format!("{v:.7}")));
-            rec.extend(q.iter().map(|v| format!("{v:.7}")));
-            w.write_record(&rec)?;
-        }
-        w.flush().context("writing trajectory.csv")?;
-        extra(&tmp)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
-    if out.exists() {
-        std::fs::remove_dir_all(out).with_context(|| format!("replacing {}", out.display()))?;
-    }
-    std::fs::rename(&tmp, out).with_context(|| format!("moving the model to {}", out.display()))
-}
-
-fn figure(png: &Path, demos: &[Demo], sides: &[Side], task: &LearnedTask) -> Result<()> {
+/// The figure of a learned task: demonstrations, key-points, ordered centroids and the
+/// generalised path, per coordinate.
+pub(crate) fn figure(png: &Path, demos: &[Demo], sides: &[Side], task: &LearnedTask) -> Result<()> {
     let layout = task.layout;
     let mut names = Vec::new();
     let mut cols = Vec::new();
@@ -737,31 +383,17 @@ fn figure(png: &Path, demos: &[Demo], sides: &[Side], task: &LearnedTask) -> Res
 }
 
 /// A JSON length in metres as millimetres (NaN when absent).
-pub(crate) fn mm(v: &serde_json::Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN) * 1e3
-}
-
-/// "grasp 1.6 mm, release 1.0 mm" from a report's `grasp_release` list.
-pub(crate) fn grasp_release_text(points: &serde_json::Value) -> String {
+/// "grasp 1.6 mm, release 1.0 mm".
+pub(crate) fn grasp_release_text(points: &[EventError]) -> String {
     points
-        .as_array()
-        .into_iter()
-        .flatten()
-        .map(|p| {
-            format!(
-                "{} {:.1} mm",
-                p["event"].as_str().unwrap_or("?"),
-                mm(&p["error_m"])
-            )
-        })
+        .iter()
+        .map(|p| format!("{} {:.1} mm", p.event, p.error_m * 1e3))
         .collect::<Vec<_>>()
         .join(", ")
 }
 
 fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
-    let (task, sides, summary) = (&learned.task, &learned.sides, &learned.summary);
-    let quality = &summary["teacher_quality"];
-    let timing = &summary["timing"];
+    let (task, sides, meta) = (&learned.task, &learned.sides, &learned.meta);
     let keys: Vec<String> = task.keypoints.iter().map(|k| k.len().to_string()).collect();
     println!(
         "learned {} arm(s) ({}) from {} demonstrations: key-points {} → k = {}, {} of {} HMM states \
@@ -789,29 +421,28 @@ fn print_summary(out: &Path, files: &[PathBuf], learned: &Learned) {
             files[d].display()
         );
     }
-    for arm in quality["arms"].as_array().into_iter().flatten() {
-        if arm["used_by_task"] == json!(false) {
-            continue;
+    if let Some(quality) = &meta.teacher_quality {
+        for arm in quality.arms.iter().filter(|a| a.used_by_task) {
+            println!(
+                "  vs the teacher's intended {} path, {} arm: RMSE {:.1} mm (max {:.1}); {}{}",
+                quality.task,
+                arm.arm,
+                arm.path_rmse_m * 1e3,
+                arm.path_max_m * 1e3,
+                grasp_release_text(&arm.grasp_release),
+                if arm.events_in_order {
+                    ""
+                } else {
+                    " — gripper events differ from the task's"
+                }
+            );
         }
-        println!(
-            "  vs the teacher's intended {} path, {} arm: RMSE {:.1} mm (max {:.1}); {}{}",
-            quality["task"].as_str().unwrap_or("?"),
-            arm["arm"].as_str().unwrap_or("?"),
-            mm(&arm["path_rmse_m"]),
-            mm(&arm["path_max_m"]),
-            grasp_release_text(&arm["grasp_release"]),
-            if arm["events_in_order"] == json!(true) {
-                ""
-            } else {
-                " — gripper events differ from the task's"
-            }
-        );
     }
     println!(
         "  read {:.3} s, learn {:.3} s, IK {:.3} s → {}",
-        timing["read_s"].as_f64().unwrap_or(0.0),
-        timing["learn_s"].as_f64().unwrap_or(0.0),
-        timing["ik_s"].as_f64().unwrap_or(0.0),
+        meta.timing.read_s,
+        meta.timing.learn_s,
+        meta.timing.ik_s,
         out.display()
     );
 }

@@ -29,9 +29,10 @@ use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use tactus_sim::{BaxterModel, NEUTRAL};
 
 use crate::args::ModelArgs;
-use crate::learn::{ArmsArg, LearnCmd, mm};
-use crate::replay::ReplayCmd;
+use tactus_learners::lfd::LfdConfig;
 use tactus_record::{RecordedSample, Recorder};
+use tactus_tasks::learn::{ArmChoice, learn_from_recordings};
+use tactus_tasks::replay::{ReplayOptions, replay};
 
 /// BLInK: record, list, delete, learn, preview and replay demonstrations in the terminal.
 #[derive(clap::Args, Debug)]
@@ -313,7 +314,7 @@ impl TeachCmd {
                     rec.recorder.sample(
                         &RecordedSample {
                             sample: s.sample,
-                            hands: crate::capture::hand_poses(model, &s.sample),
+                            hands: tactus_tasks::hand_poses(model, &s.sample),
                         },
                         time_ns,
                     )?;
@@ -413,41 +414,46 @@ impl TeachCmd {
             return;
         }
         app.busy = Some("learning".into());
-        let cmd = LearnCmd {
-            demos: app.demos.clone(),
-            out: app.dir.join("model"),
-            arm: ArmsArg::Auto,
-            settings: None,
-            print_settings: false,
-            clusters: None,
-            smoothing: None,
-            timeline: None,
-            keypoint_distance: None,
-            lasa: None,
-            report: None,
-            plot: None,
-            json: false,
-            model: self.model.clone(),
-        };
+        let out = app.dir.join("model");
+        let model = self.model.model();
         let tx = msg_tx.clone();
         let files = app.demos.clone();
         std::thread::spawn(move || {
             let step_tx = tx.clone();
-            let r = cmd
-                .learn_files(&files, &mut |s: &str| {
-                    let _ = step_tx.send(Msg::LearnStep(s.to_string()));
+            let r = model
+                .map_err(|e| format!("{e:#}"))
+                .and_then(|model| {
+                    learn_from_recordings(
+                        &files,
+                        &model,
+                        ArmChoice::Auto,
+                        &LfdConfig::default(),
+                        &out,
+                        &mut |s: &str| {
+                            let _ = step_tx.send(Msg::LearnStep(s.to_string()));
+                        },
+                        |dir, demos, sides, task| {
+                            crate::learn::figure(&dir.join("learned.png"), demos, sides, task)
+                                .map_err(Into::into)
+                        },
+                    )
+                    .map_err(|e| e.to_string())
                 })
                 .map(|l| {
                     let p = l.task.layout.position_range(0);
                     let xy = |row: &Vec<f64>| (row[p.start], row[p.start + 1]);
-                    let q = &l.summary["teacher_quality"]["arms"][0];
-                    let quality = q["path_rmse_m"].as_f64().map_or(String::new(), |r| {
-                        format!("; {:.1} mm RMSE to the teacher's path", r * 1e3)
-                    });
+                    let quality = l
+                        .meta
+                        .teacher_quality
+                        .as_ref()
+                        .and_then(|q| q.arms.first())
+                        .map_or(String::new(), |q| {
+                            format!("; {:.1} mm RMSE to the teacher's path", q.path_rmse_m * 1e3)
+                        });
                     Preview {
                         summary: format!(
                             "learned {} ({}) from {} demonstrations: k = {}, {} states kept, {:.2} s, {} gripper events{quality}",
-                            cmd.out.display(),
+                            out.display(),
                             l.sides.iter().map(|s| s.name()).collect::<Vec<_>>().join("+"),
                             files.len(),
                             l.task.centroids.len(),
@@ -463,7 +469,7 @@ impl TeachCmd {
                         learned: l.task.trajectory.iter().step_by(10).map(xy).collect(),
                     }
                 })
-                .map_err(|e| format!("{e:#}"));
+                ;
             let _ = tx.send(Msg::Learned(r));
         });
     }
@@ -475,38 +481,33 @@ impl TeachCmd {
             return;
         }
         app.busy = Some("replaying on the simulated robot".into());
-        let cmd = ReplayCmd {
-            model_dir: dir,
-            record: None,
-            report: None,
-            waypoint_ms: 200,
-            slowdown: None,
+        let options = ReplayOptions {
             // A stack's robot replays itself; the simulated teacher's demonstrations replay
             // in the built-in simulation.
             stack: self.teacher.is_none().then(|| self.prefix.clone()),
-            seed: 1,
-            json: false,
-            model: self.model.clone(),
+            ..ReplayOptions::default()
         };
+        let robot = (self.model.model(), self.model.config());
         let tx = msg_tx.clone();
         std::thread::spawn(move || {
-            let r = cmd
-                .execute()
-                .map(|r| {
-                    let arm = &r["arms"][0];
-                    let intended = arm
-                        .get("vs_intended")
-                        .map_or(String::new(), |v| {
-                            format!(", {:.1} mm from the teacher's path", mm(&v["path_rmse_m"]))
-                        });
-                    format!(
-                        "replayed {:.2} s ({:.2}× slower within the limits): hand {:.1} mm from the learned path{intended}",
-                        r["executed_s"].as_f64().unwrap_or(0.0),
-                        r["slowdown"].as_f64().unwrap_or(1.0),
-                        mm(&arm["vs_learned_path_rmse_m"])
-                    )
-                })
-                .map_err(|e| format!("{e:#}"));
+            let r = match robot {
+                (Ok(model), Ok(config)) => {
+                    replay(&dir, &model, &config, &options, &mut |_| {}).map_err(|e| e.to_string())
+                }
+                (Err(e), _) | (_, Err(e)) => Err(format!("{e:#}")),
+            }
+            .map(|r| {
+                let arm = &r.arms[0];
+                let intended = arm.vs_intended.as_ref().map_or(String::new(), |v| {
+                    format!(", {:.1} mm from the teacher's path", v.path_rmse_m * 1e3)
+                });
+                format!(
+                    "replayed {:.2} s ({:.2}× slower within the limits): hand {:.1} mm from the learned path{intended}",
+                    r.executed_s,
+                    r.slowdown,
+                    arm.vs_learned_path_rmse_m * 1e3
+                )
+            });
             let _ = tx.send(Msg::Replayed(r));
         });
     }
