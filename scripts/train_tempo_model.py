@@ -10,8 +10,7 @@ weight decay, L-BFGS), on clips generated with ../shared/beats/synth_corpus.py a
 scripts/make_pattern_clips.py -- never on the evaluation corpus. The exact commands behind the
 committed weights are in README.md ("Beat tracker"), e.g.
 
-    python3 ../shared/beats/synth_corpus.py --out ../train/T1 --random 40 --seed T1
-    python3 scripts/make_pattern_clips.py ../train/P1 --count 60 --seed 1
+    scripts/make_tempo_training_set.sh ../train
     python3 scripts/train_tempo_model.py --train ../train/T1 ../train/P1 \
         --check ../shared/beats/synth --rust-out rt/beat/src/tempo_model.rs
 

@@ -18,35 +18,38 @@ use crate::messages::{
 /// The prefix used when none is given (`TACTUS_PREFIX` overrides it).
 pub const DEFAULT_PREFIX: &str = "tactus";
 
-/// An IPC failure, with the service it concerns.
+/// iceoryx2's own error, kept with its type (downcast it to the iceoryx2 error it is).
+pub type Iceoryx2Error = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// An IPC failure, with the service it concerns and iceoryx2's error as its source.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
     /// Node creation failed.
-    #[error("cannot create iceoryx2 node {name:?}: {detail}")]
+    #[error("cannot create iceoryx2 node {name:?}: {source:?}")]
     Node {
         /// Node name.
         name: String,
         /// iceoryx2's error.
-        detail: String,
+        source: Iceoryx2Error,
     },
     /// A service could not be opened or created (e.g. another stack uses the name with a
     /// different message type).
-    #[error("cannot open service {service:?}: {detail}")]
+    #[error("cannot open service {service:?}: {source:?}")]
     Service {
         /// Full service name.
         service: String,
         /// iceoryx2's error.
-        detail: String,
+        source: Iceoryx2Error,
     },
     /// Sending or receiving failed.
-    #[error("{op} on {service:?} failed: {detail}")]
+    #[error("{op} on {service:?} failed: {source:?}")]
     Transfer {
         /// `send` or `receive`.
         op: &'static str,
         /// Full service name.
         service: String,
         /// iceoryx2's error.
-        detail: String,
+        source: Iceoryx2Error,
     },
 }
 
@@ -179,19 +182,19 @@ impl Bus {
     /// Joins the stack named `prefix` as `node_name`. iceoryx2 removes what crashed processes
     /// left behind (dead-node cleanup) whenever a node is created and a service opened.
     pub fn new(prefix: &str, node_name: &str) -> Result<Bus, IpcError> {
-        let err = |detail: String| IpcError::Node {
+        let err = |source: Iceoryx2Error| IpcError::Node {
             name: node_name.to_string(),
-            detail,
+            source,
         };
         // iceoryx2 warns about a missing config file on every start; keep only real errors
         // unless IOX2_LOG_LEVEL asks for more.
         set_log_level_from_env_or(LogLevel::Error);
-        let name = NodeName::new(node_name).map_err(|e| err(format!("{e:?}")))?;
+        let name = NodeName::new(node_name).map_err(|e| err(e.into()))?;
         let node = NodeBuilder::new()
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("{e:?}")))?;
+            .map_err(|e| err(e.into()))?;
         Ok(Bus {
             node,
             prefix: prefix.trim_end_matches('/').to_string(),
@@ -215,11 +218,11 @@ impl Bus {
         IpcError,
     > {
         let full = self.service_name::<T>();
-        let err = |detail: String| IpcError::Service {
+        let err = |source: Iceoryx2Error| IpcError::Service {
             service: full.clone(),
-            detail,
+            source,
         };
-        let name = ServiceName::new(&full).map_err(|e| err(format!("{e:?}")))?;
+        let name = ServiceName::new(&full).map_err(|e| err(e.into()))?;
         let q = T::QOS;
         self.node
             .service_builder(&name)
@@ -230,7 +233,7 @@ impl Bus {
             .max_subscribers(q.subscribers)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| err(format!("{e:?}")))
+            .map_err(|e| err(e.into()))
     }
 
     /// A publisher on topic `T`.
@@ -241,7 +244,7 @@ impl Bus {
             .create()
             .map_err(|e| IpcError::Service {
                 service: self.service_name::<T>(),
-                detail: format!("{e:?}"),
+                source: e.into(),
             })?;
         Ok(Pub {
             inner,
@@ -259,7 +262,7 @@ impl Bus {
             .create()
             .map_err(|e| IpcError::Service {
                 service: self.service_name::<T>(),
-                detail: format!("{e:?}"),
+                source: e.into(),
             })?;
         Ok(Sub {
             inner,
@@ -300,12 +303,9 @@ impl<T: Topic> Pub<T> {
     /// Publishes one message. (iceoryx2 0.10's `loan_uninit` makes one small heap allocation
     /// per call; see the RT notes in the README.)
     pub fn send(&self, msg: &T::Msg) -> Result<(), IpcError> {
-        let sample = self
-            .inner
-            .loan_uninit()
-            .map_err(|e| self.fail(format!("{e:?}")))?;
+        let sample = self.inner.loan_uninit().map_err(|e| self.fail(e.into()))?;
         let sample = sample.write_payload(*msg);
-        sample.send().map_err(|e| self.fail(format!("{e:?}")))?;
+        sample.send().map_err(|e| self.fail(e.into()))?;
         Ok(())
     }
 
@@ -318,14 +318,11 @@ impl<T: Topic> Pub<T> {
         &self,
         write: impl FnOnce(&mut std::mem::MaybeUninit<T::Msg>),
     ) -> Result<(), IpcError> {
-        let mut sample = self
-            .inner
-            .loan_uninit()
-            .map_err(|e| self.fail(format!("{e:?}")))?;
+        let mut sample = self.inner.loan_uninit().map_err(|e| self.fail(e.into()))?;
         write(sample.payload_mut());
         // SAFETY: the caller initialised the whole payload.
         let sample = unsafe { sample.assume_init() };
-        sample.send().map_err(|e| self.fail(format!("{e:?}")))?;
+        sample.send().map_err(|e| self.fail(e.into()))?;
         Ok(())
     }
 
@@ -336,14 +333,14 @@ impl<T: Topic> Pub<T> {
         use iceoryx2::port::update_connections::UpdateConnections;
         self.inner
             .update_connections()
-            .map_err(|e| self.fail(format!("{e:?}")))
+            .map_err(|e| self.fail(e.into()))
     }
 
-    fn fail(&self, detail: String) -> IpcError {
+    fn fail(&self, source: Iceoryx2Error) -> IpcError {
         IpcError::Transfer {
             op: "send",
             service: self.name.clone(),
-            detail,
+            source,
         }
     }
 }
@@ -366,7 +363,7 @@ impl<T: Topic> Sub<T> {
             Err(e) => Err(IpcError::Transfer {
                 op: "receive",
                 service: self.name.clone(),
-                detail: format!("{e:?}"),
+                source: e.into(),
             }),
         }
     }
@@ -379,7 +376,7 @@ impl<T: Topic> Sub<T> {
             Err(e) => Err(IpcError::Transfer {
                 op: "receive",
                 service: self.name.clone(),
-                detail: format!("{e:?}"),
+                source: e.into(),
             }),
         }
     }

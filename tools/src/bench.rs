@@ -14,6 +14,7 @@ use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use tactus_ipc::Bus;
 use tactus_ipc::bus::{Qos, Topic};
+use tactus_rt::stack::LatencySummary;
 
 use tactus_rt::os;
 
@@ -130,13 +131,17 @@ fn raw_service_name(prefix: &str, size: usize) -> String {
     format!("{prefix}/raw/{size}")
 }
 
-/// Latency figures [µs] of an HDR histogram of nanoseconds (3 significant digits).
-fn summary_json(h: &hdrhistogram::Histogram<u64>) -> serde_json::Value {
+/// Latency figures [µs] of an HDR histogram of nanoseconds (3 significant digits), in the
+/// stack's one summary type.
+fn latency_summary(h: &hdrhistogram::Histogram<u64>) -> LatencySummary {
     let us = |ns: u64| ns as f64 / 1000.0;
-    serde_json::json!({
-        "min_us": us(h.min()), "p50_us": us(h.value_at_quantile(0.5)), "p99_us": us(h.value_at_quantile(0.99)),
-        "p999_us": us(h.value_at_quantile(0.999)), "max_us": us(h.max()),
-    })
+    LatencySummary {
+        min_us: us(h.min()),
+        p50_us: us(h.value_at_quantile(0.5)),
+        p99_us: us(h.value_at_quantile(0.99)),
+        p999_us: us(h.value_at_quantile(0.999)),
+        max_us: us(h.max()),
+    }
 }
 
 impl BenchCmd {
@@ -226,8 +231,7 @@ impl SubArgs {
             (false, true) => bus_receive!(SmallTopic),
             (false, false) => bus_receive!(LargeTopic),
         }
-        let json =
-            serde_json::json!({"count": hist.len(), "lost": lost, "latency": summary_json(&hist)});
+        let json = serde_json::json!({"count": hist.len(), "lost": lost, "latency": latency_summary(&hist)});
         std::fs::write(&self.out, json.to_string())
             .with_context(|| format!("writing {}", self.out.display()))
     }

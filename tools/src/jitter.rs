@@ -60,8 +60,8 @@ pub struct JitterCmd {
 }
 
 /// The five latency figures as the JSON object scripts read.
-fn summary_json(s: &Summary) -> serde_json::Value {
-    serde_json::to_value(LatencySummary::from(*s)).expect("plain numbers serialise")
+fn summary_json(s: &Summary) -> LatencySummary {
+    LatencySummary::from(*s)
 }
 
 /// A cyclictest run: its latency figures and histogram.

@@ -125,6 +125,29 @@ pub enum TrackerEvent<'a> {
 ///
 /// Strictly causal: everything reported after a call to `push` depends only on the samples
 /// pushed so far. Allocation-free after construction.
+///
+/// ```
+/// use tactus_beat::{BeatTracker, TrackerConfig, TrackerEvent};
+///
+/// // Eight seconds of clicks at 120 BPM (a 10 ms burst every 0.5 s), 22.05 kHz mono.
+/// let rate = 22_050;
+/// let audio: Vec<f32> = (0..8 * rate)
+///     .map(|n| if n % (rate / 2) < rate / 100 { ((n as f32) * 0.7).sin() } else { 0.0 })
+///     .collect();
+/// let mut tracker = BeatTracker::new(rate as u32, TrackerConfig::default()).unwrap();
+/// let mut beats = Vec::new();
+/// for block in audio.chunks(512) {
+///     tracker.push_interleaved(block, 1, &mut |event| {
+///         if let TrackerEvent::Beat(beat) = event {
+///             // Committed ahead of time: the beat is still to come when it is reported.
+///             assert!(beat.time_s > beat.emit_s);
+///             beats.push(beat.time_s);
+///         }
+///     });
+/// }
+/// let period = beats[beats.len() - 1] - beats[beats.len() - 2];
+/// assert!((period - 0.5).abs() < 0.02, "{period}");
+/// ```
 pub struct BeatTracker {
     input_rate: u32,
     input_consumed: u64,

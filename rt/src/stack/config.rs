@@ -104,6 +104,20 @@ pub struct ModelSource {
 }
 
 /// One stack: its name, clock, robot, model and the settings of each process.
+///
+/// ```
+/// use tactus_rt::stack::{Role, StackClock, StackConfig};
+///
+/// let config = StackConfig::from_toml(
+///     "prefix = \"lab\"\nclock = \"realtime\"\n[realtime]\nfifo = 80\n[robot]\nseed = 7\n",
+/// )
+/// .unwrap();
+/// assert_eq!(config.clock, StackClock::Realtime);
+/// assert_eq!(config.rt_options(Role::Interp).phase_ns, 400_000);
+/// // Whatever is not given keeps its default; a typo is an error that names it.
+/// assert_eq!(config.sample_timeout_ticks, 20);
+/// assert!(StackConfig::from_toml("prefx = \"lab\"").unwrap_err().to_string().contains("prefx"));
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StackConfig {
