@@ -287,9 +287,86 @@ fn a_learned_task_replays_on_a_running_stack() {
     let r = json(&dir.join("stack.json"));
     let arm = &r["arms"][0];
     // Real time on a shared machine: loose bounds; the gripper events must all happen.
-    assert_eq!(arm["vs_intended"]["events_in_order"], true, "{arm}");
+    let model = json(&dir.join("model/model.json"));
+    assert_eq!(
+        arm["vs_intended"]["events_in_order"],
+        true,
+        "{arm}\nreplay: {}\nlearned gripper events: {}",
+        text(&out),
+        model["gripper_events"]
+    );
     assert!(
         arm["vs_learned_path_rmse_m"].as_f64().unwrap() < 0.01,
         "{arm}"
+    );
+}
+
+/// The pid of the interpolator process of the stack `prefix` (its command line holds the
+/// stack description with the prefix).
+fn interpolator_pid(prefix: &str) -> Option<i32> {
+    let needle = format!("prefix = \"{prefix}\"");
+    std::fs::read_dir("/proc").ok()?.find_map(|e| {
+        let e = e.ok()?;
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let cmdline = std::fs::read(e.path().join("cmdline")).ok()?;
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        (args.get(1).is_some_and(|a| a == "interp") && args.iter().any(|a| a.contains(&needle)))
+            .then_some(pid)
+    })
+}
+
+#[test]
+fn a_replay_whose_interpolator_dies_fails_saying_so() {
+    let dir = scratch("dead-interp");
+    let out = tactus(
+        &dir,
+        &[
+            "capture",
+            "--teacher",
+            "pick-and-place",
+            "--demos",
+            "2",
+            "--demo-seconds",
+            "3",
+            "--out",
+            "demos",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let prefix = format!("deadinterp{}", std::process::id());
+    let _stack = common::Stack::start(&["--realtime"], &prefix);
+    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .current_dir(&*dir)
+        .args(["replay", "model", "--stack", &prefix])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Kill the interpolator once the replay is under way (the interpolator is up by then).
+    let started = std::time::Instant::now();
+    let pid = loop {
+        if let Some(pid) = interpolator_pid(&prefix) {
+            break pid;
+        }
+        assert!(started.elapsed().as_secs() < 20, "no interpolator process");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: kill(2) on a process of this test's stack.
+    unsafe { kill(pid, 9) };
+    let out = replay.wait_with_output().unwrap();
+    assert!(!out.status.success(), "the replay reported success");
+    assert!(
+        text(&out).contains("stopped taking goals"),
+        "{}",
+        text(&out)
     );
 }

@@ -215,7 +215,9 @@ impl Arm {
 
     /// State at tick `tick` of the current trajectory.
     fn sample_at(&mut self, start: u64, tick: u64) {
-        let t = (tick - start) as f64 * TICK_S;
+        // Never before the trajectory's start (the interpolator's clock never goes back, but
+        // a trajectory must not panic on a tick it was not given).
+        let t = tick.saturating_sub(start) as f64 * TICK_S;
         let mut p = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
         let mut v = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
         let mut a = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
@@ -390,7 +392,14 @@ impl Interpolator {
 
     /// Intake: the robot's state, the mode of each arm.
     fn take_sample(&mut self, s: &JointSample) {
-        self.now = s.robot.tick;
+        // The clock never goes back: after ticks without samples (counted on from the last
+        // one), a late sample may carry an older tick than the count reached; the motion
+        // started since must not be asked for a tick before its start.
+        self.now = if self.initialized {
+            self.now.max(s.robot.tick)
+        } else {
+            s.robot.tick
+        };
         self.last_sample = s.sampled;
         self.ticks_without_sample = 0;
         if !self.initialized || self.faulted {

@@ -259,6 +259,7 @@ pub fn replay(
             let samples = bus.subscriber::<SampleTopic>()?;
             let statuses = bus.subscriber::<StatusTopic>()?;
             let mut last_sample = std::time::Instant::now();
+            let mut last_listener_check = std::time::Instant::now();
             'run: loop {
                 let mut got = false;
                 while let Some(sample) = samples.next()? {
@@ -285,6 +286,18 @@ pub fn replay(
                 }
                 if tactus_rt::os::termination_requested() {
                     return Err(TaskError::Interrupted);
+                }
+                // An interpolator that died leaves the robot holding while samples still
+                // flow: say so instead of reporting a replay that never moved.
+                if last_listener_check.elapsed() > std::time::Duration::from_millis(500) {
+                    last_listener_check = std::time::Instant::now();
+                    bus.cleanup_dead_nodes();
+                    if bus.subscriber_count::<GoalTopic>()? == 0 {
+                        return Err(TaskError::Replay(format!(
+                            "the interpolator of stack {prefix:?} stopped taking goals (did it \
+                             die? see `tactus up`'s output); the robot holds where it is"
+                        )));
+                    }
                 }
                 std::thread::sleep(std::time::Duration::from_micros(500));
             }

@@ -523,6 +523,52 @@ fn a_full_intake_rejects_with_a_status_instead_of_dropping() {
 }
 
 #[test]
+fn a_late_sample_with_an_older_tick_after_missing_ones_neither_panics_nor_jumps() {
+    // Samples stop for 5 ticks (the interpolator counts on), a waypoint segment starts on the
+    // counted clock, then the robot's late sample arrives with a tick from before that count.
+    let mut interp = Interpolator::new(baxter_config());
+    let mut up = neutral14();
+    up[1] -= 0.5;
+    let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, 9);
+    g.arms = arm_bits::LEFT;
+    g.waypoint_count = 2;
+    g.waypoints[0] = GoalWaypoint {
+        tick: 104,
+        position: up,
+    };
+    g.waypoints[1] = GoalWaypoint {
+        tick: 600,
+        position: neutral14(),
+    };
+    let mut last = None;
+    for t in 0..100u64 {
+        let goals: &[TrajectoryGoal] = if t == 1 {
+            std::slice::from_ref(&g)
+        } else {
+            &[]
+        };
+        last = interp.step(Some(&sample(t, neutral14())), goals);
+    }
+    for _ in 0..5 {
+        last = interp.step(None, &[]);
+    }
+    let before = last.expect("commanding through a short gap");
+    // The late sample: tick 101, older than the counted 104 at which the next segment began.
+    let after = interp
+        .step(Some(&sample(101, neutral14())), &[])
+        .expect("commanding");
+    assert!(after.stamp.tick >= before.stamp.tick, "the clock went back");
+    for j in 0..NUM_JOINTS {
+        assert!(
+            (after.position[j] - before.position[j]).abs() < 0.01,
+            "joint {j} jumped: {} -> {}",
+            before.position[j],
+            after.position[j]
+        );
+    }
+}
+
+#[test]
 fn goals_wait_for_their_apply_tick() {
     let mut goal = TrajectoryGoal::target(40, Side::Right, target(Side::Right), 1800);
     goal.apply_tick = 600;
