@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use tactus_ipc::{ARM_JOINTS, ArmMode, GoalReason, GoalState, Side, Stamp, TrajectoryGoal};
 use tactus_rt::os;
 use tactus_rt::stack::{
-    ChildOutput, GoalClient, GoalOutcome, RobotKind, Role, StackClock, StackConfig, Supervisor,
+    ChildOutput, GoalClient, GoalOutcome, Role, StackClock, StackConfig, Supervisor,
 };
 
 use crate::args::{ModelArgs, interp_config, load_model, load_robot_config};
@@ -98,8 +98,8 @@ impl RoleArgs {
 #[derive(clap::Args, Debug, Clone)]
 pub struct RobotRunArgs {
     /// Which robot to drive (`sim`: the built-in simulated Baxter).
-    #[arg(long, value_name = "KIND", default_value = "sim")]
-    pub robot: RobotKind,
+    #[arg(long, value_name = "KIND", default_value = "sim", value_parser = crate::robots::parse_robot)]
+    pub robot: String,
     /// Seed of the simulated robot's sensor noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -114,7 +114,7 @@ pub struct RobotRunArgs {
 
 impl RobotRunArgs {
     fn apply(&self, config: &mut StackConfig) {
-        config.robot.kind = self.robot;
+        config.robot.kind = self.robot.clone();
         config.robot.seed = self.seed;
         config.robot.ticks = self.ticks;
         config.robot.paused = self.paused;
@@ -224,7 +224,10 @@ impl UpArgs {
     /// The stack these options describe.
     pub fn stack_config(&self) -> Result<StackConfig> {
         if let Some(path) = &self.stack_config {
-            return Ok(StackConfig::from_file(path)?);
+            let config = StackConfig::from_file(path)?;
+            crate::robots::parse_robot(&config.robot.kind)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            return Ok(config);
         }
         let mut config = StackConfig::default();
         self.stack.apply(&mut config);

@@ -21,41 +21,6 @@ pub enum StackClock {
     Realtime,
 }
 
-/// Which robot the robot process drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum RobotKind {
-    /// The built-in simulated Baxter.
-    #[default]
-    Sim,
-}
-
-impl RobotKind {
-    /// Every kind, in the order `--help` lists them.
-    pub const ALL: [RobotKind; 1] = [RobotKind::Sim];
-
-    /// The name `--robot` takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            RobotKind::Sim => "sim",
-        }
-    }
-}
-
-impl std::str::FromStr for RobotKind {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        RobotKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                let names: Vec<_> = RobotKind::ALL.iter().map(|k| k.name()).collect();
-                format!("unknown robot {s:?}; known robots: {}", names.join(", "))
-            })
-    }
-}
-
 /// Real-time settings (ignored in lockstep).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -68,12 +33,17 @@ pub struct RealtimeSettings {
     pub spin_us: u64,
 }
 
+/// The robot the built-in simulator stands for when no other is named.
+pub const DEFAULT_ROBOT: &str = "sim";
+
 /// The robot process's settings.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotSettings {
-    /// Which robot.
-    pub kind: RobotKind,
+    /// Which robot: a name the binary's `--robot` knows (`sim`, the built-in simulated
+    /// Baxter, is the default). The library runs any `RobotBackend`; which names exist is
+    /// the binary's choice, made in one place.
+    pub kind: String,
     /// Seed of a simulated robot's sensor noise.
     pub seed: u64,
     /// Stop after this many robot ticks (none: run until stopped).
@@ -85,7 +55,7 @@ pub struct RobotSettings {
 impl Default for RobotSettings {
     fn default() -> Self {
         RobotSettings {
-            kind: RobotKind::Sim,
+            kind: DEFAULT_ROBOT.to_string(),
             seed: 1,
             ticks: None,
             paused: false,

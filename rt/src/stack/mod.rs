@@ -10,7 +10,7 @@
 //!   producing tick N, so results are bit-identical whatever the machine does.
 //!
 //! The robot process drives any [`RobotBackend`](tactus_ipc::robot::RobotBackend): the
-//! simulator is one implementation, chosen by [`RobotKind`].
+//! simulator is one implementation; [`RobotSettings::kind`] names the one to run.
 
 mod client;
 mod config;
@@ -23,7 +23,7 @@ use std::path::PathBuf;
 
 pub use client::{GoalClient, GoalOutcome};
 pub use config::{
-    ModelSource, RealtimeSettings, RobotKind, RobotSettings, StackClock, StackConfig,
+    DEFAULT_ROBOT, ModelSource, RealtimeSettings, RobotSettings, StackClock, StackConfig,
 };
 pub use lockstep::LockstepStack;
 pub use roles::{GoalBatch, run_interp, run_robot, run_sampler};
