@@ -5,14 +5,14 @@
 //! `cargo bench -p tactus-rt --bench interp_worst_tick`
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use tactus_ipc::{
-    GoalKind, GoalWaypoint, JointSample, NUM_JOINTS, Stamp, TrajectoryGoal, arm_bits,
-};
+use tactus_ipc::{JointSample, NUM_JOINTS, Stamp, TrajectoryGoal};
 use tactus_rt::{Interpolator, MAX_SOLVES_PER_TICK};
 use tactus_sim::NEUTRAL;
 
 #[path = "../tests/common/baxter.rs"]
 mod baxter;
+#[path = "../tests/common/worst_tick.rs"]
+mod worst_tick;
 
 fn neutral14() -> [f64; NUM_JOINTS] {
     std::array::from_fn(|i| NEUTRAL[i % 7])
@@ -31,27 +31,8 @@ fn sample(tick: u64) -> JointSample {
     }
 }
 
-/// As `worst_tick_goals` in the interpolator's tests: reversals 5 ms apart.
 fn goals() -> Vec<TrajectoryGoal> {
-    (0..16u64)
-        .map(|k| {
-            let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, 100 + k);
-            g.arms = arm_bits::BOTH;
-            g.waypoint_count = 3;
-            for w in 0..3 {
-                let sign = if w % 2 == 0 { 1.0 } else { -1.0 };
-                let mut q = neutral14();
-                for j in [0, 3, 7, 10] {
-                    q[j] += sign * (0.3 + 0.01 * k as f64);
-                }
-                g.waypoints[w] = GoalWaypoint {
-                    tick: 5 + 5 * w as u64,
-                    position: q,
-                };
-            }
-            g
-        })
-        .collect()
+    worst_tick::worst_tick_goals()
 }
 
 fn fresh() -> Box<Interpolator> {

@@ -7,6 +7,9 @@ use tactus_sim::NEUTRAL;
 #[path = "../../tests/common/baxter.rs"]
 mod baxter;
 use baxter::baxter_config;
+#[path = "../../tests/common/worst_tick.rs"]
+mod worst_tick;
+use worst_tick::worst_tick_goals;
 
 fn sample(tick: u64, q: [f64; NUM_JOINTS]) -> JointSample {
     JointSample {
@@ -427,31 +430,6 @@ fn stopped_samples_stop_the_commands_and_report_a_fault() {
     let cmd = interp.step(Some(&sample(200, neutral14())), &[]).unwrap();
     assert!(!interp.faulted());
     assert_eq!(cmd.position, neutral14());
-}
-
-/// Sixteen two-arm waypoint goals in one tick, each of whose first waypoint comes too soon
-/// for its pass-through velocity (a reversal 5 ms away), so every one would take the fallback
-/// options: the worst tick the process layer can hand the interpolator.
-pub(crate) fn worst_tick_goals() -> Vec<TrajectoryGoal> {
-    (0..16u64)
-        .map(|k| {
-            let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, 100 + k);
-            g.arms = arm_bits::BOTH;
-            g.waypoint_count = 3;
-            for w in 0..3 {
-                let sign = if w % 2 == 0 { 1.0 } else { -1.0 };
-                let mut q = neutral14();
-                for j in [0, 3, 7, 10] {
-                    q[j] += sign * (0.3 + 0.01 * k as f64);
-                }
-                g.waypoints[w] = GoalWaypoint {
-                    tick: 5 + 5 * w as u64,
-                    position: q,
-                };
-            }
-            g
-        })
-        .collect()
 }
 
 #[test]
