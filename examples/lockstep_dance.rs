@@ -9,7 +9,7 @@ use tactus_beat::source::FileSource;
 use tactus_dance::{DanceSetup, Music, dance};
 use tactus_learners::conductor::{Conductor, ConductorConfig};
 use tactus_learners::dance::{PoseLibrary, planned_move_table, policy_for_every_tempo};
-use tactus_learners::landing::landing_report;
+use tactus_learners::landing::{landing_report, parse_beat_times};
 use tactus_rt::stack::Supervisor;
 use tactus_sim::{BaxterModel, RobotConfig};
 
@@ -37,10 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             m.number, m.from, m.to, m.beat_s
         );
     })?;
-    let truth: Vec<f64> = BEATS
-        .lines()
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect();
+    let truth = parse_beat_times(BEATS, "funk_100-108.beats")?;
     let report = landing_report(&outcome.run, Some(&truth), "funk_100-108.wav");
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())

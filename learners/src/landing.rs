@@ -8,6 +8,62 @@ use tactus_ipc::NUM_JOINTS;
 
 use crate::conductor::MoveRecord;
 
+/// Why a ground-truth beat file cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BeatFileError {
+    /// A line's first column is not a number.
+    #[error("{name} line {line}: {text:?} is not a time")]
+    NotATime {
+        /// The file.
+        name: String,
+        /// 1-based line.
+        line: usize,
+        /// What stands there.
+        text: String,
+    },
+    /// Times are negative, not finite or do not increase.
+    #[error("{name} line {line}: beat times must increase from 0")]
+    NotIncreasing {
+        /// The file.
+        name: String,
+        /// 1-based line.
+        line: usize,
+    },
+    /// No time at all.
+    #[error("{0} holds no beat times")]
+    Empty(String),
+}
+
+/// Ground-truth beats from a `.beats` text: one time in seconds per line (further columns
+/// and `#` lines ignored), increasing from 0. `name` is what errors call the text.
+pub fn parse_beat_times(text: &str, name: &str) -> Result<Vec<f64>, BeatFileError> {
+    let mut beats = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let Some(first) = line.split_whitespace().next() else {
+            continue;
+        };
+        if first.starts_with('#') {
+            continue;
+        }
+        let t: f64 = first.parse().map_err(|_| BeatFileError::NotATime {
+            name: name.to_string(),
+            line: n + 1,
+            text: first.to_string(),
+        })?;
+        if !t.is_finite() || t < 0.0 || beats.last().is_some_and(|&p| t <= p) {
+            return Err(BeatFileError::NotIncreasing {
+                name: name.to_string(),
+                line: n + 1,
+            });
+        }
+        beats.push(t);
+    }
+    if beats.is_empty() {
+        return Err(BeatFileError::Empty(name.to_string()));
+    }
+    Ok(beats)
+}
+
 /// One performance, as the dance runner recorded it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DanceRun {

@@ -35,8 +35,8 @@ impl Default for Histogram {
     }
 }
 
-/// The five figures a latency report quotes [µs].
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The five figures a latency report quotes [µs] (also the JSON object scripts read).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     /// Smallest value.
     pub min_us: f64,

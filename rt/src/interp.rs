@@ -7,8 +7,8 @@
 //! the current commanded position, velocity and acceleration, so replacing a goal mid-motion is
 //! continuous. Waypoint lists are followed segment by segment through each point at its tick.
 //!
-//! Safety rules (the design's, README "The real-time stack"): a goal with NaN/inf, a joint outside its range, an arrival in the
-//! past or non-increasing waypoint times is rejected with the reason and the arm keeps its
+//! Safety rules (the design's; README "The real-time stack"): a goal with NaN/inf, a joint
+//! outside its range, an arrival in the past or non-increasing waypoint times is rejected with the reason and the arm keeps its
 //! motion; a goal whose sender stops renewing its lease is stopped (decelerate within limits,
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
 //! commanding and reports the fault. The step allocates nothing, takes no lock and makes no
@@ -361,8 +361,8 @@ impl Interpolator {
     /// nothing safe to command (before the first sample, or after samples stopped).
     ///
     /// The phases, in order: intake of the sample (or the count of ticks without one, and the
-    /// fault after too many), the goals (deferred ones first, then those with an apply tick
-    /// that has come, then the new ones, within [`GOAL_SOLVE_BUDGET`]), the leases, one tick
+    /// fault after too many), the goals (deferred ones first, then the new ones, then pending
+    /// ones whose apply tick has come, within [`GOAL_SOLVE_BUDGET`]), the leases, one tick
     /// along the trajectories, the command.
     pub fn step(
         &mut self,

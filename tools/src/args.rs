@@ -58,9 +58,3 @@ pub fn load_robot_config(source: &ModelSource) -> Result<RobotConfig> {
         None => Ok(RobotConfig::default()),
     }
 }
-
-/// The interpolator's settings for a model: the URDF's position and velocity limits, the
-/// configuration's accelerations and jerks.
-pub fn interp_config(model: &BaxterModel, robot: &RobotConfig) -> tactus_rt::InterpConfig {
-    tactus_rt::InterpConfig::new(model.arm_limits(robot))
-}

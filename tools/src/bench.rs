@@ -14,7 +14,7 @@ use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use tactus_ipc::Bus;
 use tactus_ipc::bus::{Qos, Topic};
-use tactus_rt::stack::LatencySummary;
+use tactus_rt::histogram::Summary;
 
 use tactus_rt::os;
 
@@ -133,9 +133,9 @@ fn raw_service_name(prefix: &str, size: usize) -> String {
 
 /// Latency figures [µs] of an HDR histogram of nanoseconds (3 significant digits), in the
 /// stack's one summary type.
-fn latency_summary(h: &hdrhistogram::Histogram<u64>) -> LatencySummary {
+fn latency_summary(h: &hdrhistogram::Histogram<u64>) -> Summary {
     let us = |ns: u64| ns as f64 / 1000.0;
-    LatencySummary {
+    Summary {
         min_us: us(h.min()),
         p50_us: us(h.value_at_quantile(0.5)),
         p99_us: us(h.value_at_quantile(0.99)),

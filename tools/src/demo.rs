@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Result, bail};
 use tactus_ipc::{ARM_JOINTS, GoalState, Side, TICK_S, TrajectoryGoal, arm_bits};
+use tactus_rt::InterpConfig;
 use tactus_rt::stack::LockstepStack;
 use tactus_sim::poses::{NAMED_POSES, mirror};
 use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig, SimBaxter, Tool};
@@ -91,7 +92,7 @@ impl DemoArgs {
         let model = self.model.model()?;
         let config = self.model.config()?;
         let sim = SimBaxter::new(model.clone(), config.clone(), self.seed);
-        let mut stack = LockstepStack::new(sim, crate::args::interp_config(&model, &config))?;
+        let mut stack = LockstepStack::new(sim, InterpConfig::new(model.arm_limits(&config)))?;
         println!(
             "tactus sim demo: lockstep simulated Baxter, 1 ms steps, seed {}",
             self.seed

@@ -13,9 +13,7 @@ use tactus_rt::os::{self, DmaLatencyGuard};
 use tactus_rt::{Flow, RtOptions, RtStats};
 
 use crate::plot::{HistogramSeries, latency_histogram};
-use tactus_rt::stack::{
-    ChildOutput, LatencySummary, ProcessStats, Role, StackClock, StackConfig, Supervisor,
-};
+use tactus_rt::stack::{ChildOutput, ProcessStats, Role, StackClock, StackConfig, Supervisor};
 
 /// Measure the timing of a 1 kHz loop on this machine.
 ///
@@ -57,11 +55,6 @@ pub struct JitterCmd {
     /// Stack prefix for --ipc (default: a private one).
     #[arg(long)]
     prefix: Option<String>,
-}
-
-/// The five latency figures as the JSON object scripts read.
-fn summary_json(s: &Summary) -> LatencySummary {
-    LatencySummary::from(*s)
 }
 
 /// A cyclictest run: its latency figures and histogram.
@@ -230,18 +223,19 @@ impl JitterCmd {
             "fifo": self.fifo,
             "cpu": self.cpu,
             "spin_us": self.spin_us,
-            "lateness": summary_json(&lateness),
+            "lateness": lateness,
             "overruns": overruns,
         });
         if let Some((to_interp, to_robot)) = &ipc {
-            json["ipc"] = serde_json::json!({"sampler_to_interp": summary_json(to_interp), "sampler_to_robot": summary_json(to_robot)});
+            json["ipc"] =
+                serde_json::json!({"sampler_to_interp": to_interp, "sampler_to_robot": to_robot});
         }
         let ratio = |ours: &Summary, theirs: &Summary| {
             let r = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
             serde_json::json!({"p50": r(ours.p50_us, theirs.p50_us), "p99": r(ours.p99_us, theirs.p99_us), "p999": r(ours.p999_us, theirs.p999_us), "max": r(ours.max_us, theirs.max_us)})
         };
         if let (Some(b), Some(a)) = (&before, &after) {
-            json["cyclictest"] = serde_json::json!({"before": summary_json(&b.summary), "after": summary_json(&a.summary)});
+            json["cyclictest"] = serde_json::json!({"before": b.summary, "after": a.summary});
             json["ratio_vs_cyclictest"] = serde_json::json!({"before": ratio(&lateness, &b.summary), "after": ratio(&lateness, &a.summary)});
         }
         if let Some(path) = &self.plot {
@@ -374,10 +368,10 @@ impl JitterCmd {
         let interp = read(Role::Interp)?;
         let sim = read(Role::Robot)?;
         let bad = || anyhow::anyhow!("incomplete stack statistics in {}", dir.display());
-        let lateness = interp.rt.lateness.into();
+        let lateness = interp.rt.lateness;
         let overruns = interp.rt.overruns;
-        let to_interp = interp.sampler_to_interp.ok_or_else(bad)?.into();
-        let to_robot = sim.sampler_to_robot.ok_or_else(bad)?.into();
+        let to_interp = interp.sampler_to_interp.ok_or_else(bad)?;
+        let to_robot = sim.sampler_to_robot.ok_or_else(bad)?;
         let buckets = interp
             .rt
             .lateness_buckets

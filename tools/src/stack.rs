@@ -13,7 +13,7 @@ use tactus_rt::stack::{
     ChildOutput, GoalClient, GoalOutcome, Role, StackClock, StackConfig, Supervisor,
 };
 
-use crate::args::{ModelArgs, interp_config, load_model, load_robot_config};
+use crate::args::{ModelArgs, load_model, load_robot_config};
 
 /// Options every stack process shares.
 #[derive(clap::Args, Debug, Clone)]
@@ -184,10 +184,7 @@ pub fn run_interp(args: &InterpArgs) -> Result<()> {
         c.sample_timeout_ticks = args.sample_timeout;
         c.model = args.model.source();
     })?;
-    let limits = interp_config(
-        &load_model(&config.model)?,
-        &load_robot_config(&config.model)?,
-    );
+    let limits = load_model(&config.model)?.arm_limits(&load_robot_config(&config.model)?);
     tactus_rt::stack::run_interp(&config, limits, stats.as_deref())?;
     Ok(())
 }

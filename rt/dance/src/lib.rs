@@ -191,7 +191,6 @@ pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
 struct Stack {
     supervisor: Supervisor,
     bus: Bus,
-    prefix: String,
 }
 
 impl Stack {
@@ -209,11 +208,7 @@ impl Stack {
             config.robot.paused = true;
         }
         let supervisor = Supervisor::start(&setup.exe, &config, ChildOutput::Null)?;
-        Ok(Stack {
-            supervisor,
-            bus,
-            prefix: setup.prefix.clone(),
-        })
+        Ok(Stack { supervisor, bus })
     }
 }
 
@@ -467,7 +462,7 @@ fn run_realtime(
     .map_err(|e| DanceError::Stack(format!("the interpolator did not come up: {e}")))?;
     let source = open_source().map_err(DanceError::Source)?;
     let tracker_config = setup.tracker.clone();
-    let prefix = stack.prefix.clone();
+    let prefix = setup.prefix.clone();
     // Beats with audio times, for the log (the bus carries them on the monotonic clock).
     let (beat_tx, beat_rx) = std::sync::mpsc::channel::<Beat>();
     let listener = std::thread::Builder::new()

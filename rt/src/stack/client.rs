@@ -26,7 +26,6 @@ pub enum GoalOutcome {
 pub struct GoalClient {
     // Held so the node (and its ports) live as long as the client.
     _bus: Bus,
-    samples: Sub<SampleTopic>,
     statuses: Sub<StatusTopic>,
     goals: Pub<GoalTopic>,
 }
@@ -59,17 +58,11 @@ impl GoalClient {
         Ok((
             GoalClient {
                 _bus: bus,
-                samples,
                 statuses,
                 goals,
             },
             latest,
         ))
-    }
-
-    /// The newest sample, if one came since the last look.
-    pub fn latest_sample(&self) -> Result<Option<JointSample>, StackError> {
-        Ok(self.samples.latest()?)
     }
 
     /// Sends one goal message.

@@ -145,10 +145,7 @@ impl StackConfig {
 
     /// Reads a stack description from a file.
     pub fn from_file(path: &Path) -> Result<StackConfig, StackError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StackError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(StackError::io(path))?;
         StackConfig::from_toml(&text)
             .map_err(|e| StackError::Config(format!("{}: {e}", path.display())))
     }

@@ -115,18 +115,8 @@ impl<B: RobotBackend> LockstepStack<B> {
         self.interp.pop_status()
     }
 
-    /// The robot.
-    pub fn robot(&self) -> &B {
-        &self.robot
-    }
-
     /// The robot, to change what acts on it (external forces, modes).
     pub fn robot_mut(&mut self) -> &mut B {
         &mut self.robot
-    }
-
-    /// The interpolator.
-    pub fn interpolator(&self) -> &Interpolator {
-        &self.interp
     }
 }

@@ -27,8 +27,8 @@ pub use config::{
 };
 pub use lockstep::LockstepStack;
 pub use roles::{GoalBatch, run_interp, run_robot, run_sampler};
-pub use stats::{LatencySummary, LoopStats, ProcessStats};
-pub use supervisor::{ChildOutput, Supervisor, stop_with_parent};
+pub use stats::{LoopStats, ProcessStats};
+pub use supervisor::{ChildOutput, Supervisor};
 
 use crate::driver::WaitError;
 use tactus_ipc::IpcError;
@@ -150,6 +150,14 @@ impl StackError {
     /// The error of a lockstep wait for `what`.
     pub(crate) fn stalled(what: &'static str) -> impl FnOnce(WaitError<IpcError>) -> StackError {
         move |source| StackError::Stalled { what, source }
+    }
+
+    /// The error of reading or writing `path`.
+    pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> StackError + '_ {
+        move |source| StackError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 

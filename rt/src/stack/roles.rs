@@ -8,7 +8,7 @@ use tactus_ipc::bus::{
     ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic,
 };
 use tactus_ipc::robot::{RobotBackend, RobotClock, RobotCommand};
-use tactus_ipc::{Bus, GoalKind, IpcError, JointCommand, Sub, Tick, TrajectoryGoal};
+use tactus_ipc::{ArmLimits, Bus, GoalKind, IpcError, JointCommand, Sub, Tick, TrajectoryGoal};
 
 use crate::driver::{WaitError, prepare_thread, run_realtime, wait_for};
 use crate::stack::{ProcessStats, Role, StackConfig, StackError, grid_start};
@@ -108,7 +108,7 @@ pub fn run_robot(
         refusals.report();
         if let Some(path) = stats_path {
             let mut s = ProcessStats::new(Role::Robot.stats_name(), &stats);
-            s.sampler_to_robot = Some((&latency).into());
+            s.sampler_to_robot = Some(latency.summary());
             s.latency_samples = Some(latency.count());
             s.refused_commands = Some(refusals.count);
             s.write(path)?;
@@ -244,8 +244,9 @@ impl Default for GoalBatch {
 }
 
 impl GoalBatch {
-    /// Goals the interpolator takes in one tick; this bounds one tick's work.
-    pub const CAPACITY: usize = 16;
+    /// Goals the interpolator can take in one tick (its intake): this bounds one tick's
+    /// reading; its solve budget bounds the planning.
+    pub const CAPACITY: usize = crate::interp::GOAL_INTAKE;
 
     /// An empty batch.
     pub fn new() -> GoalBatch {
@@ -278,17 +279,17 @@ impl GoalBatch {
     }
 }
 
-/// Runs the interpolator role: takes goals, commands the robot within `interp_config`'s
-/// limits, reports goal statuses.
+/// Runs the interpolator role: takes goals, commands the robot within `limits` (left,
+/// right), reports goal statuses.
 pub fn run_interp(
     config: &StackConfig,
-    interp_config: InterpConfig,
+    limits: [ArmLimits; 2],
     stats_path: Option<&Path>,
 ) -> Result<(), StackError> {
     os::install_termination_handler();
     let mut interp = Interpolator::new(InterpConfig {
+        limits,
         sample_timeout_ticks: config.sample_timeout_ticks,
-        ..interp_config
     });
     let bus = Bus::new(&config.prefix, "tactus-interp")?;
     let samples = bus.subscriber::<SampleTopic>()?;
@@ -339,7 +340,7 @@ pub fn run_interp(
         })?;
         if let Some(path) = stats_path {
             let mut s = ProcessStats::new(Role::Interp.stats_name(), &stats);
-            s.sampler_to_interp = Some((&latency).into());
+            s.sampler_to_interp = Some(latency.summary());
             s.dropped_statuses = Some(interp.dropped_statuses());
             s.latency_samples = Some(latency.count());
             s.write(path)?;

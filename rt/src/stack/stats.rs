@@ -5,54 +5,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::RtStats;
 use crate::histogram::Summary;
 use crate::stack::StackError;
-use crate::{Histogram, RtStats};
-
-/// The five figures of a latency distribution [µs], as scripts read them.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
-pub struct LatencySummary {
-    /// Smallest.
-    pub min_us: f64,
-    /// Median.
-    pub p50_us: f64,
-    /// 99th percentile.
-    pub p99_us: f64,
-    /// 99.9th percentile.
-    pub p999_us: f64,
-    /// Largest.
-    pub max_us: f64,
-}
-
-impl From<Summary> for LatencySummary {
-    fn from(s: Summary) -> Self {
-        LatencySummary {
-            min_us: s.min_us,
-            p50_us: s.p50_us,
-            p99_us: s.p99_us,
-            p999_us: s.p999_us,
-            max_us: s.max_us,
-        }
-    }
-}
-
-impl From<LatencySummary> for Summary {
-    fn from(s: LatencySummary) -> Self {
-        Summary {
-            min_us: s.min_us,
-            p50_us: s.p50_us,
-            p99_us: s.p99_us,
-            p999_us: s.p999_us,
-            max_us: s.max_us,
-        }
-    }
-}
-
-impl From<&Histogram> for LatencySummary {
-    fn from(h: &Histogram) -> Self {
-        h.summary().into()
-    }
-}
 
 /// A real-time loop's timing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,9 +17,9 @@ pub struct LoopStats {
     /// Deadlines missed (skipped to the next one on the grid).
     pub overruns: u64,
     /// Wake-up lateness past each deadline.
-    pub lateness: LatencySummary,
+    pub lateness: Summary,
     /// Time the loop body took.
-    pub step: LatencySummary,
+    pub step: Summary,
     /// Lateness histogram: (bucket floor [ns], count), non-empty buckets only.
     pub lateness_buckets: Vec<(u64, u64)>,
 }
@@ -74,8 +29,8 @@ impl From<&RtStats> for LoopStats {
         LoopStats {
             cycles: stats.cycles,
             overruns: stats.overruns,
-            lateness: (&stats.lateness).into(),
-            step: (&stats.duration).into(),
+            lateness: stats.lateness.summary(),
+            step: stats.duration.summary(),
             lateness_buckets: stats.lateness.buckets().collect(),
         }
     }
@@ -90,10 +45,10 @@ pub struct ProcessStats {
     pub rt: LoopStats,
     /// Robot: from the sampler's stamp to the command's arrival at the robot.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sampler_to_robot: Option<LatencySummary>,
+    pub sampler_to_robot: Option<Summary>,
     /// Interpolator: from the sampler's stamp to the interpolator's tick.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sampler_to_interp: Option<LatencySummary>,
+    pub sampler_to_interp: Option<Summary>,
     /// Latency measurements taken.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub latency_samples: Option<u64>,
@@ -130,18 +85,12 @@ impl ProcessStats {
     /// Writes the file through a temporary one, so a reader never sees half of it.
     pub fn write(&self, path: &Path) -> Result<(), StackError> {
         let text = serde_json::to_string_pretty(self).expect("statistics always serialise");
-        crate::fsutil::write_atomically(path, text.as_bytes()).map_err(|source| StackError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
+        crate::fsutil::write_atomically(path, text.as_bytes()).map_err(StackError::io(path))
     }
 
     /// Reads a file written by [`ProcessStats::write`].
     pub fn read(path: &Path) -> Result<ProcessStats, StackError> {
-        let text = std::fs::read_to_string(path).map_err(|source| StackError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(StackError::io(path))?;
         serde_json::from_str(&text)
             .map_err(|e| StackError::Config(format!("{}: {e}", path.display())))
     }

@@ -20,7 +20,7 @@ pub enum ChildOutput {
 
 /// Makes a child process receive SIGTERM when this process dies, however it dies (a stack
 /// process never outlives its supervisor).
-pub fn stop_with_parent(command: &mut Command) {
+fn stop_with_parent(command: &mut Command) {
     use std::os::unix::process::CommandExt;
     // SAFETY: prctl(2) only, between fork and exec.
     unsafe {
@@ -43,11 +43,15 @@ impl Supervisor {
     /// child reads exactly the typed configuration the parent holds. This is the only place
     /// a stack process's command line is made.
     pub fn command(exe: &Path, role: Role, config: &StackConfig) -> Command {
+        Supervisor::command_with(exe, role, &config.to_toml())
+    }
+
+    fn command_with(exe: &Path, role: Role, description: &str) -> Command {
         let mut command = Command::new(exe);
         command
             .arg(role.subcommand())
             .arg("--stack-toml")
-            .arg(config.to_toml());
+            .arg(description);
         command
     }
 
@@ -60,17 +64,15 @@ impl Supervisor {
     ) -> Result<Supervisor, StackError> {
         config.validate()?;
         if let Some(dir) = &config.stats_dir {
-            std::fs::create_dir_all(dir).map_err(|source| StackError::Io {
-                path: dir.clone(),
-                source,
-            })?;
+            std::fs::create_dir_all(dir).map_err(StackError::io(dir))?;
         }
         let mut supervisor = Supervisor {
             children: Vec::new(),
             output,
         };
+        let description = config.to_toml();
         for role in Role::START_ORDER {
-            let mut command = Supervisor::command(exe, role, config);
+            let mut command = Supervisor::command_with(exe, role, &description);
             if output == ChildOutput::Null {
                 command.stdout(Stdio::null()).stderr(Stdio::null());
             }

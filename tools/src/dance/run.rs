@@ -5,13 +5,13 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use tactus_beat::source::{AudioSource, FileSource};
 use tactus_dance::{DanceSetup, MoveEvent, Music, dance};
 use tactus_learners::conductor::{Conductor, ConductorConfig, MoveStyle};
 use tactus_learners::dance::{DancePolicy, policy_for_every_tempo};
-use tactus_learners::landing::{LandingReport, landing_report};
+use tactus_learners::landing::{LandingReport, landing_report, parse_beat_times};
 use tactus_rt::os;
 use tactus_rt::stack::Supervisor;
 
@@ -120,7 +120,7 @@ impl DanceCmd {
         };
         let truth = match (&self.truth, &self.audio, self.mic) {
             (Some(path), _, _) => Some(read_beats(path)?),
-            (None, None, false) => Some(parse_beats(BUNDLED_BEATS, "the bundled beats")?),
+            (None, None, false) => Some(parse_beat_times(BUNDLED_BEATS, "the bundled beats")?),
             _ => None,
         };
         let config = ConductorConfig {
@@ -147,7 +147,13 @@ impl DanceCmd {
             recording: (!self.no_record).then(|| self.record.clone()),
         };
         let music = if self.lockstep {
-            Music::Lockstep(self.open_source(false)?)
+            Music::Lockstep(open_music(
+                false,
+                None,
+                self.duration,
+                self.audio.as_deref(),
+                false,
+            )?)
         } else {
             let opener = self.source_opener();
             Music::Live(Box::new(move || opener().map_err(Into::into)))
@@ -191,17 +197,6 @@ impl DanceCmd {
             self.audio.clone(),
         );
         move || open_music(mic, device.as_deref(), duration, audio.as_deref(), true)
-    }
-
-    /// The audio to dance to; `paced` plays a file at real speed.
-    fn open_source(&self, paced: bool) -> Result<Box<dyn AudioSource + Send>> {
-        open_music(
-            self.mic,
-            self.device.as_deref(),
-            self.duration,
-            self.audio.as_deref(),
-            paced,
-        )
     }
 }
 
@@ -249,30 +244,7 @@ fn say_move(m: &MoveEvent<'_>) {
 pub fn read_beats(path: &Path) -> Result<Vec<f64>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    parse_beats(&text, &path.display().to_string())
-}
-
-fn parse_beats(text: &str, name: &str) -> Result<Vec<f64>> {
-    let mut beats = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let Some(first) = line.split_whitespace().next() else {
-            continue;
-        };
-        if first.starts_with('#') {
-            continue;
-        }
-        let t: f64 = first
-            .parse()
-            .with_context(|| format!("{name} line {}: {first:?} is not a time", n + 1))?;
-        if !t.is_finite() || t < 0.0 || beats.last().is_some_and(|&p| t <= p) {
-            bail!("{name} line {}: beat times must increase from 0", n + 1);
-        }
-        beats.push(t);
-    }
-    if beats.is_empty() {
-        bail!("{name} holds no beat times");
-    }
-    Ok(beats)
+    Ok(parse_beat_times(&text, &path.display().to_string())?)
 }
 
 fn print_summary(r: &LandingReport) {
