@@ -8,7 +8,11 @@ cd "$(dirname "$0")/.."
 
 # Debian packages the build links against (ALSA for live audio input, found through pkg-config),
 # and tmux, which the BLInK terminal-UI test drives `tactus teach` through.
-packages=(build-essential pkg-config libasound2-dev tmux)
+# The ROS 1 tests' partners (tactus itself needs no ROS): a real master (ros-core: roscore),
+# rospy and rostopic for the SDK-style client and `rostopic hz`, the standard messages' Python
+# classes, and genpy to make Python classes of Baxter's messages from rt/ros/msg.
+packages=(build-essential pkg-config libasound2-dev tmux
+  ros-core python3-rospy python3-rostopic python3-genpy python3-sensor-msgs python3-geometry-msgs)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -35,6 +35,38 @@ pub mod fault {
     pub const RIGHT_HOLDING: u32 = 1 << 1;
     /// The sampler saw the robot's state stop advancing.
     pub const ROBOT_STALE: u32 = 1 << 2;
+    /// The robot's newest measured state is older than the stack's bound (a hardware robot
+    /// whose states stopped arriving): commanding stops until fresh states come again.
+    pub const STATE_OLD: u32 = 1 << 3;
+    /// The robot's motors are disabled: it ignores commands.
+    pub const ROBOT_DISABLED: u32 = 1 << 4;
+    /// The robot's e-stop is asserted.
+    pub const ROBOT_ESTOP: u32 = 1 << 5;
+    /// The robot reports an error.
+    pub const ROBOT_ERROR: u32 = 1 << 6;
+    /// The bits under which nothing may be commanded: the interpolator stops, reports the
+    /// fault, and starts again from the measured position once the state is healthy.
+    pub const BLOCKS_COMMANDS: u32 = STATE_OLD | ROBOT_DISABLED | ROBOT_ESTOP | ROBOT_ERROR;
+
+    /// What the blocking bits in `faults` mean, for a message ("robot disabled, e-stop").
+    pub fn describe(faults: u32) -> String {
+        let names = [
+            (STATE_OLD, "robot state too old"),
+            (ROBOT_DISABLED, "robot disabled"),
+            (ROBOT_ESTOP, "e-stop asserted"),
+            (ROBOT_ERROR, "robot error"),
+        ];
+        let found: Vec<&str> = names
+            .iter()
+            .filter(|(bit, _)| faults & bit != 0)
+            .map(|(_, name)| *name)
+            .collect();
+        if found.is_empty() {
+            "healthy".to_string()
+        } else {
+            found.join(", ")
+        }
+    }
 }
 
 /// The robot's state at one tick. The robot (simulator or hardware backend) publishes it on the
@@ -340,6 +372,9 @@ pub enum GoalReason {
     SamplesStale = 9,
     /// The trajectory generator found no solution.
     Planner = 10,
+    /// The robot reported it cannot be commanded (disabled, e-stop, error, state too old); the
+    /// interpolator stopped commanding.
+    RobotNotReady = 11,
 }
 
 impl GoalReason {
@@ -357,6 +392,7 @@ impl GoalReason {
             LeaseExpired,
             SamplesStale,
             Planner,
+            RobotNotReady,
         ]
         .into_iter()
         .find(|r| *r as u16 == v)

@@ -26,18 +26,35 @@ pub struct RobotState {
     pub mode: [ArmMode; 2],
     /// Whether each arm is holding still because its commands timed out.
     pub holding: [bool; 2],
+    /// When the state was measured on the monotonic clock [ns]; 0 for "at `tick`" (the
+    /// simulator, whose state is always this tick's). A hardware backend gives the arrival
+    /// time of the robot's message, so the stack can tell how old it is.
+    pub measured_ns: u64,
+    /// Health bits the robot itself reports ([`fault::ROBOT_DISABLED`], [`fault::ROBOT_ESTOP`],
+    /// [`fault::ROBOT_ERROR`]); 0 for a healthy robot.
+    pub faults: u32,
 }
 
 impl RobotState {
     /// The state as the robot process publishes it (`robot/state`), stamped with the robot's
-    /// tick and `now_ns` on the monotonic clock (0 in lockstep). The sampler fills in the
+    /// tick and `now_ns` on the monotonic clock (0 in lockstep): `robot.monotonic_ns` is
+    /// when it was measured ([`RobotState::measured_ns`], or `now_ns`), `sampled.monotonic_ns`
+    /// when it is published, so their difference is its age. The sampler fills in the
     /// sequence number and its own stamp.
     pub fn to_message(&self, now_ns: u64) -> JointSample {
-        let stamp = Stamp {
+        let sampled = Stamp {
             tick: self.tick.0,
             monotonic_ns: now_ns,
         };
-        let mut faults = 0;
+        let measured = Stamp {
+            tick: self.tick.0,
+            monotonic_ns: if self.measured_ns > 0 {
+                self.measured_ns
+            } else {
+                now_ns
+            },
+        };
+        let mut faults = self.faults & fault::BLOCKS_COMMANDS;
         if self.holding[0] {
             faults |= fault::LEFT_HOLDING;
         }
@@ -49,12 +66,20 @@ impl RobotState {
             mode: [self.mode[0] as u8, self.mode[1] as u8],
             faults,
             sequence: 0,
-            robot: stamp,
-            sampled: stamp,
+            robot: measured,
+            sampled,
             position: self.position,
             velocity: self.velocity,
             effort: self.effort,
             gripper: self.gripper,
+        }
+    }
+
+    /// Marks the state [`fault::STATE_OLD`] when it was measured more than `max_age_ns`
+    /// before `now_ns` (a state without a measurement time, the simulator's, is never old).
+    pub fn mark_if_older_than(&mut self, now_ns: u64, max_age_ns: u64) {
+        if self.measured_ns > 0 && now_ns.saturating_sub(self.measured_ns) > max_age_ns {
+            self.faults |= fault::STATE_OLD;
         }
     }
 
@@ -91,6 +116,9 @@ impl ArmCommand {
 /// One command message: either arm and either gripper may be left out.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RobotCommand {
+    /// The tick the command was computed for (the interpolator's): consecutive commands are
+    /// this many ticks apart, whatever the wall clock did between their arrivals.
+    pub tick: Tick,
     /// Joint command per arm (left, right).
     pub arms: [Option<ArmCommand>; 2],
     /// Gripper target opening per arm, 0 … 100 [%].
@@ -101,7 +129,10 @@ impl RobotCommand {
     /// The backend command carried by an interpolator's command message: the arms and
     /// grippers its bits name, the others left out.
     pub fn from_message(cmd: &JointCommand) -> RobotCommand {
-        let mut out = RobotCommand::default();
+        let mut out = RobotCommand {
+            tick: Tick(cmd.stamp.tick),
+            ..RobotCommand::default()
+        };
         for side in Side::BOTH {
             let o = side.joint_offset();
             if cmd.arms & arm_bits::of(side) != 0 {
@@ -144,6 +175,17 @@ pub enum BackendError {
     /// The robot cannot be reached.
     #[error("robot backend disconnected: {0}")]
     Disconnected(String),
+    /// The robot cannot take commands now (no fresh state yet, disabled, e-stop, error).
+    #[error("robot not ready: {0}")]
+    NotReady(String),
+    /// The command would move an arm unsafely (a jump from the measured position, a limit).
+    #[error("{side} arm command refused: {detail}")]
+    Unsafe {
+        /// Which arm.
+        side: Side,
+        /// What was wrong, with the numbers.
+        detail: String,
+    },
 }
 
 /// Where a robot's time comes from.
@@ -214,6 +256,8 @@ mod tests {
             gripper: [100.0, 0.0],
             mode: [ArmMode::Position, ArmMode::ZeroGravity],
             holding: [false, true],
+            measured_ns: 0,
+            faults: 0,
         };
         let m = state.to_message(7);
         assert_eq!(m.robot.tick, 42);
@@ -224,5 +268,51 @@ mod tests {
             [ArmMode::Position as u8, ArmMode::ZeroGravity as u8]
         );
         assert_eq!(m.version, MESSAGE_VERSION);
+        assert_eq!(
+            m.robot.monotonic_ns, 7,
+            "measured now when no time is given"
+        );
+    }
+
+    #[test]
+    fn a_state_message_carries_its_age_and_the_robots_health() {
+        let state = RobotState {
+            tick: Tick(9),
+            position: [0.0; NUM_JOINTS],
+            velocity: [0.0; NUM_JOINTS],
+            effort: [0.0; NUM_JOINTS],
+            gripper: [0.0; 2],
+            mode: [ArmMode::Position; 2],
+            holding: [false; 2],
+            measured_ns: 1_000,
+            faults: fault::ROBOT_ESTOP | fault::LEFT_HOLDING,
+        };
+        let m = state.to_message(31_000);
+        assert_eq!(m.sampled.monotonic_ns - m.robot.monotonic_ns, 30_000);
+        assert_eq!(
+            m.faults,
+            fault::ROBOT_ESTOP,
+            "only health bits are taken over"
+        );
+        assert_eq!(fault::describe(m.faults), "e-stop asserted");
+        assert_eq!(fault::describe(0), "healthy");
+        let mut fresh = state;
+        fresh.mark_if_older_than(31_000, 30_000);
+        assert_eq!(
+            fresh.faults & fault::STATE_OLD,
+            0,
+            "exactly the bound is fresh"
+        );
+        let mut old = state;
+        old.mark_if_older_than(31_001, 30_000);
+        assert_ne!(old.faults & fault::STATE_OLD, 0);
+        let mut sim = state;
+        sim.measured_ns = 0;
+        sim.mark_if_older_than(u64::MAX, 1);
+        assert_eq!(
+            sim.faults & fault::STATE_OLD,
+            0,
+            "the simulator's state is never old"
+        );
     }
 }

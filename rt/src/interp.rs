@@ -22,6 +22,7 @@ pub use tactus_ipc::ArmLimits;
 use tactus_ipc::{
     ARM_JOINTS, ArmMode, GoalKind, GoalReason, GoalState, GoalStatus, JOINT_SUFFIXES, JointCommand,
     JointSample, MAX_WAYPOINTS, MESSAGE_VERSION, Side, Stamp, TICK_S, TrajectoryGoal, arm_bits,
+    fault,
 };
 
 /// Settings of the interpolator.
@@ -244,6 +245,8 @@ pub struct Interpolator {
     arms: [Arm; 2],
     initialized: bool,
     faulted: bool,
+    /// The blocking fault bits of the newest sample ([`fault::BLOCKS_COMMANDS`]).
+    robot_faults: u32,
     now: u64,
     ticks_without_sample: u64,
     last_sample: Stamp,
@@ -270,6 +273,7 @@ impl Interpolator {
             config,
             initialized: false,
             faulted: false,
+            robot_faults: 0,
             now: 0,
             ticks_without_sample: 0,
             last_sample: Stamp::default(),
@@ -293,9 +297,16 @@ impl Interpolator {
         self.dropped_statuses
     }
 
-    /// Whether commanding stopped because robot samples stopped.
+    /// Whether commanding stopped because robot samples stopped or the robot reported it
+    /// cannot be commanded ([`Interpolator::robot_faults`] tells which).
     pub fn faulted(&self) -> bool {
         self.faulted
+    }
+
+    /// The blocking fault bits ([`fault::BLOCKS_COMMANDS`]) of the newest sample: 0 while the
+    /// robot is healthy (and when the fault is that samples stopped).
+    pub fn robot_faults(&self) -> u32 {
+        self.robot_faults
     }
 
     /// How many more goals the interpolator can take next tick without rejecting any: a
@@ -371,7 +382,12 @@ impl Interpolator {
     ) -> Option<JointCommand> {
         let solves_before = self.total_solves();
         let commanding = match sample {
+            Some(s) if s.faults & fault::BLOCKS_COMMANDS != 0 => {
+                self.robot_not_ready(s);
+                false
+            }
             Some(s) => {
+                self.robot_faults = 0;
                 self.take_sample(s);
                 true
             }
@@ -432,6 +448,38 @@ impl Interpolator {
                 arm.motion = Motion::Hold;
             }
             self.arms[a].commanded = !free;
+        }
+    }
+
+    /// Faults: a sample that says the robot cannot be commanded (disabled, e-stop, error, or
+    /// its state too old). Nothing is commanded; running goals are aborted; the next healthy
+    /// sample starts over from the measured position.
+    fn robot_not_ready(&mut self, s: &JointSample) {
+        self.now = if self.initialized {
+            self.now.max(s.robot.tick)
+        } else {
+            s.robot.tick
+        };
+        self.last_sample = s.sampled;
+        self.ticks_without_sample = 0;
+        self.robot_faults = s.faults & fault::BLOCKS_COMMANDS;
+        if !self.initialized || self.faulted {
+            return;
+        }
+        self.faulted = true;
+        let text = if self.robot_faults & fault::ROBOT_ESTOP != 0 {
+            "e-stop asserted: commanding stopped"
+        } else if self.robot_faults & fault::ROBOT_DISABLED != 0 {
+            "robot disabled: commanding stopped"
+        } else if self.robot_faults & fault::ROBOT_ERROR != 0 {
+            "robot reports an error: commanding stopped"
+        } else {
+            "robot state too old: commanding stopped"
+        };
+        for a in 0..2 {
+            if let Some(id) = self.arms[a].goal.map(|g| g.id) {
+                self.abort_goal(id, GoalReason::RobotNotReady, text);
+            }
         }
     }
 

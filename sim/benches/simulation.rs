@@ -16,6 +16,7 @@ fn command(t: f64) -> RobotCommand {
         Some(ArmCommand::hold(q))
     };
     RobotCommand {
+        tick: Default::default(),
         arms: [arm(1.0), arm(-1.0)],
         grippers: [None, None],
     }

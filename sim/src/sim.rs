@@ -111,16 +111,18 @@ impl SimBaxter {
             model,
             config,
             arms,
-            tick: Tick(0),
+            tick: Default::default(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             sensed: RobotState {
-                tick: Tick(0),
+                tick: Default::default(),
                 position: [0.0; NUM_JOINTS],
                 velocity: [0.0; NUM_JOINTS],
                 effort: [0.0; NUM_JOINTS],
                 gripper: [100.0; 2],
                 mode: [ArmMode::Position; 2],
                 holding: [true; 2],
+                measured_ns: 0,
+                faults: 0,
             },
         };
         sim.sense();
@@ -414,6 +416,7 @@ mod tests {
 
     fn command_both(sim: &mut SimBaxter, left: [f64; 7], right: [f64; 7]) {
         sim.command(&RobotCommand {
+            tick: Default::default(),
             arms: [Some(ArmCommand::hold(left)), Some(ArmCommand::hold(right))],
             grippers: [None, None],
         })
@@ -556,6 +559,7 @@ mod tests {
     fn gripper_moves_at_finite_speed() {
         let mut s = sim(6);
         s.command(&RobotCommand {
+            tick: Default::default(),
             arms: [None, None],
             grippers: [Some(0.0), None],
         })
@@ -579,6 +583,7 @@ mod tests {
         q[3] = f64::NAN;
         let err = s
             .command(&RobotCommand {
+                tick: Default::default(),
                 arms: [None, Some(ArmCommand::hold(q))],
                 grippers: [None, None],
             })
@@ -586,6 +591,7 @@ mod tests {
         assert!(err.to_string().contains("right_e1"), "{err}");
         let err = s
             .command(&RobotCommand {
+                tick: Default::default(),
                 arms: [None, None],
                 grippers: [Some(120.0), None],
             })

@@ -555,6 +555,7 @@ pub fn demonstrate(
                     });
                     // A finite command inside 0..=100 is always accepted.
                     let _ = sim.command(&RobotCommand {
+                        tick: Default::default(),
                         arms: [None, None],
                         grippers,
                     });

@@ -14,14 +14,55 @@ use crate::args::ModelArgs;
 
 /// The simulated Baxter: `tactus sim --lockstep|--realtime` runs it as the stack's robot
 /// process (publishes robot state, takes commands; the same as `tactus robot --robot sim`);
-/// `tactus sim demo` runs a self-contained demo on the in-process lockstep stack.
+/// `tactus sim --ros` serves Baxter's ROS 1 interface instead (for ROS 1 programs, and for
+/// `tactus up --robot ros`); `tactus sim demo` runs a self-contained demo on the in-process
+/// lockstep stack.
 #[derive(clap::Args, Debug)]
-#[command(args_conflicts_with_subcommands = true)]
+#[command(
+    args_conflicts_with_subcommands = true,
+    after_help = "Examples:\n  \
+    tactus sim --realtime                # the stack's robot process (iceoryx2)\n  \
+    roscore -p 11311 & ROS_MASTER_URI=http://localhost:11311 tactus sim --ros\n  \
+                                         # a Baxter on ROS 1: /robot/joint_states at 100 Hz, …\n  \
+    rostopic pub -1 /tactus_sim/estop std_msgs/Bool true   # press its e-stop"
+)]
 pub struct SimCmd {
     #[command(subcommand)]
     action: Option<SimAction>,
     #[command(flatten)]
     process: crate::stack::RobotProcessArgs,
+    #[command(flatten)]
+    ros: SimRosArgs,
+}
+
+/// Options of `tactus sim --ros`.
+#[derive(clap::Args, Debug)]
+#[command(next_help_heading = "Serving Baxter's ROS 1 interface (--ros)")]
+struct SimRosArgs {
+    /// Serve Baxter's ROS 1 topics in real time (joint, endpoint, gripper and robot states;
+    /// joint commands in position and raw position mode; enable, stop, reset; grippers;
+    /// cuffs) at the master in ROS_MASTER_URI or --ros-master. Like a real Baxter it starts
+    /// disabled. Test controls: /tactus_sim/estop, /tactus_sim/<side>_cuff,
+    /// /tactus_sim/<side>_{lower,upper}_button (std_msgs/Bool).
+    #[arg(long)]
+    ros: bool,
+    /// States published per second.
+    #[arg(long, value_name = "HZ", default_value_t = 100.0, requires = "ros")]
+    state_rate: f64,
+    /// Start enabled (a real Baxter starts disabled).
+    #[arg(long, requires = "ros")]
+    start_enabled: bool,
+    /// The ROS node name.
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "baxter_sim",
+        requires = "ros"
+    )]
+    node_name: String,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S", requires = "ros")]
+    duration: Option<f64>,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -50,8 +91,45 @@ impl SimCmd {
     pub fn run(&self) -> Result<()> {
         match &self.action {
             Some(SimAction::Demo(args)) => args.run(),
+            None if self.ros.ros => self.serve_ros(),
             None => crate::stack::run_robot(&self.process),
         }
+    }
+}
+
+impl SimCmd {
+    fn serve_ros(&self) -> Result<()> {
+        let source = self.process.model.source();
+        let model = crate::args::load_model(&source)?;
+        let mut config = crate::args::load_robot_config(&source)?;
+        // The ROS face applies Baxter's own command timeout; the simulator underneath holds
+        // as soon as the face stops commanding it.
+        config.command_timeout_s = 0.002;
+        let robot = tactus_sim_ros::BaxterBehaviour::new(SimBaxter::new(
+            model,
+            config,
+            self.process.run.seed,
+        ));
+        let options = tactus_sim_ros::ServeOptions {
+            master: self.process.run.ros.ros_master.clone(),
+            node_name: self.ros.node_name.clone(),
+            state_rate_hz: self.ros.state_rate,
+            start_enabled: self.ros.start_enabled,
+            duration_s: self.ros.duration,
+        };
+        eprintln!(
+            "tactus sim: serving Baxter's ROS 1 interface as /{} ({} Hz states; {}); Ctrl-C stops it",
+            options.node_name,
+            options.state_rate_hz,
+            if options.start_enabled {
+                "enabled"
+            } else {
+                "disabled until /robot/set_super_enable"
+            }
+        );
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        tactus_sim_ros::serve(robot, &options, stop, |w| eprintln!("tactus sim: {w}"))?;
+        Ok(())
     }
 }
 

@@ -2,15 +2,22 @@
 //! A new backend lives in a module of its own and adds its name to [`ROBOTS`] and its arm to
 //! [`open_backend`]; nothing else changes.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use tactus_ipc::robot::RobotBackend;
+use tactus_ros::{CommandMode, RosBaxter, RosSettings};
 use tactus_rt::stack::StackConfig;
 use tactus_sim::SimBaxter;
 
 use crate::args::{load_model, load_robot_config};
 
 /// Every robot `--robot` knows, with what it is.
-pub const ROBOTS: [(&str, &str); 1] = [("sim", "the built-in simulated Baxter")];
+pub const ROBOTS: [(&str, &str); 2] = [
+    ("sim", "the built-in simulated Baxter"),
+    (
+        "ros",
+        "a Baxter over ROS 1, at the master in ROS_MASTER_URI or --ros-master",
+    ),
+];
 
 /// `--robot`'s parser: a name from [`ROBOTS`].
 pub fn parse_robot(name: &str) -> Result<String, String> {
@@ -28,6 +35,61 @@ pub fn parse_robot(name: &str) -> Result<String, String> {
     }
 }
 
+/// Options of a Baxter over ROS 1 (`--robot ros`).
+#[derive(clap::Args, Debug, Clone)]
+#[command(next_help_heading = "Baxter over ROS 1 (--robot ros)")]
+pub struct RosArgs {
+    /// The robot's ROS master, e.g. http://baxter.local:11311 (default: ROS_MASTER_URI).
+    /// This machine's own address comes from ROS_IP or ROS_HOSTNAME, as for every ROS 1 tool.
+    #[arg(long, value_name = "URI")]
+    pub ros_master: Option<String>,
+    /// How arm commands are sent: `position` (Baxter's mode 1: the robot smooths and
+    /// filters every target itself; safest, but its filter lags, so moves arrive late) or
+    /// `raw-position` (mode 4: targets go straight to the joint controllers; tactus's
+    /// trajectories are already inside every limit, so this tracks them on time — choose it
+    /// for dancing on the beat).
+    #[arg(long, value_name = "MODE", default_value = "position", value_parser = parse_mode)]
+    pub ros_mode: CommandMode,
+    /// Enable the robot's motors at start (resetting a released e-stop first). Without it
+    /// tactus never enables a robot, and refuses to start when it is disabled.
+    #[arg(long)]
+    pub enable: bool,
+    /// Calibrate uncalibrated grippers at start (they move; needed before any gripper goal).
+    #[arg(long)]
+    pub calibrate_grippers: bool,
+    /// Seconds without commands after which the robot itself holds each arm.
+    #[arg(long, value_name = "S", default_value_t = 0.2)]
+    pub ros_command_timeout: f64,
+    /// No command may be further than this from the measured joint angle [rad].
+    #[arg(long, value_name = "RAD", default_value_t = 0.25)]
+    pub max_step: f64,
+}
+
+fn parse_mode(s: &str) -> Result<CommandMode, String> {
+    match s {
+        "position" => Ok(CommandMode::Position),
+        "raw-position" | "raw" => Ok(CommandMode::RawPosition),
+        other => Err(format!(
+            "unknown command mode {other:?}: position or raw-position"
+        )),
+    }
+}
+
+impl RosArgs {
+    /// The backend settings these options make.
+    pub fn settings(&self) -> RosSettings {
+        RosSettings {
+            master: self.ros_master.clone(),
+            mode: self.ros_mode,
+            enable: self.enable,
+            calibrate_grippers: self.calibrate_grippers,
+            command_timeout_s: self.ros_command_timeout,
+            max_step_rad: self.max_step,
+            ..RosSettings::default()
+        }
+    }
+}
+
 /// Opens the robot a stack description names.
 pub fn open_backend(config: &StackConfig) -> Result<Box<dyn RobotBackend>> {
     Ok(match config.robot.kind.as_str() {
@@ -36,6 +98,14 @@ pub fn open_backend(config: &StackConfig) -> Result<Box<dyn RobotBackend>> {
             load_robot_config(&config.model)?,
             config.robot.seed,
         )),
+        "ros" => {
+            let settings = RosSettings::from_table(&config.robot.backend)?;
+            let limits = load_model(&config.model)?.arm_limits(&load_robot_config(&config.model)?);
+            let robot = RosBaxter::connect(&settings, limits, config.max_state_age_ns())
+                .context("connecting to Baxter over ROS 1")?;
+            eprintln!("tactus robot: connected to {}", robot.describe());
+            Box::new(robot)
+        }
         other => bail!("{}", parse_robot(other).err().unwrap_or_default()),
     })
 }

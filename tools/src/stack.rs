@@ -110,14 +110,29 @@ pub struct RobotRunArgs {
     /// drives time).
     #[arg(long)]
     pub paused: bool,
+    /// A hardware robot's newest state may be this old before nothing is commanded [ms].
+    #[arg(long, value_name = "MS", default_value_t = 30.0)]
+    pub max_state_age: f64,
+    #[command(flatten)]
+    pub ros: crate::robots::RosArgs,
 }
 
 impl RobotRunArgs {
-    fn apply(&self, config: &mut StackConfig) {
+    /// Writes the robot's options into a stack description. A hardware robot has its own
+    /// clock, so `--robot ros` runs in real time unless `--lockstep` was asked for (which
+    /// then fails, saying why).
+    fn apply(&self, config: &mut StackConfig, stack: &StackArgs) {
         config.robot.kind = self.robot.clone();
         config.robot.seed = self.seed;
         config.robot.ticks = self.ticks;
         config.robot.paused = self.paused;
+        config.robot.max_state_age_ms = self.max_state_age;
+        if self.robot == "ros" {
+            config.robot.backend = self.ros.settings().to_table();
+            if !stack.lockstep {
+                config.clock = StackClock::Realtime;
+            }
+        }
     }
 }
 
@@ -138,7 +153,7 @@ pub struct RobotProcessArgs {
 /// Runs the robot process.
 pub fn run_robot(args: &RobotProcessArgs) -> Result<()> {
     let (config, stats) = args.role.resolve(Role::Robot, |c| {
-        args.run.apply(c);
+        args.run.apply(c, &args.role.stack);
         c.model = args.model.source();
     })?;
     let mut backend = crate::robots::open_backend(&config)?;
@@ -228,7 +243,7 @@ impl UpArgs {
         }
         let mut config = StackConfig::default();
         self.stack.apply(&mut config);
-        self.run.apply(&mut config);
+        self.run.apply(&mut config, &self.stack);
         config.model = self.model.source();
         config.stats_dir = self.stats_dir.clone();
         config.validate()?;

@@ -575,3 +575,45 @@ proptest! {
         assert_within_limits(&cmds);
     }
 }
+
+#[test]
+fn a_robot_that_cannot_be_commanded_stops_the_commands_until_it_is_healthy() {
+    use tactus_ipc::fault;
+    let mut interp = Interpolator::new(baxter_config());
+    let goal = TrajectoryGoal::target(31, Side::Left, target(Side::Left), 2000);
+    interp.step(Some(&sample(0, neutral14())), &[goal]).unwrap();
+    for t in 1..100 {
+        interp.step(Some(&sample(t, neutral14())), &[]).unwrap();
+    }
+    for bits in [fault::ROBOT_ESTOP, fault::ROBOT_DISABLED, fault::STATE_OLD] {
+        let mut stopped = sample(100, neutral14());
+        stopped.faults = bits | fault::LEFT_HOLDING;
+        assert!(interp.step(Some(&stopped), &[]).is_none(), "{bits:#x}");
+        assert!(interp.faulted());
+        assert_eq!(interp.robot_faults(), bits);
+    }
+    let statuses: Vec<GoalStatus> = std::iter::from_fn(|| interp.pop_status()).collect();
+    let aborted: Vec<&GoalStatus> = statuses
+        .iter()
+        .filter(|s| s.goal_state() == GoalState::Aborted)
+        .collect();
+    assert_eq!(aborted.len(), 1, "the goal is aborted once");
+    assert_eq!(
+        GoalReason::from_u16(aborted[0].reason),
+        GoalReason::RobotNotReady
+    );
+    assert!(
+        aborted[0].text().contains("e-stop"),
+        "{}",
+        aborted[0].text()
+    );
+    // Healthy again, somewhere else (the arm sagged while disabled): it holds where the robot
+    // is, not where the motion had got to.
+    let mut moved = neutral14();
+    moved[3] += 0.05;
+    let cmd = interp.step(Some(&sample(140, moved)), &[]).unwrap();
+    assert!(!interp.faulted());
+    assert_eq!(interp.robot_faults(), 0);
+    assert_eq!(cmd.position, moved);
+    assert!(cmd.velocity.iter().all(|v| *v == 0.0));
+}

@@ -37,7 +37,7 @@ pub struct RealtimeSettings {
 pub const DEFAULT_ROBOT: &str = "sim";
 
 /// The robot process's settings.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotSettings {
     /// Which robot: a name the binary's `--robot` knows (`sim`, the built-in simulated
@@ -50,6 +50,14 @@ pub struct RobotSettings {
     pub ticks: Option<u64>,
     /// Lockstep: step only as far as clock grants allow (a test or conductor drives time).
     pub paused: bool,
+    /// A hardware robot's newest state may be this old [ms] before nothing is commanded (the
+    /// sample then carries [`tactus_ipc::fault::STATE_OLD`]). Baxter reports at 100 Hz, a
+    /// state every 10 ms: 30 ms lets two late or lost states pass, and at Baxter's fastest
+    /// joint speed (4 rad/s, the wrist) the arm moves at most 0.12 rad unseen.
+    pub max_state_age_ms: f64,
+    /// Settings of the robot kind's own backend (for `ros`: the master, the command mode,
+    /// …), read by whatever opens that backend; the library passes them on unread.
+    pub backend: toml::Table,
 }
 
 impl Default for RobotSettings {
@@ -59,6 +67,8 @@ impl Default for RobotSettings {
             seed: 1,
             ticks: None,
             paused: false,
+            max_state_age_ms: 30.0,
+            backend: toml::Table::new(),
         }
     }
 }
@@ -166,6 +176,12 @@ impl StackConfig {
                 self.watchdog_s
             )));
         }
+        let age = self.robot.max_state_age_ms;
+        if !(age.is_finite() && age > 0.0 && age <= 10_000.0) {
+            return Err(StackError::Config(format!(
+                "robot.max_state_age_ms {age} must be a number of milliseconds in (0, 10000]"
+            )));
+        }
         if self.sample_timeout_ticks == 0 {
             return Err(StackError::Config(
                 "sample_timeout_ticks must be at least 1".into(),
@@ -196,6 +212,11 @@ impl StackConfig {
         }
     }
 
+    /// [`RobotSettings::max_state_age_ms`] in nanoseconds.
+    pub fn max_state_age_ns(&self) -> u64 {
+        (self.robot.max_state_age_ms * 1e6) as u64
+    }
+
     /// Where one role writes its statistics, if anywhere.
     pub fn stats_file(&self, role: Role) -> Option<PathBuf> {
         self.stats_dir
@@ -217,6 +238,10 @@ mod tests {
         };
         config.realtime.fifo = Some(80);
         config.robot.paused = true;
+        config
+            .robot
+            .backend
+            .insert("master".into(), "http://robot:11311".into());
         config.model.urdf = Some("/tmp/baxter.urdf".into());
         config.stats_dir = Some("/tmp/stats".into());
         let back = StackConfig::from_toml(&config.to_toml()).unwrap();
@@ -229,6 +254,8 @@ mod tests {
         assert!(err.to_string().contains("speed"), "{err}");
         let err = StackConfig::from_toml("watchdog_s = -1.0\n").unwrap_err();
         assert!(err.to_string().contains("watchdog"), "{err}");
+        let err = StackConfig::from_toml("[robot]\nmax_state_age_ms = 0.0\n").unwrap_err();
+        assert!(err.to_string().contains("max_state_age_ms"), "{err}");
     }
 
     #[test]

@@ -38,7 +38,8 @@ use crate::{InterpConfig, Interpolator, Sampler};
 /// }
 ///
 /// let state = RobotState { tick: Tick(0), position: [0.0; 14], velocity: [0.0; 14],
-///     effort: [0.0; 14], gripper: [100.0; 2], mode: [ArmMode::Position; 2], holding: [false; 2] };
+///     effort: [0.0; 14], gripper: [100.0; 2], mode: [ArmMode::Position; 2], holding: [false; 2],
+///     measured_ns: 0, faults: 0 };
 /// let limits = ArmLimits { lower: [-3.0; 7], upper: [3.0; 7], velocity: [1.0; 7],
 ///     acceleration: [4.0; 7], jerk: [20.0; 7] };
 /// let mut stack = LockstepStack::new(Ideal(state), InterpConfig::new([limits; 2])).unwrap();

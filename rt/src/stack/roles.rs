@@ -41,6 +41,56 @@ fn run_on_grid(
     }
 }
 
+/// The interpolator's fault transitions, for the operator: each is printed, but a fault
+/// that comes and goes faster than once a second is summarised instead of flooding.
+#[derive(Default)]
+struct FaultReports {
+    last_ns: Option<u64>,
+    suppressed: u64,
+}
+
+impl FaultReports {
+    fn transition(&mut self, now_ns: u64, faulted: bool, robot_faults: u32) {
+        if self.recent(now_ns) {
+            self.suppressed += 1;
+            return;
+        }
+        self.report(now_ns, faulted, robot_faults);
+    }
+
+    fn recent(&self, now_ns: u64) -> bool {
+        self.last_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) < 1_000_000_000)
+    }
+
+    /// Called every tick: once the quiet second is over, says where things stand now.
+    fn flush(&mut self, now_ns: u64, faulted: bool, robot_faults: u32) {
+        if self.suppressed > 0 && !self.recent(now_ns) {
+            self.report(now_ns, faulted, robot_faults);
+        }
+    }
+
+    fn report(&mut self, now_ns: u64, faulted: bool, robot_faults: u32) {
+        self.last_ns = Some(now_ns);
+        let more = std::mem::take(&mut self.suppressed);
+        let more = if more > 0 {
+            format!(" ({more} more fault changes in the second before)")
+        } else {
+            String::new()
+        };
+        if faulted && robot_faults != 0 {
+            eprintln!(
+                "tactus interp: fault: {}; commanding stopped{more}",
+                tactus_ipc::fault::describe(robot_faults)
+            );
+        } else if faulted {
+            eprintln!("tactus interp: fault: robot samples stopped; commanding stopped{more}");
+        } else {
+            eprintln!("tactus interp: samples are back; holding where the robot is{more}");
+        }
+    }
+}
+
 /// Commands the robot refused (the interpolator validates them; the robot still checks).
 #[derive(Default)]
 struct Refusals {
@@ -53,7 +103,7 @@ impl Refusals {
     fn send(&mut self, backend: &mut dyn RobotBackend, cmd: &JointCommand) {
         if let Err(e) = backend.send_command(&RobotCommand::from_message(cmd)) {
             if self.count == 0 {
-                eprintln!("tactus sim: refused a command: {e}");
+                eprintln!("tactus robot: refused a command: {e}");
             }
             self.count += 1;
         }
@@ -61,7 +111,7 @@ impl Refusals {
 
     fn report(&self) {
         if self.count > 0 {
-            eprintln!("tactus sim: refused {} commands in all", self.count);
+            eprintln!("tactus robot: refused {} commands in all", self.count);
         }
     }
 }
@@ -82,6 +132,7 @@ pub fn run_robot(
     let states = bus.publisher::<RobotStateTopic>()?;
     let limit = config.robot.ticks.unwrap_or(u64::MAX);
     let mut refusals = Refusals::default();
+    let max_age_ns = config.max_state_age_ns();
     if config.realtime() {
         let mut latency = Histogram::new();
         let opts = config.rt_options(Role::Robot);
@@ -98,7 +149,10 @@ pub fn run_robot(
             // Robot time follows the wall clock: after an overrun, catch up the lost steps.
             let target_tick = (deadline - start) / 1_000_000 + 1;
             backend.advance_to(Tick(target_tick.min(limit)))?;
-            states.send(&backend.read_state()?.to_message(os::monotonic_ns()))?;
+            let mut state = backend.read_state()?;
+            let now = os::monotonic_ns();
+            state.mark_if_older_than(now, max_age_ns);
+            states.send(&state.to_message(now))?;
             Ok(if backend.tick().0 >= limit {
                 Flow::Stop
             } else {
@@ -316,15 +370,15 @@ pub fn run_interp(
         let opts = config.rt_options(Role::Interp);
         warn_all(Role::Interp, prepare_thread(&opts));
         let mut was_faulted = false;
+        let mut reports = FaultReports::default();
         let stats = run_on_grid(&opts, grid_start(), |_, _| {
             if interp.faulted() != was_faulted {
-                // Rare (a transition), so reporting from the loop costs nothing in steady state.
+                // Rare (a transition), so reporting from the loop costs nothing in steady
+                // state; a flapping fault is reported at most once a second.
                 was_faulted = interp.faulted();
-                if was_faulted {
-                    eprintln!("tactus interp: fault: robot samples stopped; commanding stopped");
-                } else {
-                    eprintln!("tactus interp: samples are back; holding where the robot is");
-                }
+                reports.transition(os::monotonic_ns(), was_faulted, interp.robot_faults());
+            } else {
+                reports.flush(os::monotonic_ns(), was_faulted, interp.robot_faults());
             }
             let sample = samples.latest()?;
             batch.fill(&goals, interp.goal_room())?;

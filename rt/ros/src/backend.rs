@@ -1,0 +1,829 @@
+//! [`RosBaxter`]: a real Baxter over ROS 1, as a [`RobotBackend`].
+//!
+//! The network never touches the caller's (1 kHz) thread. A tokio runtime of its own receives
+//! every topic in one task, turns each message into a fixed-size [`Inbound`] and pushes it
+//! into a lock-free SPSC ring (`rtrb`); a writer thread pops [`Outbound`] commands from a
+//! second ring and publishes them. The backend's methods only pop, push and unpark the writer
+//! (an atomic swap, and a futex wake only when the writer sleeps): no lock, no allocation, no
+//! socket. A stalled socket fills a ring, which the backend counts and reports; it never
+//! blocks the loop.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use roslibrust::ros1::{NodeHandle, Publisher, Subscriber};
+use tactus_ipc::robot::{BackendError, RobotBackend, RobotClock, RobotCommand, RobotState};
+use tactus_ipc::{ARM_JOINTS, ArmLimits, ArmMode, Side, Tick, fault};
+use tactus_rt::os::monotonic_ns;
+
+use crate::convert::{ArmJoints, JointStateReader, joint_command};
+use crate::guard::CommandGuard;
+use crate::msg::{baxter_core_msgs as bx, sensor_msgs, std_msgs};
+use crate::settings::RosSettings;
+use crate::{RosError, topics};
+
+/// Capacity of each ring between the loop and the ROS threads: 100 Hz states are drained
+/// every millisecond, so 64 is more than half a second of every topic together.
+const RING: usize = 64;
+
+/// A message from the robot, as the loop takes it in.
+// Fixed-size ring slots: boxing the joint state would allocate per message.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy)]
+pub enum Inbound {
+    /// `/robot/joint_states`, with its arrival time [monotonic ns].
+    Joints(ArmJoints, u64),
+    /// `/robot/state` as fault bits (0 healthy).
+    Health(u32),
+    /// A gripper's position [%] and whether it is calibrated.
+    Gripper(Side, f64, bool),
+    /// A cuff squeezed (zero-gravity) or let go.
+    Cuff(Side, bool),
+    /// A cuff button: lower (`false`) or upper (`true`), pressed or not.
+    Button(Side, bool, bool),
+}
+
+/// A command for the writer thread.
+#[derive(Debug, Clone, Copy)]
+enum Outbound {
+    Arm(Side, [f64; ARM_JOINTS]),
+    GripperGo(Side, f64),
+}
+
+/// What crossed the network, counted by the ROS threads (read at any time).
+#[derive(Debug, Default)]
+pub struct IoCounters {
+    /// Joint-state messages received.
+    pub joint_states: AtomicU64,
+    /// Messages that could not be used (missing joints, NaN, undecodable).
+    pub bad_messages: AtomicU64,
+    /// Messages lost because the loop's ring was full.
+    pub inbound_lost: AtomicU64,
+    /// Arm commands published.
+    pub commands_published: AtomicU64,
+    /// Commands whose publishing failed.
+    pub publish_errors: AtomicU64,
+    /// The longest time between two joint states [ns].
+    pub max_state_gap_ns: AtomicU64,
+}
+
+impl IoCounters {
+    /// One line for the operator.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} joint states (longest gap {:.1} ms, {} unusable, {} lost in the ring), {} arm commands published ({} failed)",
+            self.joint_states.load(Ordering::Relaxed),
+            self.max_state_gap_ns.load(Ordering::Relaxed) as f64 / 1e6,
+            self.bad_messages.load(Ordering::Relaxed),
+            self.inbound_lost.load(Ordering::Relaxed),
+            self.commands_published.load(Ordering::Relaxed),
+            self.publish_errors.load(Ordering::Relaxed),
+        )
+    }
+}
+
+/// The robot's fault bits of an `AssemblyState`.
+pub fn health_bits(state: &bx::AssemblyState) -> u32 {
+    let mut f = 0;
+    if !state.enabled {
+        f |= fault::ROBOT_DISABLED;
+    }
+    if state.stopped {
+        f |= fault::ROBOT_ESTOP;
+    }
+    if state.error {
+        f |= fault::ROBOT_ERROR;
+    }
+    f
+}
+
+/// What to do about an `AssemblyState` that is not enabled, in words for an operator.
+pub fn not_enabled_advice(state: &bx::AssemblyState) -> RosError {
+    if state.stopped {
+        let source = match state.estop_source {
+            bx::AssemblyState::ESTOP_SOURCE_USER => "the red e-stop button",
+            bx::AssemblyState::ESTOP_SOURCE_FAULT => "a joint fault",
+            bx::AssemblyState::ESTOP_SOURCE_BRAIN => "a lapse of the robot's heartbeat",
+            _ => "an unknown source",
+        };
+        RosError::EStopped {
+            by: source,
+            button_held: state.estop_button == bx::AssemblyState::ESTOP_BUTTON_PRESSED,
+        }
+    } else if state.error {
+        RosError::RobotError
+    } else {
+        RosError::Disabled
+    }
+}
+
+struct Publishers {
+    command: [Publisher<bx::JointCommand>; 2],
+    gripper: [Publisher<bx::EndEffectorCommand>; 2],
+    gripper_id: [u32; 2],
+}
+
+/// Baxter over ROS 1.
+pub struct RosBaxter {
+    describe: String,
+    mode_value: i32,
+    inbound: rtrb::Consumer<Inbound>,
+    outbound: rtrb::Producer<Outbound>,
+    writer: std::thread::Thread,
+    writer_join: Option<JoinHandle<()>>,
+    shutdown: Arc<AtomicBool>,
+    runtime: Option<tokio::runtime::Runtime>,
+    node: Option<NodeHandle>,
+    counters: Arc<IoCounters>,
+    guard: CommandGuard,
+    state: RobotState,
+    gripper_calibrated: [bool; 2],
+    gripper_sent: [Option<f64>; 2],
+    buttons: [[bool; 2]; 2],
+    commands_lost: u64,
+}
+
+impl RosBaxter {
+    /// Connects to the robot: the master, then the robot's first joint state and
+    /// `/robot/state`; enables it if `settings.enable` (and only then); sends each arm's
+    /// command timeout. Fails with what is wrong and what to do: no master, robot topics
+    /// absent, robot disabled or e-stopped.
+    pub fn connect(
+        settings: &RosSettings,
+        limits: [ArmLimits; 2],
+        max_state_age_ns: u64,
+    ) -> Result<RosBaxter, RosError> {
+        settings.validate()?;
+        let master = settings.master_uri()?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("tactus-ros")
+            .enable_all()
+            .build()
+            .map_err(|e| RosError::Io(format!("starting the ROS threads: {e}")))?;
+        let (inbound_tx, inbound) = rtrb::RingBuffer::new(RING);
+        let (outbound, outbound_rx) = rtrb::RingBuffer::new(RING);
+        let counters = Arc::new(IoCounters::default());
+        let timeout = Duration::from_secs_f64(settings.connect_timeout_s);
+        let (node, publishers, first) = runtime.block_on(open(
+            settings,
+            &master,
+            timeout,
+            inbound_tx,
+            counters.clone(),
+        ))?;
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let writer_join = {
+            let shutdown = shutdown.clone();
+            let counters = counters.clone();
+            let handle = runtime.handle().clone();
+            let mode = settings.mode.wire_value();
+            std::thread::Builder::new()
+                .name("tactus-ros-writer".into())
+                .spawn(move || {
+                    write_commands(outbound_rx, publishers, handle, mode, shutdown, counters)
+                })
+                .map_err(|e| RosError::Io(format!("starting the ROS writer: {e}")))?
+        };
+        let mut guard = CommandGuard::new(limits, settings.max_step_rad, max_state_age_ns);
+        guard.measured(&first.joints.position, first.arrived_ns);
+        guard.health(first.health);
+        let state = RobotState {
+            tick: Tick(0),
+            position: first.joints.position,
+            velocity: first.joints.velocity,
+            effort: first.joints.effort,
+            gripper: [0.0; 2],
+            mode: [ArmMode::Position; 2],
+            holding: [false; 2],
+            measured_ns: first.arrived_ns,
+            faults: first.health,
+        };
+        Ok(RosBaxter {
+            describe: format!("Baxter over ROS 1 at {master}"),
+            mode_value: settings.mode.wire_value(),
+            inbound,
+            outbound,
+            writer: writer_join.thread().clone(),
+            writer_join: Some(writer_join),
+            shutdown,
+            runtime: Some(runtime),
+            node: Some(node),
+            counters,
+            guard,
+            state,
+            gripper_calibrated: [false; 2],
+            gripper_sent: [None; 2],
+            buttons: [[false; 2]; 2],
+            commands_lost: 0,
+        })
+    }
+
+    /// What crossed the network so far.
+    pub fn counters(&self) -> &IoCounters {
+        &self.counters
+    }
+
+    /// Commands dropped because the writer's ring was full (a stalled socket).
+    pub fn commands_lost(&self) -> u64 {
+        self.commands_lost
+    }
+
+    /// The cuff buttons of one arm as last reported: (lower, upper), pressed or not.
+    pub fn cuff_buttons(&self, side: Side) -> (bool, bool) {
+        let b = self.buttons[side.index()];
+        (b[0], b[1])
+    }
+
+    /// The `JointCommand.mode` this backend sends.
+    pub fn mode_value(&self) -> i32 {
+        self.mode_value
+    }
+
+    fn take_in(&mut self) {
+        while let Ok(msg) = self.inbound.pop() {
+            match msg {
+                Inbound::Joints(j, at) => {
+                    self.guard.measured(&j.position, at);
+                    self.state.position = j.position;
+                    self.state.velocity = j.velocity;
+                    self.state.effort = j.effort;
+                    self.state.measured_ns = at;
+                }
+                Inbound::Health(bits) => {
+                    self.guard.health(bits);
+                    self.state.faults = bits;
+                }
+                Inbound::Gripper(side, position, calibrated) => {
+                    self.state.gripper[side.index()] = position;
+                    self.gripper_calibrated[side.index()] = calibrated;
+                }
+                Inbound::Cuff(side, squeezed) => {
+                    let mode = if squeezed {
+                        ArmMode::ZeroGravity
+                    } else {
+                        ArmMode::Position
+                    };
+                    if self.state.mode[side.index()] != mode {
+                        // Moved by hand meanwhile: the next command starts at the measurement.
+                        self.guard.reset(side);
+                    }
+                    self.state.mode[side.index()] = mode;
+                }
+                Inbound::Button(side, upper, pressed) => {
+                    self.buttons[side.index()][usize::from(upper)] = pressed;
+                }
+            }
+        }
+    }
+
+    fn push(&mut self, out: Outbound) -> Result<(), BackendError> {
+        if self.outbound.push(out).is_err() {
+            self.commands_lost += 1;
+            return Err(BackendError::Disconnected(
+                "the ROS writer is not keeping up (command ring full): is the network stalled?"
+                    .into(),
+            ));
+        }
+        self.writer.unpark();
+        Ok(())
+    }
+}
+
+impl RobotBackend for RosBaxter {
+    fn describe(&self) -> String {
+        self.describe.clone()
+    }
+
+    fn clock(&self) -> RobotClock {
+        RobotClock::Own
+    }
+
+    fn tick(&self) -> Tick {
+        self.state.tick
+    }
+
+    fn advance_to(&mut self, tick: Tick) -> Result<(), BackendError> {
+        self.take_in();
+        self.state.tick = self.state.tick.max(tick);
+        if self.shutdown.load(Ordering::Relaxed) {
+            return Err(BackendError::Disconnected("the ROS threads stopped".into()));
+        }
+        Ok(())
+    }
+
+    fn read_state(&mut self) -> Result<RobotState, BackendError> {
+        Ok(self.state)
+    }
+
+    fn send_command(&mut self, command: &RobotCommand) -> Result<(), BackendError> {
+        let now = monotonic_ns();
+        for side in Side::BOTH {
+            let Some(arm) = &command.arms[side.index()] else {
+                continue;
+            };
+            if self.state.mode[side.index()] == ArmMode::ZeroGravity {
+                // Held by its cuff: the person moves it; nothing is commanded.
+                continue;
+            }
+            self.guard.check(side, command.tick, &arm.position, now)?;
+            self.push(Outbound::Arm(side, arm.position))?;
+        }
+        for side in Side::BOTH {
+            let Some(target) = command.grippers[side.index()] else {
+                continue;
+            };
+            if !(0.0..=100.0).contains(&target) {
+                return Err(BackendError::GripperOutOfRange {
+                    side,
+                    value: target,
+                });
+            }
+            let changed = self.gripper_sent[side.index()].is_none_or(|g| (g - target).abs() > 0.5);
+            if !changed {
+                continue;
+            }
+            if !self.gripper_calibrated[side.index()] {
+                return Err(BackendError::NotReady(format!(
+                    "the {side} gripper is not calibrated (run with --calibrate-grippers)"
+                )));
+            }
+            self.push(Outbound::GripperGo(side, target))?;
+            self.gripper_sent[side.index()] = Some(target);
+        }
+        Ok(())
+    }
+
+    fn set_mode(&mut self, side: Side, mode: ArmMode) -> Result<(), BackendError> {
+        match mode {
+            ArmMode::Position => Ok(()),
+            ArmMode::ZeroGravity => Err(BackendError::NotReady(format!(
+                "Baxter's {side} arm enters zero-gravity only while its cuff is squeezed"
+            ))),
+        }
+    }
+}
+
+impl Drop for RosBaxter {
+    /// Stops commanding (the robot's own command timeout then holds the arms) and leaves the
+    /// ROS graph.
+    fn drop(&mut self) {
+        self.shutdown.store(true, Ordering::Relaxed);
+        self.writer.unpark();
+        if let Some(j) = self.writer_join.take() {
+            let _ = j.join();
+        }
+        self.node.take();
+        if let Some(rt) = self.runtime.take() {
+            rt.shutdown_timeout(Duration::from_secs(1));
+        }
+        eprintln!("tactus robot: ROS: {}", self.counters.summary());
+    }
+}
+
+/// What the robot said first.
+struct First {
+    joints: ArmJoints,
+    arrived_ns: u64,
+    health: u32,
+}
+
+struct Subscriptions {
+    joints: Subscriber<sensor_msgs::JointState>,
+    robot: Subscriber<bx::AssemblyState>,
+    gripper: [Subscriber<bx::EndEffectorState>; 2],
+    cuff: [Subscriber<bx::DigitalIOState>; 2],
+    lower: [Subscriber<bx::DigitalIOState>; 2],
+    upper: [Subscriber<bx::DigitalIOState>; 2],
+}
+
+async fn within<T, E>(
+    timeout: Duration,
+    what: impl FnOnce() -> RosError,
+    fut: impl std::future::Future<Output = Result<T, E>>,
+    err: impl FnOnce(E) -> RosError,
+) -> Result<T, RosError> {
+    match tokio::time::timeout(timeout, fut).await {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(err(e)),
+        Err(_) => Err(what()),
+    }
+}
+
+/// Joins the ROS graph, waits for the robot and starts the reader task.
+async fn open(
+    settings: &RosSettings,
+    master: &str,
+    timeout: Duration,
+    inbound: rtrb::Producer<Inbound>,
+    counters: Arc<IoCounters>,
+) -> Result<(NodeHandle, Publishers, First), RosError> {
+    let unreachable = |detail: String| RosError::MasterUnreachable {
+        uri: master.to_string(),
+        detail,
+    };
+    let node = within(
+        timeout,
+        || unreachable(format!("no answer in {timeout:?}")),
+        NodeHandle::new(master, &settings.node_name),
+        |e| unreachable(e.to_string()),
+    )
+    .await?;
+    let ros = |e: roslibrust::ros1::NodeError| RosError::Io(e.to_string());
+    let both = |side_topic: fn(Side) -> String| [side_topic(Side::Left), side_topic(Side::Right)];
+    let mut subs = Subscriptions {
+        joints: node.subscribe(topics::JOINT_STATES, 8).await.map_err(ros)?,
+        robot: node.subscribe(topics::ROBOT_STATE, 4).await.map_err(ros)?,
+        gripper: sub_pair(&node, both(topics::gripper_state)).await?,
+        cuff: sub_pair(&node, both(topics::cuff)).await?,
+        lower: sub_pair(&node, both(topics::lower_button)).await?,
+        upper: sub_pair(&node, both(topics::upper_button)).await?,
+    };
+    let command = [
+        node.advertise(&topics::joint_command(Side::Left), 1, false)
+            .await
+            .map_err(ros)?,
+        node.advertise(&topics::joint_command(Side::Right), 1, false)
+            .await
+            .map_err(ros)?,
+    ];
+    let gripper = [
+        node.advertise(&topics::gripper_command(Side::Left), 4, false)
+            .await
+            .map_err(ros)?,
+        node.advertise(&topics::gripper_command(Side::Right), 4, false)
+            .await
+            .map_err(ros)?,
+    ];
+    let command_timeout: [Publisher<std_msgs::Float64>; 2] = [
+        node.advertise(&topics::command_timeout(Side::Left), 1, true)
+            .await
+            .map_err(ros)?,
+        node.advertise(&topics::command_timeout(Side::Right), 1, true)
+            .await
+            .map_err(ros)?,
+    ];
+    let no_state = || RosError::NoRobot {
+        master: master.to_string(),
+        waited_s: timeout.as_secs_f64(),
+    };
+    let mut reader = JointStateReader::new();
+    let first_joints = within(
+        timeout,
+        no_state,
+        async {
+            loop {
+                match subs.joints.next().await {
+                    Some(Ok(msg)) => match reader.read(&msg) {
+                        Ok(j) => return Ok((j, monotonic_ns())),
+                        Err(e) => return Err(e),
+                    },
+                    Some(Err(_)) => continue,
+                    None => return Err(RosError::Io("joint-state subscription closed".into())),
+                }
+            }
+        },
+        |e| e,
+    )
+    .await?;
+    let mut assembly = within(
+        timeout,
+        no_state,
+        async {
+            loop {
+                match subs.robot.next().await {
+                    Some(Ok(s)) => return Ok(s),
+                    // Lagged (older states dropped) or undecodable: the next one may do; the
+                    // wait's timeout ends it otherwise.
+                    Some(Err(_)) => continue,
+                    None => return Err(RosError::Io("/robot/state subscription closed".into())),
+                }
+            }
+        },
+        |e| e,
+    )
+    .await?;
+    if health_bits(&assembly) != 0 {
+        if !settings.enable {
+            return Err(not_enabled_advice(&assembly));
+        }
+        assembly = enable(&node, &mut subs.robot, assembly, timeout).await?;
+    }
+    for p in &command_timeout {
+        p.publish(&std_msgs::Float64 {
+            data: settings.command_timeout_s,
+        })
+        .await
+        .map_err(|e| RosError::Io(e.to_string()))?;
+    }
+    // The robot's command subscriptions connect a moment after we advertise: commands sent
+    // before then would be lost, so wait until each arm's is there.
+    let deadline = tokio::time::Instant::now() + timeout;
+    while !command.iter().all(Publisher::has_connected_clients) {
+        if tokio::time::Instant::now() > deadline {
+            return Err(RosError::NoRobot {
+                master: master.to_string(),
+                waited_s: timeout.as_secs_f64(),
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    check_single_commander(master, &settings.node_name).await?;
+    let gripper_id = gripper_ids(&node, timeout).await;
+    let publishers = Publishers {
+        command,
+        gripper,
+        gripper_id,
+    };
+    if settings.calibrate_grippers {
+        calibrate_grippers(&publishers, &mut subs.gripper, timeout).await?;
+    }
+    let first = First {
+        joints: first_joints.0,
+        arrived_ns: first_joints.1,
+        health: health_bits(&assembly),
+    };
+    tokio::spawn(read_topics(
+        subs,
+        reader,
+        inbound,
+        counters,
+        command_timeout,
+    ));
+    tokio::spawn(keep_nodelay());
+    Ok((node, publishers, first))
+}
+
+async fn sub_pair<T: roslibrust::RosMessageType>(
+    node: &NodeHandle,
+    topics: [String; 2],
+) -> Result<[Subscriber<T>; 2], RosError> {
+    let ros = |e: roslibrust::ros1::NodeError| RosError::Io(e.to_string());
+    Ok([
+        node.subscribe(&topics[0], 4).await.map_err(ros)?,
+        node.subscribe(&topics[1], 4).await.map_err(ros)?,
+    ])
+}
+
+/// Enables the robot as Rethink's SDK does: reset a released e-stop first, then repeat the
+/// enable request until `/robot/state` agrees.
+async fn enable(
+    node: &NodeHandle,
+    states: &mut Subscriber<bx::AssemblyState>,
+    mut state: bx::AssemblyState,
+    timeout: Duration,
+) -> Result<bx::AssemblyState, RosError> {
+    let ros = |e: roslibrust::ros1::NodeError| RosError::Io(e.to_string());
+    let enable: Publisher<std_msgs::Bool> = node
+        .advertise(topics::SET_ENABLE, 1, false)
+        .await
+        .map_err(ros)?;
+    let reset: Publisher<std_msgs::Empty> = node
+        .advertise(topics::SET_RESET, 1, false)
+        .await
+        .map_err(ros)?;
+    let deadline = tokio::time::Instant::now() + timeout;
+    while health_bits(&state) != 0 {
+        if state.stopped && state.estop_button == bx::AssemblyState::ESTOP_BUTTON_PRESSED {
+            return Err(not_enabled_advice(&state));
+        }
+        if tokio::time::Instant::now() > deadline {
+            return Err(RosError::EnableFailed {
+                still: fault::describe(health_bits(&state)),
+            });
+        }
+        if state.stopped || state.error {
+            let _ = reset.publish(&std_msgs::Empty {}).await;
+        } else {
+            let _ = enable.publish(&std_msgs::Bool { data: true }).await;
+        }
+        if let Ok(Some(Ok(s))) =
+            tokio::time::timeout(Duration::from_millis(100), states.next()).await
+        {
+            state = s;
+        }
+    }
+    Ok(state)
+}
+
+/// The nodes the master lists as publishing `topic`.
+pub async fn publishers_of(
+    master: &str,
+    caller: &str,
+    topic: &str,
+) -> Result<Vec<String>, RosError> {
+    let io = |e: String| RosError::Io(format!("asking the master who publishes {topic}: {e}"));
+    let body = serde_xmlrpc::request_to_string("getSystemState", vec![caller.to_string().into()])
+        .map_err(|e| io(e.to_string()))?;
+    let text = reqwest::Client::new()
+        .post(master)
+        .body(body)
+        .send()
+        .await
+        .map_err(|e| io(e.to_string()))?
+        .text()
+        .await
+        .map_err(|e| io(e.to_string()))?;
+    type Entries = Vec<(String, Vec<String>)>;
+    let (code, message, lists) =
+        serde_xmlrpc::response_from_str::<(i32, String, Vec<Entries>)>(&text)
+            .map_err(|e| io(e.to_string()))?;
+    if code != 1 {
+        return Err(io(message));
+    }
+    Ok(lists
+        .first()
+        .and_then(|publishers| publishers.iter().find(|(t, _)| t == topic))
+        .map(|(_, nodes)| nodes.clone())
+        .unwrap_or_default())
+}
+
+/// Refuses to run beside another node that publishes the same arms' commands: two
+/// commanders make an arm jump between their targets.
+async fn check_single_commander(master: &str, name: &str) -> Result<(), RosError> {
+    let me = format!("/{name}");
+    for side in Side::BOTH {
+        let topic = topics::joint_command(side);
+        let others: Vec<String> = publishers_of(master, &me, &topic)
+            .await?
+            .into_iter()
+            .filter(|n| *n != me)
+            .collect();
+        if !others.is_empty() {
+            return Err(RosError::OtherCommander {
+                topic,
+                nodes: others,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Each gripper's end-effector id, from its properties (0 when none arrive).
+async fn gripper_ids(node: &NodeHandle, timeout: Duration) -> [u32; 2] {
+    let mut ids = [0; 2];
+    for side in Side::BOTH {
+        if let Ok(mut sub) = node
+            .subscribe::<bx::EndEffectorProperties>(&topics::gripper_properties(side), 1)
+            .await
+            && let Ok(Some(Ok(p))) =
+                tokio::time::timeout(timeout.min(Duration::from_secs(1)), sub.next()).await
+        {
+            ids[side.index()] = p.id;
+        }
+    }
+    ids
+}
+
+fn gripper_command(id: u32, command: &str, args: String, sequence: u32) -> bx::EndEffectorCommand {
+    bx::EndEffectorCommand {
+        id,
+        command: command.into(),
+        args,
+        sender: "tactus".into(),
+        sequence,
+    }
+}
+
+/// Calibrates each uncalibrated gripper and waits until it says it is.
+async fn calibrate_grippers(
+    publishers: &Publishers,
+    states: &mut [Subscriber<bx::EndEffectorState>; 2],
+    timeout: Duration,
+) -> Result<(), RosError> {
+    for side in Side::BOTH {
+        let i = side.index();
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let state =
+                match tokio::time::timeout(Duration::from_millis(500), states[i].next()).await {
+                    Ok(Some(Ok(s))) => Some(s),
+                    _ => None,
+                };
+            if state
+                .as_ref()
+                .is_some_and(|s| s.calibrated == bx::EndEffectorState::STATE_TRUE)
+            {
+                break;
+            }
+            if tokio::time::Instant::now() > deadline {
+                return Err(RosError::GripperCalibration { side });
+            }
+            let msg = gripper_command(publishers.gripper_id[i], "calibrate", String::new(), 1);
+            let _ = publishers.gripper[i].publish(&msg).await;
+        }
+    }
+    Ok(())
+}
+
+fn tristate(v: u8) -> bool {
+    v == bx::EndEffectorState::STATE_TRUE
+}
+
+/// Keeps Nagle's algorithm off on every connection, new ones included ([`crate::nodelay`]).
+pub async fn keep_nodelay() {
+    let mut every = tokio::time::interval(Duration::from_millis(200));
+    loop {
+        every.tick().await;
+        crate::nodelay::set_on_all_tcp_sockets();
+    }
+}
+
+/// The reader task: every topic into the loop's ring.
+async fn read_topics(
+    mut subs: Subscriptions,
+    mut reader: JointStateReader,
+    mut ring: rtrb::Producer<Inbound>,
+    counters: Arc<IoCounters>,
+    // Kept alive: a latched topic is served only while its publisher exists.
+    _latched: [Publisher<std_msgs::Float64>; 2],
+) {
+    let push = |ring: &mut rtrb::Producer<Inbound>, msg: Inbound| {
+        if ring.push(msg).is_err() {
+            counters.inbound_lost.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    let bad = |counters: &IoCounters| {
+        counters.bad_messages.fetch_add(1, Ordering::Relaxed);
+    };
+    let [gl, gr] = &mut subs.gripper;
+    let [cl, cr] = &mut subs.cuff;
+    let [ll, lr] = &mut subs.lower;
+    let [ul, ur] = &mut subs.upper;
+    let mut last_state_ns: Option<u64> = None;
+    loop {
+        tokio::select! {
+            m = subs.joints.next() => match m {
+                Some(Ok(msg)) => {
+                    let at = monotonic_ns();
+                    if let Some(last) = last_state_ns.replace(at) {
+                        counters.max_state_gap_ns.fetch_max(at - last, Ordering::Relaxed);
+                    }
+                    match reader.read(&msg) {
+                        Ok(j) => {
+                            counters.joint_states.fetch_add(1, Ordering::Relaxed);
+                            push(&mut ring, Inbound::Joints(j, at));
+                        }
+                        Err(_) => bad(&counters),
+                    }
+                }
+                Some(Err(_)) => bad(&counters),
+                None => return,
+            },
+            m = subs.robot.next() => match m {
+                Some(Ok(s)) => push(&mut ring, Inbound::Health(health_bits(&s))),
+                Some(Err(_)) => bad(&counters),
+                None => return,
+            },
+            m = gl.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Gripper(Side::Left, f64::from(s.position), tristate(s.calibrated))) },
+            m = gr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Gripper(Side::Right, f64::from(s.position), tristate(s.calibrated))) },
+            m = cl.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Cuff(Side::Left, s.state == bx::DigitalIOState::PRESSED)) },
+            m = cr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Cuff(Side::Right, s.state == bx::DigitalIOState::PRESSED)) },
+            m = ll.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Left, false, s.state == bx::DigitalIOState::PRESSED)) },
+            m = lr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Right, false, s.state == bx::DigitalIOState::PRESSED)) },
+            m = ul.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Left, true, s.state == bx::DigitalIOState::PRESSED)) },
+            m = ur.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Right, true, s.state == bx::DigitalIOState::PRESSED)) },
+        }
+    }
+}
+
+/// The writer thread: publishes what the loop pushed, sleeping (parked) while there is none.
+fn write_commands(
+    mut ring: rtrb::Consumer<Outbound>,
+    publishers: Publishers,
+    runtime: tokio::runtime::Handle,
+    mode: i32,
+    shutdown: Arc<AtomicBool>,
+    counters: Arc<IoCounters>,
+) {
+    let mut sequence = 1u32;
+    while !shutdown.load(Ordering::Relaxed) {
+        match ring.pop() {
+            Ok(Outbound::Arm(side, q)) => {
+                let msg = joint_command(side, mode, &q);
+                match runtime.block_on(publishers.command[side.index()].publish(&msg)) {
+                    Ok(()) => counters.commands_published.fetch_add(1, Ordering::Relaxed),
+                    Err(_) => counters.publish_errors.fetch_add(1, Ordering::Relaxed),
+                };
+            }
+            Ok(Outbound::GripperGo(side, position)) => {
+                sequence = sequence.wrapping_add(1);
+                let msg = gripper_command(
+                    publishers.gripper_id[side.index()],
+                    "go",
+                    serde_json::json!({ "position": position }).to_string(),
+                    sequence,
+                );
+                if runtime
+                    .block_on(publishers.gripper[side.index()].publish(&msg))
+                    .is_err()
+                {
+                    counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Err(_) => std::thread::park_timeout(Duration::from_millis(50)),
+        }
+    }
+}

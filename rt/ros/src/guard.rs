@@ -1,0 +1,328 @@
+//! The last check before a command leaves for real hardware. The interpolator already keeps
+//! every command inside the limits; this guard does not trust it. It holds the newest
+//! measurement and the robot's health, and passes a command for an arm only when
+//!
+//! - a fresh state has arrived and the robot is enabled, not e-stopped, not in error;
+//! - the first command (of a run, and after any refusal or fault) is the measured position
+//!   (within [`FIRST_COMMAND_RAD`]): no jump on connect or on recovery;
+//! - every joint is inside its position limits and within `max_step_rad` of its measured
+//!   angle, and moves within the velocity and acceleration limits from the commands before
+//!   (differences over the commands' ticks, so wall-clock jitter does not count).
+//!
+//! Pure: no I/O, no allocation on the pass path (a refusal formats its message).
+
+use tactus_ipc::robot::BackendError;
+use tactus_ipc::{ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, NUM_JOINTS, Side, TICK_S, Tick, fault};
+
+/// How far the first command may be from the measured position [rad]: sensor noise and
+/// the motion during one state's age, nothing more.
+pub const FIRST_COMMAND_RAD: f64 = 0.02;
+/// Slack on the velocity and acceleration limits for rounding in the interpolator.
+const LIMIT_SLACK: f64 = 1.02;
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Sent {
+    tick: Tick,
+    position: [f64; ARM_JOINTS],
+    /// The velocity into `position` (none for the first command after a reset).
+    velocity: Option<[f64; ARM_JOINTS]>,
+}
+
+/// The command guard of both arms.
+#[derive(Debug, Clone)]
+pub struct CommandGuard {
+    limits: [ArmLimits; 2],
+    max_step_rad: f64,
+    max_age_ns: u64,
+    measured: Option<([f64; NUM_JOINTS], u64)>,
+    health: Option<u32>,
+    sent: [Option<Sent>; 2],
+}
+
+impl CommandGuard {
+    /// A guard that has seen no state: it passes nothing yet.
+    pub fn new(limits: [ArmLimits; 2], max_step_rad: f64, max_age_ns: u64) -> CommandGuard {
+        CommandGuard {
+            limits,
+            max_step_rad,
+            max_age_ns,
+            measured: None,
+            health: None,
+            sent: [None, None],
+        }
+    }
+
+    /// A joint state arrived at `arrived_ns` (monotonic).
+    pub fn measured(&mut self, position: &[f64; NUM_JOINTS], arrived_ns: u64) {
+        self.measured = Some((*position, arrived_ns));
+    }
+
+    /// The robot's health changed ([`fault::ROBOT_DISABLED`] and friends; 0 healthy). Any
+    /// fault ends the current run of commands: the next one must start at the measurement.
+    pub fn health(&mut self, faults: u32) {
+        if faults != 0 {
+            self.sent = [None, None];
+        }
+        self.health = Some(faults);
+    }
+
+    /// Forgets the commands sent (the robot held meanwhile): the next must start at the
+    /// measurement.
+    pub fn reset(&mut self, side: Side) {
+        self.sent[side.index()] = None;
+    }
+
+    /// Whether nothing may be commanded now, and why.
+    pub fn not_ready(&self, now_ns: u64) -> Option<String> {
+        let Some((_, at)) = self.measured else {
+            return Some("no joint state from the robot yet".into());
+        };
+        match self.health {
+            None => return Some("no /robot/state from the robot yet".into()),
+            Some(f) if f != 0 => return Some(fault::describe(f)),
+            Some(_) => {}
+        }
+        let age = now_ns.saturating_sub(at);
+        (age > self.max_age_ns).then(|| {
+            format!(
+                "newest joint state is {:.1} ms old (bound {:.1} ms)",
+                age as f64 / 1e6,
+                self.max_age_ns as f64 / 1e6
+            )
+        })
+    }
+
+    /// Checks one arm's command computed for `tick`; on success it counts as sent.
+    pub fn check(
+        &mut self,
+        side: Side,
+        tick: Tick,
+        target: &[f64; ARM_JOINTS],
+        now_ns: u64,
+    ) -> Result<(), BackendError> {
+        let refuse = |guard: &mut CommandGuard, detail: String| {
+            guard.sent[side.index()] = None;
+            Err(BackendError::Unsafe { side, detail })
+        };
+        if let Some(why) = self.not_ready(now_ns) {
+            self.sent[side.index()] = None;
+            return Err(BackendError::NotReady(why));
+        }
+        let (measured, _) = self.measured.expect("checked by not_ready");
+        let limits = self.limits[side.index()];
+        let o = side.joint_offset();
+        let previous = self.sent[side.index()];
+        let step_bound = if previous.is_some() {
+            self.max_step_rad
+        } else {
+            FIRST_COMMAND_RAD
+        };
+        for j in 0..ARM_JOINTS {
+            let name = JOINT_SUFFIXES[j];
+            let q = target[j];
+            if !q.is_finite() {
+                return refuse(self, format!("{name} target is {q}"));
+            }
+            if q < limits.lower[j] || q > limits.upper[j] {
+                return refuse(
+                    self,
+                    format!(
+                        "{name} target {q:.4} rad is outside [{:.4}, {:.4}]",
+                        limits.lower[j], limits.upper[j]
+                    ),
+                );
+            }
+            let step = (q - measured[o + j]).abs();
+            if step > step_bound {
+                let what = if previous.is_some() {
+                    "step bound"
+                } else {
+                    "first command bound"
+                };
+                return refuse(
+                    self,
+                    format!(
+                        "{name} target {q:.4} rad is {step:.4} rad from the measured {:.4} rad ({what} {step_bound} rad)",
+                        measured[o + j]
+                    ),
+                );
+            }
+        }
+        let mut velocity = None;
+        if let Some(prev) = previous {
+            let ticks = tick.0.saturating_sub(prev.tick.0);
+            if ticks == 0 {
+                // The same command again (the loop had nothing newer): nothing moves.
+                return if *target == prev.position {
+                    Ok(())
+                } else {
+                    refuse(
+                        self,
+                        format!("a second, different command for tick {}", tick.0),
+                    )
+                };
+            }
+            let dt = ticks as f64 * TICK_S;
+            let v: [f64; ARM_JOINTS] = std::array::from_fn(|j| (target[j] - prev.position[j]) / dt);
+            for j in 0..ARM_JOINTS {
+                let vmax = limits.velocity[j] * LIMIT_SLACK;
+                if v[j].abs() > vmax {
+                    return refuse(
+                        self,
+                        format!(
+                            "{} would move at {:.3} rad/s (limit {:.3})",
+                            JOINT_SUFFIXES[j], v[j], limits.velocity[j]
+                        ),
+                    );
+                }
+                if let Some(pv) = prev.velocity {
+                    // Acceleration over consecutive ticks only; across a gap the robot held
+                    // meanwhile and the velocity bound is what remains.
+                    let a = (v[j] - pv[j]) / dt;
+                    if ticks == 1 && a.abs() > limits.acceleration[j] * LIMIT_SLACK + 1e-6 / dt {
+                        return refuse(
+                            self,
+                            format!(
+                                "{} would accelerate at {:.1} rad/s² (limit {:.1})",
+                                JOINT_SUFFIXES[j], a, limits.acceleration[j]
+                            ),
+                        );
+                    }
+                }
+            }
+            velocity = Some(v);
+        }
+        self.sent[side.index()] = Some(Sent {
+            tick,
+            position: *target,
+            velocity,
+        });
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const MAX_AGE: u64 = 30_000_000;
+
+    fn limits() -> ArmLimits {
+        ArmLimits {
+            lower: [-1.5; 7],
+            upper: [1.5; 7],
+            velocity: [2.0; 7],
+            acceleration: [10.0; 7],
+            jerk: [100.0; 7],
+        }
+    }
+
+    fn ready_guard(at: [f64; NUM_JOINTS]) -> CommandGuard {
+        let mut g = CommandGuard::new([limits(); 2], 0.25, MAX_AGE);
+        g.measured(&at, 1_000);
+        g.health(0);
+        g
+    }
+
+    #[test]
+    fn nothing_passes_before_a_fresh_state_and_a_healthy_robot() {
+        let mut g = CommandGuard::new([limits(); 2], 0.25, MAX_AGE);
+        let zero = [0.0; 7];
+        let err = g.check(Side::Left, Tick(1), &zero, 0).unwrap_err();
+        assert!(err.to_string().contains("no joint state"), "{err}");
+        g.measured(&[0.0; NUM_JOINTS], 1_000);
+        let err = g.check(Side::Left, Tick(1), &zero, 2_000).unwrap_err();
+        assert!(err.to_string().contains("/robot/state"), "{err}");
+        g.health(fault::ROBOT_ESTOP);
+        let err = g.check(Side::Left, Tick(1), &zero, 2_000).unwrap_err();
+        assert!(err.to_string().contains("e-stop"), "{err}");
+        g.health(0);
+        g.check(Side::Left, Tick(1), &zero, 2_000).unwrap();
+        let err = g
+            .check(Side::Left, Tick(2), &zero, 1_000 + MAX_AGE + 1)
+            .unwrap_err();
+        assert!(err.to_string().contains("ms old"), "{err}");
+    }
+
+    #[test]
+    fn the_first_command_is_the_measured_position() {
+        let mut g = ready_guard([0.3; NUM_JOINTS]);
+        let err = g.check(Side::Right, Tick(5), &[0.4; 7], 2_000).unwrap_err();
+        assert!(err.to_string().contains("first command bound"), "{err}");
+        g.check(Side::Right, Tick(5), &[0.305; 7], 2_000).unwrap();
+        // Then the usual step bound applies, and the velocity limit: 1.9 rad/s is allowed.
+        g.check(Side::Right, Tick(6), &[0.3069; 7], 3_000).unwrap();
+        // A fault ends the run: the next command must start at the measurement again.
+        g.health(fault::ROBOT_DISABLED);
+        g.health(0);
+        let err = g
+            .check(Side::Right, Tick(7), &[0.33; 7], 4_000)
+            .unwrap_err();
+        assert!(err.to_string().contains("first command bound"), "{err}");
+    }
+
+    #[test]
+    fn a_jump_a_limit_or_a_too_fast_move_is_refused() {
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        g.check(Side::Left, Tick(1), &[0.0; 7], 2_000).unwrap();
+        let mut fast = [0.0; 7];
+        fast[2] = 0.0025; // 2.5 rad/s over one tick
+        let err = g.check(Side::Left, Tick(2), &fast, 2_000).unwrap_err();
+        assert!(err.to_string().contains("e0 would move at 2.500"), "{err}");
+        // After a refusal the run starts over at the measurement.
+        g.check(Side::Left, Tick(3), &[0.0; 7], 2_000).unwrap();
+        let mut step = [0.0; 7];
+        step[0] = 0.0015;
+        g.check(Side::Left, Tick(4), &step, 2_000).unwrap();
+        let mut on = step;
+        on[0] = 0.003;
+        g.check(Side::Left, Tick(5), &on, 2_000).unwrap();
+        // From 1.5 rad/s to 0 in one tick: 1500 rad/s².
+        let err = g.check(Side::Left, Tick(6), &on, 2_000).unwrap_err();
+        assert!(err.to_string().contains("accelerate"), "{err}");
+        let mut g = ready_guard([1.45; NUM_JOINTS]);
+        let err = g.check(Side::Left, Tick(1), &[1.51; 7], 2_000).unwrap_err();
+        assert!(err.to_string().contains("outside"), "{err}");
+        // Far from the measurement mid-run: the step bound.
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        g.check(Side::Left, Tick(1), &[0.0; 7], 2_000).unwrap();
+        g.measured(&[-0.3; NUM_JOINTS], 2_500);
+        let err = g.check(Side::Left, Tick(2), &[0.0; 7], 3_000).unwrap_err();
+        assert!(err.to_string().contains("step bound"), "{err}");
+    }
+
+    proptest! {
+        /// Whatever is asked, what passes is never a jump: within the limits, within the
+        /// step bound of the measurement, and no faster than the velocity limit.
+        #[test]
+        fn what_passes_is_never_a_jump(
+            targets in proptest::collection::vec(proptest::array::uniform7(-2.0f64..2.0), 1..40),
+            ticks in proptest::collection::vec(1u64..3, 40),
+        ) {
+            let measured = [0.1; NUM_JOINTS];
+            let mut g = ready_guard(measured);
+            let mut tick = 0;
+            let mut last: Option<(u64, [f64; 7])> = None;
+            for (i, t) in targets.iter().enumerate() {
+                tick += ticks[i];
+                // Small moves near the measurement, so some pass.
+                let target: [f64; 7] = std::array::from_fn(|j| 0.1 + t[j] * 0.001);
+                if g.check(Side::Left, Tick(tick), &target, 2_000).is_ok() {
+                    for j in 0..7 {
+                        prop_assert!((target[j] - measured[j]).abs() <= 0.25);
+                        if let Some((lt, lp)) = last {
+                            let v = (target[j] - lp[j]).abs() / ((tick - lt) as f64 * TICK_S);
+                            prop_assert!(v <= 2.0 * LIMIT_SLACK + 1e-9, "{v}");
+                        } else {
+                            prop_assert!((target[j] - measured[j]).abs() <= FIRST_COMMAND_RAD);
+                        }
+                    }
+                    last = Some((tick, target));
+                } else {
+                    last = None;
+                }
+            }
+        }
+    }
+}

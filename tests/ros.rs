@@ -1,0 +1,681 @@
+//! tactus against real ROS 1: each test starts its own `roscore` (Debian's `ros-core`) on a
+//! free port, `tactus sim --ros` as the Baxter, and the tactus stack with `--robot ros`, and
+//! watches the robot's topics with a ROS client of its own (roslibrust) — or drives the
+//! simulated Baxter with a rospy program written the way Rethink's SDK does. Tests run one at
+//! a time: each runs a real-time stack, and two at once on a 2-core machine would measure
+//! each other.
+
+mod common;
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use roslibrust::ros1::NodeHandle;
+use tactus_ipc::{ARM_JOINTS, Side};
+use tactus_ros::convert::JointStateReader;
+use tactus_ros::msg::{baxter_core_msgs as bx, sensor_msgs, std_msgs};
+use tactus_ros::topics;
+use tactus_sim::poses::named_pose;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+unsafe extern "C" {
+    fn kill(pid: i32, sig: i32) -> i32;
+}
+
+/// A child in its own process group, stopped (SIGTERM to the group, then SIGKILL) when
+/// dropped; its stderr goes to a file the test can read.
+struct Proc {
+    child: Option<Child>,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn spawn(cmd: &mut Command, log: PathBuf) -> Proc {
+        use std::os::unix::process::CommandExt;
+        let file = std::fs::File::create(&log).unwrap();
+        let child = cmd
+            .stdout(file.try_clone().unwrap())
+            .stderr(file)
+            .process_group(0)
+            .spawn()
+            .unwrap_or_else(|e| {
+                panic!("starting {cmd:?}: {e} (is ros-core installed? scripts/setup.sh --deps)")
+            });
+        Proc {
+            child: Some(child),
+            log,
+        }
+    }
+
+    fn log(&self) -> String {
+        let mut s = String::new();
+        if let Ok(mut f) = std::fs::File::open(&self.log) {
+            let _ = f.read_to_string(&mut s);
+        }
+        s
+    }
+
+    fn signal(&mut self, sig: i32) {
+        if let Some(c) = &self.child {
+            // SAFETY: kill(2) on our own child's process group.
+            unsafe { kill(-(c.id() as i32), sig) };
+        }
+    }
+
+    /// Kills it at once (SIGKILL), as a crash would.
+    fn crash(&mut self) {
+        self.signal(9);
+        if let Some(mut c) = self.child.take() {
+            let _ = c.wait();
+        }
+    }
+
+    /// Stops it (SIGINT, like Ctrl-C) and returns its exit status.
+    fn interrupt(&mut self) -> std::process::ExitStatus {
+        self.signal(2);
+        let mut c = self.child.take().expect("running");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Some(status) = c.try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = c.kill();
+                return c.wait().unwrap();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn wait_for(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let c = self.child.as_mut()?;
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(s) = c.try_wait().unwrap() {
+                self.child = None;
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.child.is_some() {
+            self.signal(15);
+            if self.wait_for(Duration::from_secs(5)).is_none() {
+                self.crash();
+            }
+        }
+    }
+}
+
+/// A ROS world of one test: its folder, its master, its processes.
+struct World {
+    dir: common::Scratch,
+    master: String,
+    _roscore: Proc,
+    runtime: tokio::runtime::Runtime,
+    node: NodeHandle,
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+impl World {
+    fn new(name: &str) -> World {
+        let dir = common::scratch("ros", name);
+        let port = free_port();
+        let master = format!("http://127.0.0.1:{port}");
+        let roscore = Proc::spawn(
+            Command::new("roscore")
+                .args(["-p", &port.to_string()])
+                .env("ROS_HOME", dir.join("ros_home"))
+                .env("ROS_IP", "127.0.0.1")
+                .env_remove("ROS_HOSTNAME"),
+            dir.join("roscore.log"),
+        );
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        // The master answers once roscore is up: poll until it does.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let node = loop {
+            let attempt = runtime.block_on(async {
+                tokio::time::timeout(
+                    Duration::from_secs(2),
+                    NodeHandle::new(&master, "tactus_test"),
+                )
+                .await
+            });
+            if let Ok(Ok(node)) = attempt {
+                break node;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "roscore on port {port} did not answer in 30 s:\n{}",
+                roscore.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        World {
+            dir,
+            master,
+            _roscore: roscore,
+            runtime,
+            node,
+        }
+    }
+
+    fn tactus(&self, args: &[&str], log: &str) -> Proc {
+        Proc::spawn(
+            Command::new(env!("CARGO_BIN_EXE_tactus"))
+                .args(args)
+                .env("ROS_MASTER_URI", &self.master)
+                .env("ROS_IP", "127.0.0.1")
+                .env_remove("ROS_HOSTNAME")
+                .current_dir(&*self.dir),
+            self.dir.join(log),
+        )
+    }
+
+    fn sim(&self, extra: &[&str]) -> Proc {
+        let mut args = vec!["sim", "--ros"];
+        args.extend_from_slice(extra);
+        self.tactus(&args, "sim.log")
+    }
+
+    /// Waits for the next usable joint state; returns both arms' angles.
+    fn joints(&self, sub: &mut roslibrust::ros1::Subscriber<sensor_msgs::JointState>) -> [f64; 14] {
+        let mut reader = JointStateReader::new();
+        self.runtime.block_on(async {
+            loop {
+                let m = tokio::time::timeout(Duration::from_secs(10), sub.next())
+                    .await
+                    .expect("joint states within 10 s")
+                    .expect("subscription open");
+                if let Ok(m) = m
+                    && let Ok(j) = reader.read(&m)
+                {
+                    return j.position;
+                }
+            }
+        })
+    }
+
+    /// The robot's joint angles now (a new subscription, so nothing buffered).
+    fn fresh_joints(&self) -> [f64; 14] {
+        let mut sub = self
+            .runtime
+            .block_on(
+                self.node
+                    .subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES, 1),
+            )
+            .unwrap();
+        self.joints(&mut sub)
+    }
+
+    fn subscribe<T: roslibrust::RosMessageType>(
+        &self,
+        topic: &str,
+    ) -> roslibrust::ros1::Subscriber<T> {
+        self.runtime
+            .block_on(self.node.subscribe::<T>(topic, 64))
+            .unwrap()
+    }
+
+    fn press(&self, topic: &str, on: bool) {
+        self.runtime.block_on(async {
+            let p = self
+                .node
+                .advertise::<std_msgs::Bool>(topic, 1, true)
+                .await
+                .unwrap();
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while !p.has_connected_clients() {
+                assert!(Instant::now() < deadline, "nobody subscribes to {topic}");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            p.publish(&std_msgs::Bool { data: on }).await.unwrap();
+            // Latched and kept a moment, so the robot surely has it.
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        });
+    }
+}
+
+fn arm(q: &[f64; 14], side: Side) -> [f64; ARM_JOINTS] {
+    std::array::from_fn(|j| q[side.joint_offset() + j])
+}
+
+fn max_error(a: &[f64; ARM_JOINTS], b: &[f64; ARM_JOINTS]) -> f64 {
+    (0..ARM_JOINTS)
+        .map(|j| (a[j] - b[j]).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Polls `what` until true or the timeout; the log of `proc` in the failure message.
+fn until(timeout: Duration, proc: &Proc, mut what: impl FnMut() -> bool, why: &str) {
+    let deadline = Instant::now() + timeout;
+    while !what() {
+        assert!(Instant::now() < deadline, "{why}; log:\n{}", proc.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_for_topic(world: &World, topic: &str) {
+    let mut sub = world.subscribe::<sensor_msgs::JointState>(topic);
+    world.joints(&mut sub);
+}
+
+#[test]
+fn a_goal_over_ros_reaches_the_pose_on_time() {
+    let _one = serial();
+    let world = World::new("goal");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut up = world.tactus(
+        &[
+            "up",
+            "--robot",
+            "ros",
+            "--enable",
+            "--ros-mode",
+            "raw-position",
+            "--prefix",
+            "ros-goal",
+        ],
+        "up.log",
+    );
+    until(
+        Duration::from_secs(30),
+        &up,
+        || up.log().contains("connected to Baxter"),
+        "the stack connects",
+    );
+    let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
+    let start = arm(&world.joints(&mut states), Side::Left);
+    let target = named_pose("arms-up", Side::Left).unwrap();
+    let goal = world.tactus(
+        &[
+            "goal", "--prefix", "ros-goal", "--arm", "left", "--pose", "arms-up", "--at", "+2s",
+        ],
+        "goal.log",
+    );
+    // Watch the arm through the robot's own joint states.
+    let mut moved_at = None;
+    let mut reached_at = None;
+    let watch_from = Instant::now();
+    while watch_from.elapsed() < Duration::from_secs(10) && reached_at.is_none() {
+        let q = arm(&world.joints(&mut states), Side::Left);
+        if moved_at.is_none() && max_error(&q, &start) > 0.005 {
+            moved_at = Some(Instant::now());
+        }
+        if max_error(&q, &target) < 0.0087 {
+            reached_at = Some(Instant::now());
+        }
+    }
+    let mut goal = goal;
+    let status = goal
+        .wait_for(Duration::from_secs(10))
+        .expect("the goal client ends");
+    assert!(status.success(), "goal: {}", goal.log());
+    assert!(goal.log().contains("Reached"), "{}", goal.log());
+    let moved = moved_at.expect("the arm moved");
+    let reached = reached_at.unwrap_or_else(|| {
+        panic!(
+            "the arm reached arms-up within 0.0087 rad; up:\n{}",
+            up.log()
+        )
+    });
+    let took = (reached - moved).as_secs_f64();
+    // Planned as a 2 s move; what the joint states show (100 Hz, so ±10 ms each end).
+    assert!(
+        (1.8..=2.2).contains(&took),
+        "moved for {took:.3} s, planned 2 s"
+    );
+    assert!(up.interrupt().success(), "{}", up.log());
+    assert!(up.log().contains("arm commands published"), "{}", up.log());
+}
+
+#[test]
+fn the_stack_refuses_a_disabled_robot_and_an_unreachable_master() {
+    let _one = serial();
+    let world = World::new("refuse");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut robot = world.tactus(
+        &["robot", "--robot", "ros", "--prefix", "ros-refuse"],
+        "robot.log",
+    );
+    let status = robot
+        .wait_for(Duration::from_secs(30))
+        .expect("it gives up");
+    assert!(!status.success());
+    assert!(
+        robot.log().contains("the robot is disabled; pass --enable"),
+        "{}",
+        robot.log()
+    );
+    let port = free_port();
+    let mut nowhere = world.tactus(
+        &[
+            "robot",
+            "--robot",
+            "ros",
+            "--ros-master",
+            &format!("http://127.0.0.1:{port}"),
+            "--prefix",
+            "ros-refuse2",
+        ],
+        "nowhere.log",
+    );
+    let status = nowhere
+        .wait_for(Duration::from_secs(30))
+        .expect("it gives up");
+    assert!(!status.success());
+    assert!(
+        nowhere.log().contains("cannot be reached"),
+        "{}",
+        nowhere.log()
+    );
+}
+
+#[test]
+fn another_commander_of_the_same_arm_is_refused() {
+    let _one = serial();
+    let world = World::new("commander");
+    let _sim = world.sim(&["--start-enabled"]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    // Another node publishing the left arm's commands (it never sends any).
+    let _other = world
+        .runtime
+        .block_on(world.node.advertise::<bx::JointCommand>(
+            &topics::joint_command(Side::Left),
+            1,
+            false,
+        ))
+        .unwrap();
+    let mut robot = world.tactus(
+        &["robot", "--robot", "ros", "--prefix", "ros-commander"],
+        "robot.log",
+    );
+    let status = robot
+        .wait_for(Duration::from_secs(30))
+        .expect("it gives up");
+    assert!(!status.success());
+    let log = robot.log();
+    assert!(
+        log.contains("another node already publishes /robot/limb/left/joint_command"),
+        "{log}"
+    );
+    assert!(log.contains("/tactus_test"), "names the other node: {log}");
+}
+
+#[test]
+fn an_estop_mid_move_stops_the_commands_without_a_jump() {
+    let _one = serial();
+    let world = World::new("estop");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut up = world.tactus(
+        &[
+            "up",
+            "--robot",
+            "ros",
+            "--enable",
+            "--ros-mode",
+            "raw-position",
+            "--prefix",
+            "ros-estop",
+        ],
+        "up.log",
+    );
+    until(
+        Duration::from_secs(30),
+        &up,
+        || up.log().contains("connected to Baxter"),
+        "the stack connects",
+    );
+    let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
+    let start = arm(&world.joints(&mut states), Side::Left);
+    let _goal = world.tactus(
+        &[
+            "goal",
+            "--prefix",
+            "ros-estop",
+            "--arm",
+            "left",
+            "--pose",
+            "arms-up",
+            "--at",
+            "+3s",
+        ],
+        "goal.log",
+    );
+    until(
+        Duration::from_secs(10),
+        &up,
+        || max_error(&arm(&world.joints(&mut states), Side::Left), &start) > 0.05,
+        "the arm starts moving",
+    );
+    world.press(tactus_sim_ros::server::controls::ESTOP, true);
+    // From now on (fresh subscriptions, so nothing buffered from before counts): no
+    // commands, no motion.
+    let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Left));
+    let held = world.fresh_joints();
+    let received = world.runtime.block_on(async {
+        let mut n = 0;
+        let end = tokio::time::Instant::now() + Duration::from_secs(2);
+        while let Ok(Some(m)) = tokio::time::timeout_at(end, commands.next()).await {
+            n += usize::from(m.is_ok());
+        }
+        n
+    });
+    assert_eq!(received, 0, "commands after the e-stop; up:\n{}", up.log());
+    let after = world.fresh_joints();
+    assert!(
+        max_error(&arm(&after, Side::Left), &arm(&held, Side::Left)) < 0.005,
+        "the arm stayed where the e-stop caught it: {after:?} vs {held:?}"
+    );
+    until(
+        Duration::from_secs(5),
+        &up,
+        || up.log().contains("e-stop asserted"),
+        "the fault is reported",
+    );
+    let _ = up.interrupt();
+}
+
+#[test]
+fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
+    let _one = serial();
+    let world = World::new("stale");
+    let mut sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut up = world.tactus(
+        &["up", "--robot", "ros", "--enable", "--prefix", "ros-stale"],
+        "up.log",
+    );
+    until(
+        Duration::from_secs(30),
+        &up,
+        || up.log().contains("connected to Baxter"),
+        "the stack connects",
+    );
+    sim.crash();
+    until(
+        Duration::from_secs(5),
+        &up,
+        || up.log().contains("robot state too old"),
+        "the fault is reported",
+    );
+    // A robot that comes back (restarted: disabled, as a real one) is a fault of its own;
+    // nothing is enabled behind the operator's back.
+    let _sim2 = world.sim(&[]);
+    let mut robot_state = world.subscribe::<bx::AssemblyState>(topics::ROBOT_STATE);
+    let enabled = world.runtime.block_on(async {
+        let mut last = None;
+        let end = tokio::time::Instant::now() + Duration::from_secs(3);
+        while let Ok(Some(Ok(s))) = tokio::time::timeout_at(end, robot_state.next()).await {
+            last = Some(s.enabled);
+        }
+        last
+    });
+    assert_eq!(enabled, Some(false), "the restarted robot stays disabled");
+    let _ = up.interrupt();
+}
+
+/// The SDK-style rospy client in `tests/ros/sdk_client.py`, against `tactus sim --ros`;
+/// and `rostopic hz` on its joint states.
+#[test]
+fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
+    let _one = serial();
+    let world = World::new("rospy");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let msgs = world.dir.join("pymsg");
+    generate_python_messages(&msgs);
+    let client = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/ros/sdk_client.py");
+    let out = Command::new("/usr/bin/python3")
+        .arg(&client)
+        .env("ROS_MASTER_URI", &world.master)
+        .env("ROS_IP", "127.0.0.1")
+        .env("ROS_HOME", world.dir.join("ros_home"))
+        .env("PYTHONPATH", &msgs)
+        .output()
+        .expect("python3 runs");
+    let text = common::text(&out);
+    assert!(out.status.success(), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_str(text.lines().find(|l| l.starts_with('{')).unwrap_or("{}"))
+            .unwrap_or_else(|e| panic!("{e}: {text}"));
+    assert_eq!(report["enabled"], true, "{text}");
+    assert!(report["max_error_rad"].as_f64().unwrap() < 0.0087, "{text}");
+    assert_eq!(report["gripper_calibrated"], true, "{text}");
+    assert!(
+        (report["gripper_position"].as_f64().unwrap() - 50.0).abs() < 2.0,
+        "{text}"
+    );
+    let hz = Command::new("timeout")
+        .args(["6", "rostopic", "hz", "-w", "200", topics::JOINT_STATES])
+        .env("ROS_MASTER_URI", &world.master)
+        .env("ROS_IP", "127.0.0.1")
+        .env("ROS_HOME", world.dir.join("ros_home"))
+        .output()
+        .unwrap();
+    let hz_text = common::text(&hz);
+    let rate: f64 = hz_text
+        .lines()
+        .rev()
+        .filter_map(|l| l.trim().strip_prefix("average rate: "))
+        .find_map(|r| r.trim().parse().ok())
+        .unwrap_or_else(|| panic!("rostopic hz printed no rate: {hz_text}"));
+    assert!((95.0..=105.0).contains(&rate), "joint states at {rate} Hz");
+}
+
+/// Python classes of `baxter_core_msgs` from the repository's `.msg` files, with Debian's
+/// `genpy` (as `catkin_make` would make them on a workstation).
+fn generate_python_messages(out: &Path) {
+    let msg = Path::new(env!("CARGO_MANIFEST_DIR")).join("../rt/ros/msg");
+    let pkg = out.join("baxter_core_msgs");
+    let dest = pkg.join("msg");
+    std::fs::create_dir_all(&dest).unwrap();
+    std::fs::write(pkg.join("__init__.py"), "").unwrap();
+    let files: Vec<PathBuf> = std::fs::read_dir(msg.join("baxter_core_msgs/msg"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    let genpy = |args: &[&std::ffi::OsStr]| {
+        let o = Command::new("/usr/bin/python3")
+            .args(args)
+            .output()
+            .expect("python3 runs");
+        assert!(
+            o.status.success(),
+            "genpy (python3-genpy): {}",
+            common::text(&o)
+        );
+    };
+    let mut args: Vec<std::ffi::OsString> = vec![
+        "/usr/lib/genpy/genmsg_py.py".into(),
+        "-p".into(),
+        "baxter_core_msgs".into(),
+        "-o".into(),
+        dest.clone().into(),
+        format!(
+            "-Ibaxter_core_msgs:{}",
+            msg.join("baxter_core_msgs/msg").display()
+        )
+        .into(),
+        format!("-Istd_msgs:{}", msg.join("std_msgs/msg").display()).into(),
+        format!(
+            "-Igeometry_msgs:{}",
+            msg.join("geometry_msgs/msg").display()
+        )
+        .into(),
+    ];
+    args.extend(files.iter().map(|f| f.clone().into_os_string()));
+    genpy(&args.iter().map(|a| a.as_os_str()).collect::<Vec<_>>());
+    genpy(&[
+        "/usr/lib/genpy/genmsg_py.py".as_ref(),
+        "--initpy".as_ref(),
+        "-o".as_ref(),
+        dest.as_os_str(),
+    ]);
+}
+
+/// A command the robot gets but that would be a jump is refused by the backend even if
+/// the interpolator were to send it; covered by the guard's unit and property tests. Here:
+/// the first commands reaching the simulated robot start at its measured position.
+#[test]
+fn the_first_command_is_the_measured_position() {
+    let _one = serial();
+    let world = World::new("first");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
+    let measured = world.joints(&mut states);
+    let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Right));
+    let mut up = world.tactus(
+        &["up", "--robot", "ros", "--enable", "--prefix", "ros-first"],
+        "up.log",
+    );
+    let first = world.runtime.block_on(async {
+        loop {
+            match tokio::time::timeout(Duration::from_secs(30), commands.next()).await {
+                Ok(Some(Ok(m))) => return m,
+                Ok(Some(Err(_))) => continue,
+                _ => return bx::JointCommand::default(),
+            }
+        }
+    });
+    assert_eq!(first.names.len(), 7, "a command arrived; up:\n{}", up.log());
+    let expected = arm(&measured, Side::Right);
+    for j in 0..ARM_JOINTS {
+        assert!(
+            (first.command[j] - expected[j]).abs() < 0.001,
+            "joint {j}: {} vs measured {}",
+            first.command[j],
+            expected[j]
+        );
+    }
+    assert_eq!(first.mode, bx::JointCommand::POSITION_MODE);
+    let _ = up.interrupt();
+}
