@@ -26,6 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         exe: Supervisor::locate_tactus()?,
         prefix: format!("example-dance-{}", std::process::id()),
         model: Default::default(),
+        robot: Default::default(),
         tracker: Default::default(),
         duration_s: None,
         recording: None,

@@ -124,7 +124,7 @@ impl Drop for Proc {
 struct World {
     dir: common::Scratch,
     master: String,
-    _roscore: Proc,
+    roscore: Proc,
     runtime: tokio::runtime::Runtime,
     node: NodeHandle,
 }
@@ -178,10 +178,23 @@ impl World {
         World {
             dir,
             master,
-            _roscore: roscore,
+            roscore,
             runtime,
             node,
         }
+    }
+
+    /// Kills the master as a crash would. roscore runs rosmaster in a session of its own,
+    /// so it is found by its port.
+    fn kill_master(&mut self) {
+        let port = self.master.rsplit(':').next().unwrap().to_string();
+        let pattern = format!("rosmaster --core -p {port}");
+        let found = Command::new("pkill")
+            .args(["-9", "-f", &pattern])
+            .status()
+            .unwrap();
+        assert!(found.success(), "no rosmaster on port {port}");
+        self.roscore.crash();
     }
 
     fn tactus(&self, args: &[&str], log: &str) -> Proc {
@@ -203,9 +216,22 @@ impl World {
     }
 
     /// Waits for the next usable joint state; returns both arms' angles.
+    /// The newest joint state of `sub`: what it buffered is skipped (a reader slower than
+    /// 100 Hz would otherwise fall ever further behind); waits when nothing is there.
     fn joints(&self, sub: &mut roslibrust::ros1::Subscriber<sensor_msgs::JointState>) -> [f64; 14] {
         let mut reader = JointStateReader::new();
         self.runtime.block_on(async {
+            let mut newest = None;
+            while let Ok(Some(m)) = tokio::time::timeout(Duration::ZERO, sub.next()).await {
+                if let Ok(m) = m
+                    && let Ok(j) = reader.read(&m)
+                {
+                    newest = Some(j.position);
+                }
+            }
+            if let Some(q) = newest {
+                return q;
+            }
             loop {
                 let m = tokio::time::timeout(Duration::from_secs(10), sub.next())
                     .await
@@ -345,13 +371,26 @@ fn a_goal_over_ros_reaches_the_pose_on_time() {
         )
     });
     let took = (reached - moved).as_secs_f64();
-    // Planned as a 2 s move; what the joint states show (100 Hz, so ±10 ms each end).
+    // Planned as a 2 s move. The joint states (100 Hz) show it from 0.005 rad after the
+    // start to 0.0087 rad before the end, which cuts the slow ends of a jerk-limited move:
+    // not sooner than 1.5 s (no jump), and not later than the plan and two states.
     assert!(
-        (1.8..=2.2).contains(&took),
+        (1.5..=2.02).contains(&took),
         "moved for {took:.3} s, planned 2 s"
     );
     assert!(up.interrupt().success(), "{}", up.log());
     assert!(up.log().contains("arm commands published"), "{}", up.log());
+    // Stopped, it commands nothing (the robot's own timeout holds the arm).
+    let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Left));
+    let after_exit = world.runtime.block_on(async {
+        let end = tokio::time::Instant::now() + Duration::from_secs(1);
+        let mut n = 0;
+        while let Ok(Some(_)) = tokio::time::timeout_at(end, commands.next()).await {
+            n += 1;
+        }
+        n
+    });
+    assert_eq!(after_exit, 0, "commands after the stack stopped");
 }
 
 #[test]
@@ -519,12 +558,24 @@ fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
         || up.log().contains("connected to Baxter"),
         "the stack connects",
     );
+    until(
+        Duration::from_secs(10),
+        &up,
+        || commands_in_a_second(&world, Side::Left) > 0,
+        "commanding",
+    );
     sim.crash();
     until(
         Duration::from_secs(5),
         &up,
         || up.log().contains("robot state too old"),
-        "the fault is reported",
+        "the interpolator's fault is reported",
+    );
+    until(
+        Duration::from_secs(5),
+        &up,
+        || up.log().contains("no joint state from the robot"),
+        "the robot's fault is reported",
     );
     // A robot that comes back (restarted: disabled, as a real one) is a fault of its own;
     // nothing is enabled behind the operator's back.
@@ -677,5 +728,163 @@ fn the_first_command_is_the_measured_position() {
         );
     }
     assert_eq!(first.mode, bx::JointCommand::POSITION_MODE);
+    let _ = up.interrupt();
+}
+
+/// `tactus dance --robot ros` to the bundled clip, against `tactus sim --ros`. That it
+/// dances and lands moves is checked; its timing, on a shared 2-core machine, is measured
+/// (`scripts/ros_figures.sh`), not asserted.
+#[test]
+fn a_dance_over_ros_lands_its_moves() {
+    let _one = serial();
+    let world = World::new("dance");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut dance = world.tactus(
+        &[
+            "dance",
+            "--robot",
+            "ros",
+            "--enable",
+            "--ros-mode",
+            "raw-position",
+            "--no-plot",
+            "--report",
+            "r.json",
+        ],
+        "dance.log",
+    );
+    let status = dance
+        .wait_for(Duration::from_secs(90))
+        .expect("the dance ends");
+    assert!(status.success(), "{}", dance.log());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(world.dir.join("r.json")).unwrap()).unwrap();
+    let landed = report["moves"].as_u64().unwrap();
+    assert!(landed >= 1, "no move landed: {report}\n{}", dance.log());
+    assert_eq!(report["rejected_goals"], 0, "{report}");
+    assert!(dance.log().contains("danced"), "{}", dance.log());
+}
+
+/// Counts the messages on `topic` over one second, on a fresh subscription.
+fn commands_in_a_second(world: &World, side: Side) -> usize {
+    let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(side));
+    world.runtime.block_on(async {
+        // Give the new subscription its connection first, and drop what it buffered then.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        while let Ok(Some(_)) = tokio::time::timeout(Duration::ZERO, commands.next()).await {}
+        let end = tokio::time::Instant::now() + Duration::from_secs(1);
+        let mut n = 0;
+        while let Ok(Some(m)) = tokio::time::timeout_at(end, commands.next()).await {
+            n += usize::from(m.is_ok());
+        }
+        n
+    })
+}
+
+#[test]
+fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
+    let _one = serial();
+    let world = World::new("commander-mid-run");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut up = world.tactus(
+        &["up", "--robot", "ros", "--enable", "--prefix", "ros-mid"],
+        "up.log",
+    );
+    until(
+        Duration::from_secs(30),
+        &up,
+        || up.log().contains("connected to Baxter"),
+        "the stack connects",
+    );
+    assert!(
+        commands_in_a_second(&world, Side::Left) > 500,
+        "commanding at 1 kHz"
+    );
+    let other = world
+        .runtime
+        .block_on(world.node.advertise::<bx::JointCommand>(
+            &topics::joint_command(Side::Left),
+            1,
+            false,
+        ))
+        .unwrap();
+    until(
+        Duration::from_secs(5),
+        &up,
+        || {
+            up.log()
+                .contains("another node commands the arms (/tactus_test)")
+        },
+        "the fault is reported",
+    );
+    assert_eq!(
+        commands_in_a_second(&world, Side::Left),
+        0,
+        "nothing commanded beside another commander"
+    );
+    drop(other);
+    until(
+        Duration::from_secs(5),
+        &up,
+        || up.log().contains("the other commander is gone"),
+        "it is seen gone",
+    );
+    until(
+        Duration::from_secs(5),
+        &up,
+        || commands_in_a_second(&world, Side::Left) > 500,
+        "commanding again",
+    );
+    let _ = up.interrupt();
+}
+
+#[test]
+fn a_master_that_dies_is_reported_and_the_robot_keeps_its_connections() {
+    let _one = serial();
+    let mut world = World::new("master-dies");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let mut up = world.tactus(
+        &["up", "--robot", "ros", "--enable", "--prefix", "ros-master"],
+        "up.log",
+    );
+    until(
+        Duration::from_secs(30),
+        &up,
+        || up.log().contains("connected to Baxter"),
+        "the stack connects",
+    );
+    // Subscribed before: once the master is gone nothing new can connect.
+    let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
+    let before = world.joints(&mut states);
+    world.kill_master();
+    until(
+        Duration::from_secs(10),
+        &up,
+        || up.log().contains("does not answer"),
+        "the master's loss is reported",
+    );
+    // ROS 1 is peer to peer: states keep coming, so it is not a fault, and nothing moves.
+    let latest = world.runtime.block_on(async {
+        let mut reader = JointStateReader::new();
+        let mut latest = None;
+        let end = tokio::time::Instant::now() + Duration::from_secs(1);
+        while let Ok(Some(m)) = tokio::time::timeout_at(end, states.next()).await {
+            if let Ok(m) = m
+                && let Ok(j) = reader.read(&m)
+            {
+                latest = Some(j.position);
+            }
+        }
+        latest
+    });
+    let after = latest.expect("states keep flowing without the master");
+    assert!(
+        max_error(&arm(&after, Side::Left), &arm(&before, Side::Left)) < 0.01,
+        "no motion"
+    );
+    assert!(!up.log().contains("robot state too old"), "{}", up.log());
     let _ = up.interrupt();
 }

@@ -44,9 +44,16 @@ pub mod fault {
     pub const ROBOT_ESTOP: u32 = 1 << 5;
     /// The robot reports an error.
     pub const ROBOT_ERROR: u32 = 1 << 6;
+    /// The robot's backend refused a command as unsafe (a jump, a limit): the arm holds, so
+    /// the interpolator must start again from where it is.
+    pub const COMMAND_REFUSED: u32 = 1 << 7;
+    /// Another program commands the same arm (two commanders make it jump between their
+    /// targets).
+    pub const OTHER_COMMANDER: u32 = 1 << 8;
     /// The bits under which nothing may be commanded: the interpolator stops, reports the
     /// fault, and starts again from the measured position once the state is healthy.
-    pub const BLOCKS_COMMANDS: u32 = STATE_OLD | ROBOT_DISABLED | ROBOT_ESTOP | ROBOT_ERROR;
+    pub const BLOCKS_COMMANDS: u32 =
+        STATE_OLD | ROBOT_DISABLED | ROBOT_ESTOP | ROBOT_ERROR | COMMAND_REFUSED | OTHER_COMMANDER;
 
     /// What the blocking bits in `faults` mean, for a message ("robot disabled, e-stop").
     pub fn describe(faults: u32) -> String {
@@ -55,6 +62,8 @@ pub mod fault {
             (ROBOT_DISABLED, "robot disabled"),
             (ROBOT_ESTOP, "e-stop asserted"),
             (ROBOT_ERROR, "robot error"),
+            (COMMAND_REFUSED, "a command was refused as unsafe"),
+            (OTHER_COMMANDER, "another node commands the same arm"),
         ];
         let found: Vec<&str> = names
             .iter()

@@ -473,6 +473,10 @@ impl Interpolator {
             "robot disabled: commanding stopped"
         } else if self.robot_faults & fault::ROBOT_ERROR != 0 {
             "robot reports an error: commanding stopped"
+        } else if self.robot_faults & fault::OTHER_COMMANDER != 0 {
+            "another node commands the same arm: commanding stopped"
+        } else if self.robot_faults & fault::COMMAND_REFUSED != 0 {
+            "the robot refused a command as unsafe: holding where it is"
         } else {
             "robot state too old: commanding stopped"
         };

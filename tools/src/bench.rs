@@ -32,6 +32,10 @@ enum BenchWhat {
     /// (internal) the subscribing side of `bench ipc`.
     #[command(hide = true)]
     IpcSub(SubArgs),
+    /// The ROS 1 backend on loopback against a rospy peer: state → command round trip,
+    /// sustained command rate, states lost, the 1 kHz loop's lateness with and without it
+    /// (needs a running master: `roscore -p 11311 &`).
+    Ros(crate::bench_ros::RosBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -149,6 +153,7 @@ impl BenchCmd {
         match &self.what {
             BenchWhat::Ipc(a) => a.run(),
             BenchWhat::IpcSub(a) => a.run(),
+            BenchWhat::Ros(a) => a.run(),
         }
     }
 }

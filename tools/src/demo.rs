@@ -111,7 +111,7 @@ impl SimCmd {
             self.process.run.seed,
         ));
         let options = tactus_sim_ros::ServeOptions {
-            master: self.process.run.ros.ros_master.clone(),
+            master: self.process.run.choice.ros.ros_master.clone(),
             node_name: self.ros.node_name.clone(),
             state_rate_hz: self.ros.state_rate,
             start_enabled: self.ros.start_enabled,

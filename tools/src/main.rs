@@ -4,6 +4,7 @@
 mod args;
 mod beats;
 mod bench;
+mod bench_ros;
 mod capture;
 mod dance;
 mod demo;

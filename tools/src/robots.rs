@@ -90,6 +90,38 @@ impl RosArgs {
     }
 }
 
+/// Which robot a job drives, and how: shared by every command that starts a stack
+/// (`tactus robot`, `sim`, `up`, `dance`).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RobotChoice {
+    /// Which robot to drive: `sim` (the built-in simulated Baxter) or `ros` (a Baxter over
+    /// ROS 1; real time only).
+    #[arg(long, value_name = "KIND", default_value = "sim", value_parser = parse_robot)]
+    pub robot: String,
+    /// A hardware robot's newest state may be this old before nothing is commanded [ms]
+    /// (Baxter reports at 100 Hz: 30 ms lets two late states pass).
+    #[arg(long, value_name = "MS", default_value_t = 30.0)]
+    pub max_state_age: f64,
+    #[command(flatten)]
+    pub ros: RosArgs,
+}
+
+impl RobotChoice {
+    /// Writes the choice into a stack's robot settings.
+    pub fn apply(&self, robot: &mut tactus_rt::stack::RobotSettings) {
+        robot.kind = self.robot.clone();
+        robot.max_state_age_ms = self.max_state_age;
+        if self.has_own_clock() {
+            robot.backend = self.ros.settings().to_table();
+        }
+    }
+
+    /// Whether the robot runs on its own clock (hardware: real time only).
+    pub fn has_own_clock(&self) -> bool {
+        self.robot == "ros"
+    }
+}
+
 /// Opens the robot a stack description names.
 pub fn open_backend(config: &StackConfig) -> Result<Box<dyn RobotBackend>> {
     Ok(match config.robot.kind.as_str() {

@@ -97,9 +97,8 @@ impl RoleArgs {
 /// How the robot runs; shared by `tactus robot`, `tactus sim` and `tactus up`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RobotRunArgs {
-    /// Which robot to drive (`sim`: the built-in simulated Baxter).
-    #[arg(long, value_name = "KIND", default_value = "sim", value_parser = crate::robots::parse_robot)]
-    pub robot: String,
+    #[command(flatten)]
+    pub choice: crate::robots::RobotChoice,
     /// Seed of the simulated robot's sensor noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -110,11 +109,6 @@ pub struct RobotRunArgs {
     /// drives time).
     #[arg(long)]
     pub paused: bool,
-    /// A hardware robot's newest state may be this old before nothing is commanded [ms].
-    #[arg(long, value_name = "MS", default_value_t = 30.0)]
-    pub max_state_age: f64,
-    #[command(flatten)]
-    pub ros: crate::robots::RosArgs,
 }
 
 impl RobotRunArgs {
@@ -122,16 +116,12 @@ impl RobotRunArgs {
     /// clock, so `--robot ros` runs in real time unless `--lockstep` was asked for (which
     /// then fails, saying why).
     fn apply(&self, config: &mut StackConfig, stack: &StackArgs) {
-        config.robot.kind = self.robot.clone();
+        self.choice.apply(&mut config.robot);
         config.robot.seed = self.seed;
         config.robot.ticks = self.ticks;
         config.robot.paused = self.paused;
-        config.robot.max_state_age_ms = self.max_state_age;
-        if self.robot == "ros" {
-            config.robot.backend = self.ros.settings().to_table();
-            if !stack.lockstep {
-                config.clock = StackClock::Realtime;
-            }
+        if self.choice.has_own_clock() && !stack.lockstep {
+            config.clock = StackClock::Realtime;
         }
     }
 }

@@ -83,6 +83,9 @@ pub struct DanceSetup {
     pub prefix: String,
     /// The robot model the stack loads.
     pub model: tactus_rt::stack::ModelSource,
+    /// Which robot the stack drives (the simulator by default; a hardware robot dances in
+    /// real time only).
+    pub robot: tactus_rt::stack::RobotSettings,
     /// The beat tracker's settings.
     pub tracker: TrackerConfig,
     /// Stop after this many seconds of audio.
@@ -199,6 +202,7 @@ impl Stack {
         let mut config = StackConfig {
             prefix: setup.prefix.clone(),
             model: setup.model.clone(),
+            robot: setup.robot.clone(),
             ..StackConfig::default()
         };
         if realtime {

@@ -43,6 +43,9 @@ pub enum Inbound {
     Cuff(Side, bool),
     /// A cuff button: lower (`false`) or upper (`true`), pressed or not.
     Button(Side, bool, bool),
+    /// Whether another node publishes an arm's commands (the master's view, checked every
+    /// second).
+    OtherCommander(bool),
 }
 
 /// A command for the writer thread.
@@ -143,6 +146,13 @@ pub struct RosBaxter {
     gripper_sent: [Option<f64>; 2],
     buttons: [[bool; 2]; 2],
     commands_lost: u64,
+    /// The guard refused a command since the last state read: the next state says so, so
+    /// the interpolator starts again from where the arm is.
+    refused: bool,
+    /// `/robot/state`'s fault bits, and [`fault::OTHER_COMMANDER`] while another node
+    /// publishes an arm's commands.
+    robot_health: u32,
+    commander_fault: u32,
 }
 
 impl RosBaxter {
@@ -157,8 +167,9 @@ impl RosBaxter {
     ) -> Result<RosBaxter, RosError> {
         settings.validate()?;
         let master = settings.master_uri()?;
+        // Two workers: a slow task (the master's XML-RPC) never holds up the states.
         let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
+            .worker_threads(2)
             .thread_name("tactus-ros")
             .enable_all()
             .build()
@@ -173,6 +184,7 @@ impl RosBaxter {
             timeout,
             inbound_tx,
             counters.clone(),
+            max_state_age_ns,
         ))?;
         let shutdown = Arc::new(AtomicBool::new(false));
         let writer_join = {
@@ -218,6 +230,9 @@ impl RosBaxter {
             gripper_sent: [None; 2],
             buttons: [[false; 2]; 2],
             commands_lost: 0,
+            refused: false,
+            robot_health: first.health,
+            commander_fault: 0,
         })
     }
 
@@ -253,8 +268,14 @@ impl RosBaxter {
                     self.state.measured_ns = at;
                 }
                 Inbound::Health(bits) => {
-                    self.guard.health(bits);
-                    self.state.faults = bits;
+                    self.robot_health = bits;
+                    self.guard.health(self.robot_health | self.commander_fault);
+                    self.state.faults = self.robot_health | self.commander_fault;
+                }
+                Inbound::OtherCommander(other) => {
+                    self.commander_fault = if other { fault::OTHER_COMMANDER } else { 0 };
+                    self.guard.health(self.robot_health | self.commander_fault);
+                    self.state.faults = self.robot_health | self.commander_fault;
                 }
                 Inbound::Gripper(side, position, calibrated) => {
                     self.state.gripper[side.index()] = position;
@@ -315,7 +336,11 @@ impl RobotBackend for RosBaxter {
     }
 
     fn read_state(&mut self) -> Result<RobotState, BackendError> {
-        Ok(self.state)
+        let mut state = self.state;
+        if std::mem::take(&mut self.refused) {
+            state.faults |= fault::COMMAND_REFUSED;
+        }
+        Ok(state)
     }
 
     fn send_command(&mut self, command: &RobotCommand) -> Result<(), BackendError> {
@@ -328,7 +353,10 @@ impl RobotBackend for RosBaxter {
                 // Held by its cuff: the person moves it; nothing is commanded.
                 continue;
             }
-            self.guard.check(side, command.tick, &arm.position, now)?;
+            if let Err(e) = self.guard.check(side, command.tick, &arm.position, now) {
+                self.refused |= matches!(e, BackendError::Unsafe { .. });
+                return Err(e);
+            }
             self.push(Outbound::Arm(side, arm.position))?;
         }
         for side in Side::BOTH {
@@ -419,6 +447,7 @@ async fn open(
     timeout: Duration,
     inbound: rtrb::Producer<Inbound>,
     counters: Arc<IoCounters>,
+    max_state_age_ns: u64,
 ) -> Result<(NodeHandle, Publishers, First), RosError> {
     let unreachable = |detail: String| RosError::MasterUnreachable {
         uri: master.to_string(),
@@ -545,12 +574,20 @@ async fn open(
         arrived_ns: first_joints.1,
         health: health_bits(&assembly),
     };
+    let (watch_tx, watch_rx) = rtrb::RingBuffer::new(4);
     tokio::spawn(read_topics(
         subs,
         reader,
         inbound,
         counters,
         command_timeout,
+        watch_rx,
+        max_state_age_ns,
+    ));
+    tokio::spawn(watch_master(
+        master.to_string(),
+        settings.node_name.clone(),
+        watch_tx,
     ));
     tokio::spawn(keep_nodelay());
     Ok((node, publishers, first))
@@ -610,6 +647,7 @@ async fn enable(
 
 /// The nodes the master lists as publishing `topic`.
 pub async fn publishers_of(
+    http: &reqwest::Client,
     master: &str,
     caller: &str,
     topic: &str,
@@ -617,7 +655,7 @@ pub async fn publishers_of(
     let io = |e: String| RosError::Io(format!("asking the master who publishes {topic}: {e}"));
     let body = serde_xmlrpc::request_to_string("getSystemState", vec![caller.to_string().into()])
         .map_err(|e| io(e.to_string()))?;
-    let text = reqwest::Client::new()
+    let text = http
         .post(master)
         .body(body)
         .send()
@@ -644,9 +682,10 @@ pub async fn publishers_of(
 /// commanders make an arm jump between their targets.
 async fn check_single_commander(master: &str, name: &str) -> Result<(), RosError> {
     let me = format!("/{name}");
+    let http = reqwest::Client::new();
     for side in Side::BOTH {
         let topic = topics::joint_command(side);
-        let others: Vec<String> = publishers_of(master, &me, &topic)
+        let others: Vec<String> = publishers_of(&http, master, &me, &topic)
             .await?
             .into_iter()
             .filter(|n| *n != me)
@@ -722,6 +761,52 @@ fn tristate(v: u8) -> bool {
     v == bx::EndEffectorState::STATE_TRUE
 }
 
+/// Every second: asks the master who publishes the arms' commands (another commander is a
+/// fault until it is gone), and says when the master stops answering or answers again. A
+/// master that is gone does not stop the robot's topics — ROS 1 connections are peer to
+/// peer — so that is reported, not a fault: the states' age decides.
+async fn watch_master(master: String, name: String, mut out: rtrb::Producer<Inbound>) {
+    let me = format!("/{name}");
+    // One client for the whole run: making one sets up TLS, milliseconds of CPU.
+    let http = reqwest::Client::new();
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    let mut master_ok = true;
+    let mut other = false;
+    loop {
+        every.tick().await;
+        let mut others = Vec::new();
+        let mut reachable = true;
+        for side in Side::BOTH {
+            match publishers_of(&http, &master, &me, &topics::joint_command(side)).await {
+                Ok(nodes) => others.extend(nodes.into_iter().filter(|n| *n != me)),
+                Err(_) => reachable = false,
+            }
+        }
+        if reachable != master_ok {
+            master_ok = reachable;
+            if reachable {
+                eprintln!("tactus robot: the ROS master at {master} answers again");
+            } else {
+                eprintln!(
+                    "tactus robot: warning: the ROS master at {master} does not answer; the robot's topics keep flowing (ROS 1 is peer to peer), but nothing new can connect"
+                );
+            }
+        }
+        if reachable && others.is_empty() == other {
+            other = !others.is_empty();
+            if other {
+                eprintln!(
+                    "tactus robot: fault: another node commands the arms ({}): commanding stopped until it is gone",
+                    others.join(", ")
+                );
+            } else {
+                eprintln!("tactus robot: the other commander is gone");
+            }
+            let _ = out.push(Inbound::OtherCommander(other));
+        }
+    }
+}
+
 /// Keeps Nagle's algorithm off on every connection, new ones included ([`crate::nodelay`]).
 pub async fn keep_nodelay() {
     let mut every = tokio::time::interval(Duration::from_millis(200));
@@ -739,6 +824,9 @@ async fn read_topics(
     counters: Arc<IoCounters>,
     // Kept alive: a latched topic is served only while its publisher exists.
     _latched: [Publisher<std_msgs::Float64>; 2],
+    // What the master watcher found, passed on in order with everything else.
+    mut watched: rtrb::Consumer<Inbound>,
+    max_state_age_ns: u64,
 ) {
     let push = |ring: &mut rtrb::Producer<Inbound>, msg: Inbound| {
         if ring.push(msg).is_err() {
@@ -752,14 +840,34 @@ async fn read_topics(
     let [cl, cr] = &mut subs.cuff;
     let [ll, lr] = &mut subs.lower;
     let [ul, ur] = &mut subs.upper;
-    let mut last_state_ns: Option<u64> = None;
+    let mut last_state_ns: Option<u64> = Some(monotonic_ns());
+    let mut states_stopped = false;
+    let mut last_health = 0;
+    let mut every = tokio::time::interval(Duration::from_millis(100));
     loop {
         tokio::select! {
+            _ = every.tick() => {
+                while let Ok(m) = watched.pop() {
+                    push(&mut ring, m);
+                }
+                // Said here, off the 1 kHz thread, whatever the interpolator is doing.
+                let age = last_state_ns.map_or(0, |t| monotonic_ns().saturating_sub(t));
+                if !states_stopped && age > max_state_age_ns.max(100_000_000) {
+                    states_stopped = true;
+                    eprintln!(
+                        "tactus robot: fault: no joint state from the robot for {:.0} ms (robot or network stopped): nothing is commanded",
+                        age as f64 / 1e6
+                    );
+                }
+            }
             m = subs.joints.next() => match m {
                 Some(Ok(msg)) => {
                     let at = monotonic_ns();
                     if let Some(last) = last_state_ns.replace(at) {
                         counters.max_state_gap_ns.fetch_max(at - last, Ordering::Relaxed);
+                    }
+                    if std::mem::take(&mut states_stopped) {
+                        eprintln!("tactus robot: joint states are back");
                     }
                     match reader.read(&msg) {
                         Ok(j) => {
@@ -773,7 +881,14 @@ async fn read_topics(
                 None => return,
             },
             m = subs.robot.next() => match m {
-                Some(Ok(s)) => push(&mut ring, Inbound::Health(health_bits(&s))),
+                Some(Ok(s)) => {
+                    let bits = health_bits(&s);
+                    if bits != last_health {
+                        last_health = bits;
+                        eprintln!("tactus robot: robot state: {}", fault::describe(bits));
+                    }
+                    push(&mut ring, Inbound::Health(bits));
+                }
                 Some(Err(_)) => bad(&counters),
                 None => return,
             },

@@ -24,8 +24,10 @@ const LIMIT_SLACK: f64 = 1.02;
 struct Sent {
     tick: Tick,
     position: [f64; ARM_JOINTS],
-    /// The velocity into `position` (none for the first command after a reset).
+    /// The velocity into `position` (none for the first command after a reset): the mean
+    /// over the `span` ticks before it, so it is the velocity at their midpoint.
     velocity: Option<[f64; ARM_JOINTS]>,
+    span: u64,
 }
 
 /// The command guard of both arms.
@@ -176,10 +178,12 @@ impl CommandGuard {
                     );
                 }
                 if let Some(pv) = prev.velocity {
-                    // Acceleration over consecutive ticks only; across a gap the robot held
-                    // meanwhile and the velocity bound is what remains.
-                    let a = (v[j] - pv[j]) / dt;
-                    if ticks == 1 && a.abs() > limits.acceleration[j] * LIMIT_SLACK + 1e-6 / dt {
+                    // Both velocities are means over their spans, so they belong to the
+                    // spans' midpoints: half of each apart. (A tick the loop skipped makes a
+                    // span of 2; taking it as 1 would overstate the acceleration by half.)
+                    let between = (ticks + prev.span) as f64 / 2.0 * TICK_S;
+                    let a = (v[j] - pv[j]) / between;
+                    if a.abs() > limits.acceleration[j] * LIMIT_SLACK + 1e-6 / between {
                         return refuse(
                             self,
                             format!(
@@ -192,10 +196,12 @@ impl CommandGuard {
             }
             velocity = Some(v);
         }
+        let span = previous.map_or(0, |p| tick.0.saturating_sub(p.tick.0));
         self.sent[side.index()] = Some(Sent {
             tick,
             position: *target,
             velocity,
+            span,
         });
         Ok(())
     }
@@ -324,5 +330,67 @@ mod tests {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod with_the_interpolator {
+    use super::*;
+    use tactus_ipc::{JointSample, Stamp, TrajectoryGoal};
+    use tactus_rt::{InterpConfig, Interpolator};
+    use tactus_sim::poses::named_pose;
+    use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
+
+    /// Everything the interpolator sends for a fast move passes, although the loop skips
+    /// commands now and then and the states arrive at 100 Hz: the guard must never stop a
+    /// good motion (a refusal holds the arm mid-move).
+    #[test]
+    fn the_guard_passes_every_command_of_a_fast_move_with_skipped_ticks() {
+        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
+        let mut interp = Interpolator::new(InterpConfig::new(limits));
+        let mut guard = CommandGuard::new(limits, 0.25, 30_000_000);
+        guard.health(0);
+        let mut q: [f64; NUM_JOINTS] = std::array::from_fn(|i| NEUTRAL[i % 7]);
+        let up = named_pose("arms-up", Side::Left).unwrap();
+        let goals = [TrajectoryGoal::target(1, Side::Left, up, 700)];
+        let mut passed = 0;
+        for t in 0..2000u64 {
+            let sample = JointSample {
+                robot: Stamp {
+                    tick: t,
+                    monotonic_ns: 0,
+                },
+                sampled: Stamp {
+                    tick: t,
+                    monotonic_ns: 0,
+                },
+                position: q,
+                ..JointSample::default()
+            };
+            let cmd = interp
+                .step(Some(&sample), if t == 0 { &goals } else { &[] })
+                .unwrap();
+            // Perfect tracking, measured at 100 Hz.
+            if t % 10 == 0 {
+                guard.measured(&q, 1_000_000 + t * 1_000_000);
+            }
+            // The loop misses a command now and then.
+            if t % 7 != 3 {
+                let target: [f64; 7] = std::array::from_fn(|j| cmd.position[j]);
+                guard
+                    .check(
+                        Side::Left,
+                        Tick(cmd.stamp.tick),
+                        &target,
+                        1_000_000 + t * 1_000_000,
+                    )
+                    .unwrap_or_else(|e| panic!("tick {t}: {e}"));
+                passed += 1;
+            }
+            q = cmd.position;
+        }
+        assert!(passed > 1500);
+        let reached: [f64; 7] = std::array::from_fn(|j| q[j]);
+        assert!((0..7).all(|j| (reached[j] - up[j]).abs() < 1e-6));
     }
 }

@@ -70,8 +70,9 @@ impl Role {
 }
 
 impl std::fmt::Display for Role {
+    /// Its subcommand (`robot`, `sampler`, `interp`), whatever robot it drives.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.stats_name())
+        f.write_str(self.subcommand())
     }
 }
 

@@ -369,16 +369,17 @@ pub fn run_interp(
     if config.realtime() {
         let opts = config.rt_options(Role::Interp);
         warn_all(Role::Interp, prepare_thread(&opts));
-        let mut was_faulted = false;
+        let mut was = (false, 0);
         let mut reports = FaultReports::default();
         let stats = run_on_grid(&opts, grid_start(), |_, _| {
-            if interp.faulted() != was_faulted {
+            let now_state = (interp.faulted(), interp.robot_faults());
+            if now_state != was {
                 // Rare (a transition), so reporting from the loop costs nothing in steady
                 // state; a flapping fault is reported at most once a second.
-                was_faulted = interp.faulted();
-                reports.transition(os::monotonic_ns(), was_faulted, interp.robot_faults());
+                was = now_state;
+                reports.transition(os::monotonic_ns(), was.0, was.1);
             } else {
-                reports.flush(os::monotonic_ns(), was_faulted, interp.robot_faults());
+                reports.flush(os::monotonic_ns(), was.0, was.1);
             }
             let sample = samples.latest()?;
             batch.fill(&goals, interp.goal_room())?;

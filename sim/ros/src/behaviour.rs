@@ -50,6 +50,9 @@ struct Arm {
     mode: Option<i32>,
     /// The client's target.
     target: [f64; ARM_JOINTS],
+    /// Raw position mode: the rate the target moves at [rad/s], from successive commands —
+    /// the joint controller's velocity feed-forward.
+    target_rate: [f64; ARM_JOINTS],
     /// Position mode's smoothed setpoint, moving toward `target`.
     setpoint: [f64; ARM_JOINTS],
     last_command_tick: Option<u64>,
@@ -88,6 +91,7 @@ impl BaxterBehaviour {
             Arm {
                 mode: None,
                 target: q,
+                target_rate: [0.0; ARM_JOINTS],
                 setpoint: q,
                 last_command_tick: None,
                 timeout_s: 0.2,
@@ -249,8 +253,16 @@ impl BaxterBehaviour {
             Ok(target) => {
                 let fresh = arm.last_command_tick.is_none() || arm.mode != Some(cmd.mode);
                 let arm = &mut self.arms[side.index()];
+                let spec = self.sim.model().arm(side);
                 if fresh {
                     arm.setpoint = self.sim.sensed().arm_position(side);
+                    arm.target_rate = [0.0; ARM_JOINTS];
+                } else if let Some(last) = arm.last_command_tick {
+                    let dt = (self.tick.saturating_sub(last)).max(1) as f64 * TICK_S;
+                    arm.target_rate = std::array::from_fn(|j| {
+                        let v = spec.joints[j].velocity;
+                        ((target[j] - arm.target[j]) / dt).clamp(-v, v)
+                    });
                 }
                 arm.target = target;
                 arm.mode = Some(cmd.mode);
@@ -333,6 +345,14 @@ impl BaxterBehaviour {
             let mut velocity = [0.0; ARM_JOINTS];
             if arm.mode == Some(bx::JointCommand::RAW_POSITION_MODE) {
                 arm.setpoint = arm.target;
+                // The target's own rate, while it keeps coming (a stream at the command
+                // rate); a single target is held, not run past.
+                let streaming = arm
+                    .last_command_tick
+                    .is_some_and(|t| self.tick.saturating_sub(t) <= 20);
+                if streaming {
+                    velocity = arm.target_rate;
+                }
             } else {
                 for j in 0..ARM_JOINTS {
                     let rate = spec.joints[j].velocity * arm.speed_ratio.max(0.01);

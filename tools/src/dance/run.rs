@@ -52,6 +52,8 @@ pub struct DanceCmd {
     /// Run everything in lockstep: as fast as the machine allows, deterministic.
     #[arg(long, conflicts_with = "mic")]
     pub lockstep: bool,
+    #[command(flatten)]
+    pub robot: crate::robots::RobotChoice,
     /// A policy from `tactus learn-dance` [default: learn one for every tempo class].
     #[arg(long, value_name = "FILE")]
     pub policy: Option<PathBuf>,
@@ -138,10 +140,19 @@ impl DanceCmd {
             (None, true) => "microphone".to_string(),
             (None, false) => BUNDLED_NAME.to_string(),
         };
+        if self.lockstep && self.robot.has_own_clock() {
+            anyhow::bail!(
+                "--robot {} has its own clock and dances in real time only: drop --lockstep",
+                self.robot.robot
+            );
+        }
+        let mut robot_settings = tactus_rt::stack::RobotSettings::default();
+        self.robot.apply(&mut robot_settings);
         let setup = DanceSetup {
             exe: Supervisor::current_exe()?,
             prefix,
             model: self.model.source(),
+            robot: robot_settings,
             tracker: self.tracker.config()?,
             duration_s: self.duration,
             recording: (!self.no_record).then(|| self.record.clone()),
