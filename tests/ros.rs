@@ -209,6 +209,23 @@ impl World {
         )
     }
 
+    /// `tactus sim --ros` (disabled, as a robot starts), then `tactus up --robot ros
+    /// --enable --prefix PREFIX EXTRA...` once its states flow, connected.
+    fn sim_and_stack(&self, prefix: &str, extra: &[&str]) -> (Proc, Proc) {
+        let sim = self.sim(&[]);
+        wait_for_topic(self, topics::JOINT_STATES);
+        let mut args = vec!["up", "--robot", "ros", "--enable", "--prefix", prefix];
+        args.extend_from_slice(extra);
+        let up = self.tactus(&args, "up.log");
+        until(
+            Duration::from_secs(30),
+            &up,
+            || up.log().contains("connected to Baxter"),
+            "the stack connects",
+        );
+        (sim, up)
+    }
+
     fn sim(&self, extra: &[&str]) -> Proc {
         let mut args = vec!["sim", "--ros"];
         args.extend_from_slice(extra);
@@ -314,27 +331,7 @@ fn wait_for_topic(world: &World, topic: &str) {
 fn a_goal_over_ros_reaches_the_pose_on_time() {
     let _one = serial();
     let world = World::new("goal");
-    let _sim = world.sim(&[]);
-    wait_for_topic(&world, topics::JOINT_STATES);
-    let mut up = world.tactus(
-        &[
-            "up",
-            "--robot",
-            "ros",
-            "--enable",
-            "--ros-mode",
-            "raw-position",
-            "--prefix",
-            "ros-goal",
-        ],
-        "up.log",
-    );
-    until(
-        Duration::from_secs(30),
-        &up,
-        || up.log().contains("connected to Baxter"),
-        "the stack connects",
-    );
+    let (_sim, mut up) = world.sim_and_stack("ros-goal", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
     let start = arm(&world.joints(&mut states), Side::Left);
     let target = named_pose("arms-up", Side::Left).unwrap();
@@ -471,27 +468,7 @@ fn another_commander_of_the_same_arm_is_refused() {
 fn an_estop_mid_move_stops_the_commands_without_a_jump() {
     let _one = serial();
     let world = World::new("estop");
-    let _sim = world.sim(&[]);
-    wait_for_topic(&world, topics::JOINT_STATES);
-    let mut up = world.tactus(
-        &[
-            "up",
-            "--robot",
-            "ros",
-            "--enable",
-            "--ros-mode",
-            "raw-position",
-            "--prefix",
-            "ros-estop",
-        ],
-        "up.log",
-    );
-    until(
-        Duration::from_secs(30),
-        &up,
-        || up.log().contains("connected to Baxter"),
-        "the stack connects",
-    );
+    let (_sim, mut up) = world.sim_and_stack("ros-estop", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
     let start = arm(&world.joints(&mut states), Side::Left);
     let _goal = world.tactus(
@@ -546,18 +523,7 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
 fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
     let _one = serial();
     let world = World::new("stale");
-    let mut sim = world.sim(&[]);
-    wait_for_topic(&world, topics::JOINT_STATES);
-    let mut up = world.tactus(
-        &["up", "--robot", "ros", "--enable", "--prefix", "ros-stale"],
-        "up.log",
-    );
-    until(
-        Duration::from_secs(30),
-        &up,
-        || up.log().contains("connected to Baxter"),
-        "the stack connects",
-    );
+    let (mut sim, mut up) = world.sim_and_stack("ros-stale", &[]);
     until(
         Duration::from_secs(10),
         &up,
@@ -786,18 +752,7 @@ fn commands_in_a_second(world: &World, side: Side) -> usize {
 fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
     let _one = serial();
     let world = World::new("commander-mid-run");
-    let _sim = world.sim(&[]);
-    wait_for_topic(&world, topics::JOINT_STATES);
-    let mut up = world.tactus(
-        &["up", "--robot", "ros", "--enable", "--prefix", "ros-mid"],
-        "up.log",
-    );
-    until(
-        Duration::from_secs(30),
-        &up,
-        || up.log().contains("connected to Baxter"),
-        "the stack connects",
-    );
+    let (_sim, mut up) = world.sim_and_stack("ros-mid", &[]);
     assert!(
         commands_in_a_second(&world, Side::Left) > 500,
         "commanding at 1 kHz"
@@ -844,18 +799,7 @@ fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
 fn a_master_that_dies_is_reported_and_the_robot_keeps_its_connections() {
     let _one = serial();
     let mut world = World::new("master-dies");
-    let _sim = world.sim(&[]);
-    wait_for_topic(&world, topics::JOINT_STATES);
-    let mut up = world.tactus(
-        &["up", "--robot", "ros", "--enable", "--prefix", "ros-master"],
-        "up.log",
-    );
-    until(
-        Duration::from_secs(30),
-        &up,
-        || up.log().contains("connected to Baxter"),
-        "the stack connects",
-    );
+    let (_sim, mut up) = world.sim_and_stack("ros-master", &[]);
     // Subscribed before: once the master is gone nothing new can connect.
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
     let before = world.joints(&mut states);

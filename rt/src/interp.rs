@@ -406,8 +406,8 @@ impl Interpolator {
         command
     }
 
-    /// Intake: the robot's state, the mode of each arm.
-    fn take_sample(&mut self, s: &JointSample) {
+    /// A sample arrived: the clock follows it.
+    fn clock_from(&mut self, s: &JointSample) {
         // The clock never goes back: after ticks without samples (counted on from the last
         // one), a late sample may carry an older tick than the count reached; the motion
         // started since must not be asked for a tick before its start.
@@ -418,6 +418,11 @@ impl Interpolator {
         };
         self.last_sample = s.sampled;
         self.ticks_without_sample = 0;
+    }
+
+    /// Intake: the robot's state, the mode of each arm.
+    fn take_sample(&mut self, s: &JointSample) {
+        self.clock_from(s);
         if !self.initialized || self.faulted {
             for arm in &mut self.arms {
                 arm.p = s.arm_position(arm.side);
@@ -455,13 +460,7 @@ impl Interpolator {
     /// its state too old). Nothing is commanded; running goals are aborted; the next healthy
     /// sample starts over from the measured position.
     fn robot_not_ready(&mut self, s: &JointSample) {
-        self.now = if self.initialized {
-            self.now.max(s.robot.tick)
-        } else {
-            s.robot.tick
-        };
-        self.last_sample = s.sampled;
-        self.ticks_without_sample = 0;
+        self.clock_from(s);
         self.robot_faults = s.faults & fault::BLOCKS_COMMANDS;
         if !self.initialized || self.faulted {
             return;
