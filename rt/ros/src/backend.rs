@@ -131,7 +131,6 @@ struct Publishers {
 /// Baxter over ROS 1.
 pub struct RosBaxter {
     describe: String,
-    mode_value: i32,
     inbound: rtrb::Consumer<Inbound>,
     outbound: rtrb::Producer<Outbound>,
     writer: std::thread::Thread,
@@ -215,7 +214,6 @@ impl RosBaxter {
         };
         Ok(RosBaxter {
             describe: format!("Baxter over ROS 1 at {master}"),
-            mode_value: settings.mode.wire_value(),
             inbound,
             outbound,
             writer: writer_join.thread().clone(),
@@ -250,11 +248,6 @@ impl RosBaxter {
     pub fn cuff_buttons(&self, side: Side) -> (bool, bool) {
         let b = self.buttons[side.index()];
         (b[0], b[1])
-    }
-
-    /// The `JointCommand.mode` this backend sends.
-    pub fn mode_value(&self) -> i32 {
-        self.mode_value
     }
 
     fn take_in(&mut self) {
