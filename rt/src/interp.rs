@@ -116,6 +116,8 @@ struct Arm {
     v: [f64; ARM_JOINTS],
     a: [f64; ARM_JOINTS],
     motion: Motion,
+    /// The tick of the motion `p`, `v`, `a` were last sampled at.
+    sampled_at: u64,
     goal: Option<ActiveGoal>,
     commanded: bool,
     /// Ruckig solves made (all time; the interpolator takes differences per tick).
@@ -136,6 +138,7 @@ impl Arm {
             v: [0.0; ARM_JOINTS],
             a: [0.0; ARM_JOINTS],
             motion: Motion::Hold,
+            sampled_at: 0,
             goal: None,
             commanded: true,
             solves: 0,
@@ -231,6 +234,7 @@ impl Arm {
             &mut None,
             &mut section,
         );
+        self.sampled_at = tick;
         for j in 0..ARM_JOINTS {
             self.p[j] = p[j].clamp(self.limits.lower[j], self.limits.upper[j]);
             self.v[j] = v[j].clamp(-self.limits.velocity[j], self.limits.velocity[j]);
@@ -248,6 +252,8 @@ pub struct Interpolator {
     /// The blocking fault bits of the newest sample ([`fault::BLOCKS_COMMANDS`]).
     robot_faults: u32,
     now: u64,
+    /// The tick of the last command sent.
+    commanded_tick: Option<u64>,
     ticks_without_sample: u64,
     last_sample: Stamp,
     pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
@@ -275,6 +281,7 @@ impl Interpolator {
             faulted: false,
             robot_faults: 0,
             now: 0,
+            commanded_tick: None,
             ticks_without_sample: 0,
             last_sample: Stamp::default(),
             pending: FixedVec::new(),
@@ -394,16 +401,42 @@ impl Interpolator {
             None => self.count_missing_sample(),
         };
         let command = if commanding && self.initialized {
+            self.sync_to_now();
             self.take_goals(goals, solves_before);
             self.check_leases();
-            self.advance();
-            Some(self.command())
+            if self.commanded_tick == Some(self.now) {
+                // The clock stayed (a late sample after a tick counted without one): this
+                // tick's command is out already, and a second, different one for the same
+                // tick is what a robot's guard refuses. The next tick goes on from `now`.
+                None
+            } else {
+                self.advance();
+                self.commanded_tick = Some(self.now);
+                Some(self.command())
+            }
         } else {
             None
         };
         self.last_tick_solves = self.total_solves().wrapping_sub(solves_before);
         self.max_tick_solves = self.max_tick_solves.max(self.last_tick_solves);
         command
+    }
+
+    /// Puts each moving arm's state at `now`, the tick a goal taken now plans from. One
+    /// `advance` a tick leaves it there, but after a tick without a sample followed by a skip
+    /// (the clock jumps) or by a late sample (the clock stays) the state is a tick off, and a
+    /// plan from it would shift the motion by that tick: a jolt of the arm's velocity, which a
+    /// real robot's guard refuses (found replaying over ROS on a loaded machine).
+    fn sync_to_now(&mut self) {
+        let now = self.now;
+        for arm in &mut self.arms {
+            if let Motion::Moving { start, end } = arm.motion
+                && arm.sampled_at != now
+                && now >= start
+            {
+                arm.sample_at(start, now.min(end));
+            }
+        }
     }
 
     /// A sample arrived: the clock follows it.
@@ -630,10 +663,17 @@ impl Interpolator {
             if let Some(mut plan) = goal.and_then(|g| g.waypoints)
                 && plan.next < plan.count
             {
-                // The waypoint is passed at this tick; carry on from exactly this state.
-                self.start_waypoint_segment(a, &mut plan, next);
+                // The waypoint was passed at `end`, this tick or one the loop skipped: carry on
+                // from exactly that state and tick (from `next` the motion would shift by the
+                // ticks skipped, a jolt of its velocity), then take the new segment to `next`.
+                self.start_waypoint_segment(a, &mut plan, end);
                 if let Some(g) = self.arms[a].goal.as_mut() {
                     g.waypoints = Some(plan);
+                }
+                if next > end
+                    && let Motion::Moving { start, end } = self.arms[a].motion
+                {
+                    self.arms[a].sample_at(start, next.min(end));
                 }
                 continue;
             }

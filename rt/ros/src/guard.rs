@@ -393,4 +393,123 @@ mod with_the_interpolator {
         let reached: [f64; 7] = std::array::from_fn(|j| q[j]);
         assert!((0..7).all(|j| (reached[j] - up[j]).abs() < 1e-6));
     }
+
+    /// A replay's schedule (`tactus replay --stack`): a slow smooth path as timed waypoint
+    /// goals of 64 points every 200 ms, each renewed half-way by the next goal, and a gripper
+    /// goal on the way; the interpolator's loop now and then skips a tick (its clock jumps)
+    /// or gets a sample a tick late (its clock stays), also on the ticks goals arrive. Every
+    /// command the interpolator sends passes the guard. (Replaying over ROS on a loaded
+    /// machine once had a goal taken on such a tick refused: "s0 would accelerate at
+    /// -15.5 rad/s²".)
+    #[test]
+    fn the_guard_passes_every_command_of_a_renewed_waypoint_replay_on_an_uneven_clock() {
+        use tactus_ipc::{GoalKind, GoalWaypoint, MAX_WAYPOINTS, arm_bits};
+        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
+        let mut interp = Interpolator::new(InterpConfig::new(limits));
+        let mut guard = CommandGuard::new(limits, 0.25, 30_000_000);
+        guard.health(0);
+        let path = |t: u64| -> [f64; NUM_JOINTS] {
+            let phase = t as f64 / 6000.0 * std::f64::consts::TAU;
+            std::array::from_fn(|i| {
+                let k = i as f64;
+                NEUTRAL[i % 7] + 0.3 * ((phase + k).sin() - k.sin())
+            })
+        };
+        let sample_of = |t: u64, q: [f64; NUM_JOINTS]| JointSample {
+            robot: Stamp {
+                tick: t,
+                monotonic_ns: 0,
+            },
+            sampled: Stamp {
+                tick: t,
+                monotonic_ns: 0,
+            },
+            position: q,
+            ..JointSample::default()
+        };
+        let (step, t0) = (200u64, 10u64);
+        let renew = step * (MAX_WAYPOINTS as u64 / 2);
+        let mut q = path(0);
+        let mut next_chunk = 0;
+        let mut id = 0;
+        let (mut jumps, mut stays, mut checked) = (0, 0, 0);
+        for t in 0..30_000u64 {
+            let mut goals = Vec::new();
+            if t >= t0 && t - t0 >= next_chunk {
+                id += 1;
+                let mut g = TrajectoryGoal::empty(GoalKind::Waypoints, id);
+                g.arms = arm_bits::of(Side::Left);
+                let first = ((t - t0) / step + 1) * step;
+                for k in 0..MAX_WAYPOINTS {
+                    let at = first + k as u64 * step;
+                    g.waypoints[k] = GoalWaypoint {
+                        tick: t0 + at,
+                        position: path(at),
+                    };
+                }
+                g.waypoint_count = MAX_WAYPOINTS as u32;
+                goals.push(g);
+                next_chunk = (t - t0) + renew;
+            }
+            if t == 5_000 {
+                id += 1;
+                let mut g = TrajectoryGoal::empty(GoalKind::Gripper, id);
+                g.arms = arm_bits::of(Side::Left);
+                g.target[0][0] = 0.0;
+                g.apply_tick = t + 200;
+                goals.push(g);
+            }
+            if t == 16_000 {
+                // A goal of another shape on a tick whose clock stays (below): a second,
+                // different command for the same tick would be refused.
+                id += 1;
+                // It ends on the path at the next renewal (19 210), which the arm goes on from.
+                let to: [f64; 7] = std::array::from_fn(|j| path(3 * renew)[j]);
+                goals.push(TrajectoryGoal::target(id, Side::Left, to, t0 + 3 * renew));
+            }
+            // Renewal m comes at t0 + m·renew: odd ones on a tick whose clock jumps,
+            // even ones on a tick whose clock stays.
+            let renewal =
+                |t: u64| (t > t0 && (t - t0).is_multiple_of(renew)).then(|| (t - t0) / renew);
+            if renewal(t + 1).is_some_and(|m| m % 2 == 1) || t % 97 == 50 {
+                jumps += 1;
+                continue; // the loop never ran for this tick
+            }
+            let mut steps: Vec<Option<JointSample>> = vec![Some(sample_of(t, q))];
+            let on_renewal = renewal(t).is_some_and(|m| m.is_multiple_of(2));
+            if on_renewal || t % 131 == 70 || t == 16_000 {
+                steps.insert(0, None); // counted without a sample, then the sample comes late
+                stays += 1;
+            }
+            let last = steps.len() - 1;
+            for (k, sample) in steps.iter().enumerate() {
+                let given = if k == last { goals.as_slice() } else { &[] };
+                let Some(cmd) = interp.step(sample.as_ref(), given) else {
+                    continue;
+                };
+                if t % 10 == 0 {
+                    guard.measured(&q, 1_000_000 + t * 1_000_000);
+                }
+                let target: [f64; 7] = std::array::from_fn(|j| cmd.position[j]);
+                guard
+                    .check(
+                        Side::Left,
+                        Tick(cmd.stamp.tick),
+                        &target,
+                        1_000_000 + t * 1_000_000,
+                    )
+                    .unwrap_or_else(|e| panic!("tick {t}: {e}"));
+                checked += 1;
+                q = cmd.position;
+            }
+        }
+        assert!(
+            jumps > 200 && stays > 200 && checked > 29_000,
+            "{jumps} {stays} {checked}"
+        );
+        let d: f64 = (0..7)
+            .map(|j| (q[j] - path(30_000 - t0)[j]).abs())
+            .fold(0.0, f64::max);
+        assert!(d < 0.05, "the arm follows the path: {d} rad off at the end");
+    }
 }

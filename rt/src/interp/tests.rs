@@ -532,8 +532,11 @@ fn a_late_sample_with_an_older_tick_after_missing_ones_neither_panics_nor_jumps(
     }
     let before = last.expect("commanding through a short gap");
     // The late sample: tick 101, older than the counted 104 at which the next segment began.
+    // Tick 104's command is out already: none again for it (a second, different one for the
+    // same tick is what a robot's guard refuses).
+    assert!(interp.step(Some(&sample(101, neutral14())), &[]).is_none());
     let after = interp
-        .step(Some(&sample(101, neutral14())), &[])
+        .step(Some(&sample(105, neutral14())), &[])
         .expect("commanding");
     assert!(after.stamp.tick >= before.stamp.tick, "the clock went back");
     for j in 0..NUM_JOINTS {
