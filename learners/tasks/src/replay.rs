@@ -209,7 +209,7 @@ pub fn replay(
         start_heard: false,
         events_sent: 0,
         last_gripper: None,
-        moving_gripper: [false; 2],
+        gripper_motion: [None; 2],
         exec: Executed {
             start_tick: 0,
             tips: vec![Vec::new(); m.arms.len()],
@@ -403,6 +403,10 @@ fn report_of(model_dir: &Path, waypoint_ms: u64, m: &ModelDir, exec: &Executed) 
     }
 }
 
+/// Ticks without a change after which a gripper counts as standing still [ms]: five of a
+/// 100 Hz robot's state periods.
+const GRIPPER_STILL_TICKS: u64 = 50;
+
 /// What to send when: the move to the start posture, then the learned trajectory as timed
 /// waypoint goals renewed half-way and the gripper events as gripper goals, all keyed to the
 /// robot's ticks, so the same schedule drives the in-process sim and a running stack.
@@ -423,7 +427,8 @@ struct Schedule<'a> {
     start_heard: bool,
     events_sent: usize,
     last_gripper: Option<[f64; 2]>,
-    moving_gripper: [bool; 2],
+    /// Per gripper: the tick of its last change of opening, and whether it was closing.
+    gripper_motion: [Option<(u64, bool)>; 2],
     exec: Executed,
 }
 
@@ -533,14 +538,20 @@ impl Schedule<'_> {
         let last = self.last_gripper.unwrap_or(s.gripper);
         for side in Side::BOTH {
             let i = side.index();
-            let moving = (s.gripper[i] - last[i]).abs() > 1e-6;
-            if moving && !self.moving_gripper[i] {
-                let index = (elapsed as usize).min(self.exec.tips[0].len().saturating_sub(1));
-                self.exec
-                    .gripper_onsets
-                    .push((side, s.gripper[i] < last[i], index));
+            if (s.gripper[i] - last[i]).abs() <= 1e-6 {
+                continue;
             }
-            self.moving_gripper[i] = moving;
+            let closing = s.gripper[i] < last[i];
+            // A robot reporting at 100 Hz moves its gripper in steps 10 ms apart: one motion
+            // is every change until the gripper stands still or turns.
+            let onset = self.gripper_motion[i].is_none_or(|(at, was_closing)| {
+                tick > at + GRIPPER_STILL_TICKS || closing != was_closing
+            });
+            if onset {
+                let index = (elapsed as usize).min(self.exec.tips[0].len().saturating_sub(1));
+                self.exec.gripper_onsets.push((side, closing, index));
+            }
+            self.gripper_motion[i] = Some((tick, closing));
         }
         self.last_gripper = Some(s.gripper);
         Ok((goals, elapsed > self.duration_ticks + 1000))
