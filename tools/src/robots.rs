@@ -57,6 +57,11 @@ pub struct RosArgs {
     /// Calibrate uncalibrated grippers at start (they move; needed before any gripper goal).
     #[arg(long)]
     pub calibrate_grippers: bool,
+    /// Leave the grippers alone when a cuff button is pressed. By default the upper (dash)
+    /// button closes that arm's gripper and the lower (circle) button opens it, as Rethink's
+    /// gripper_cuff_control does, so a demonstration taught by the cuff records its grasps.
+    #[arg(long)]
+    pub no_gripper_buttons: bool,
     /// Seconds without commands after which the robot itself holds each arm.
     #[arg(long, value_name = "S", default_value_t = 0.2)]
     pub ros_command_timeout: f64,
@@ -83,6 +88,7 @@ impl RosArgs {
             mode: self.ros_mode,
             enable: self.enable,
             calibrate_grippers: self.calibrate_grippers,
+            gripper_buttons: !self.no_gripper_buttons,
             command_timeout_s: self.ros_command_timeout,
             max_step_rad: self.max_step,
             ..RosSettings::default()

@@ -20,13 +20,17 @@ use tactus_rt::os::monotonic_ns;
 
 use crate::convert::{ArmJoints, JointStateReader, joint_command};
 use crate::guard::CommandGuard;
+use crate::master::publishers_of;
 use crate::msg::{baxter_core_msgs as bx, sensor_msgs, std_msgs};
 use crate::settings::RosSettings;
 use crate::{RosError, topics};
 
-/// Capacity of each ring between the loop and the ROS threads: 100 Hz states are drained
-/// every millisecond, so 64 is more than half a second of every topic together.
-const RING: usize = 64;
+/// Capacity of each ring between the loop and the ROS threads. The loop drains it every
+/// millisecond; what fills it is the joint and both gripper states at 100 Hz (the cuffs and
+/// buttons are passed on only when they change), so 1024 holds three seconds of a loop that
+/// does not run, far past the state-age fault. (64 lost a button press on the loaded CI
+/// machine: a 180 ms stall while every cuff input was passed on at 100 Hz.)
+const RING: usize = 1024;
 
 /// A message from the robot, as the loop takes it in.
 // Fixed-size ring slots: boxing the joint state would allocate per message.
@@ -43,6 +47,9 @@ pub enum Inbound {
     Cuff(Side, bool),
     /// A cuff button: lower (`false`) or upper (`true`), pressed or not.
     Button(Side, bool, bool),
+    /// A cuff button was just pressed and drives the gripper to this opening [%]
+    /// ([`RosSettings::gripper_buttons`]).
+    GripperButton(Side, f64),
     /// Whether another node publishes an arm's commands (the master's view, checked every
     /// second).
     OtherCommander(bool),
@@ -288,6 +295,14 @@ impl RosBaxter {
                 }
                 Inbound::Button(side, upper, pressed) => {
                     self.buttons[side.index()][usize::from(upper)] = pressed;
+                }
+                Inbound::GripperButton(side, target) => {
+                    // The reader said what happens; an uncalibrated gripper ignores `go`.
+                    if self.gripper_calibrated[side.index()]
+                        && self.push(Outbound::GripperGo(side, target)).is_ok()
+                    {
+                        self.gripper_sent[side.index()] = Some(target);
+                    }
                 }
             }
         }
@@ -575,7 +590,10 @@ async fn open(
         counters,
         command_timeout,
         watch_rx,
-        max_state_age_ns,
+        ReadRules {
+            max_state_age_ns,
+            buttons: GripperButtons::new(settings.gripper_buttons),
+        },
     ));
     tokio::spawn(watch_master(
         master.to_string(),
@@ -638,39 +656,6 @@ async fn enable(
     Ok(state)
 }
 
-/// The nodes the master lists as publishing `topic`.
-pub async fn publishers_of(
-    http: &reqwest::Client,
-    master: &str,
-    caller: &str,
-    topic: &str,
-) -> Result<Vec<String>, RosError> {
-    let io = |e: String| RosError::Io(format!("asking the master who publishes {topic}: {e}"));
-    let body = serde_xmlrpc::request_to_string("getSystemState", vec![caller.to_string().into()])
-        .map_err(|e| io(e.to_string()))?;
-    let text = http
-        .post(master)
-        .body(body)
-        .send()
-        .await
-        .map_err(|e| io(e.to_string()))?
-        .text()
-        .await
-        .map_err(|e| io(e.to_string()))?;
-    type Entries = Vec<(String, Vec<String>)>;
-    let (code, message, lists) =
-        serde_xmlrpc::response_from_str::<(i32, String, Vec<Entries>)>(&text)
-            .map_err(|e| io(e.to_string()))?;
-    if code != 1 {
-        return Err(io(message));
-    }
-    Ok(lists
-        .first()
-        .and_then(|publishers| publishers.iter().find(|(t, _)| t == topic))
-        .map(|(_, nodes)| nodes.clone())
-        .unwrap_or_default())
-}
-
 /// Refuses to run beside another node that publishes the same arms' commands: two
 /// commanders make an arm jump between their targets.
 async fn check_single_commander(master: &str, name: &str) -> Result<(), RosError> {
@@ -719,16 +704,27 @@ fn gripper_command(id: u32, command: &str, args: String, sequence: u32) -> bx::E
     }
 }
 
-/// Calibrates each uncalibrated gripper and waits until it says it is.
+/// Calibrates each uncalibrated gripper (both at once) and waits until each says it is.
+///
+/// `calibrate` is sent once and again only when the gripper, 2 s later, is neither calibrated
+/// nor moving: a second `calibrate` restarts a calibration under way (the simulator's does,
+/// and sending it at every state, as this once did, never let one finish).
 async fn calibrate_grippers(
     publishers: &Publishers,
     states: &mut [Subscriber<bx::EndEffectorState>; 2],
     timeout: Duration,
 ) -> Result<(), RosError> {
-    for side in Side::BOTH {
-        let i = side.index();
-        let deadline = tokio::time::Instant::now() + timeout;
-        loop {
+    const RESEND_AFTER: Duration = Duration::from_secs(2);
+    // Rethink's baxter_interface waits 5 s for a calibration; allow twice that at least.
+    let deadline = tokio::time::Instant::now() + timeout.max(Duration::from_secs(10));
+    let mut sent: [Option<tokio::time::Instant>; 2] = [None; 2];
+    let mut done = [false; 2];
+    while done.contains(&false) {
+        for side in Side::BOTH {
+            let i = side.index();
+            if done[i] {
+                continue;
+            }
             let state =
                 match tokio::time::timeout(Duration::from_millis(500), states[i].next()).await {
                     Ok(Some(Ok(s))) => Some(s),
@@ -738,16 +734,90 @@ async fn calibrate_grippers(
                 .as_ref()
                 .is_some_and(|s| s.calibrated == bx::EndEffectorState::STATE_TRUE)
             {
-                break;
+                done[i] = true;
+                continue;
+            }
+            let busy = state
+                .as_ref()
+                .is_some_and(|s| s.moving == bx::EndEffectorState::STATE_TRUE);
+            if sent[i].is_none_or(|at| !busy && at.elapsed() >= RESEND_AFTER) {
+                let msg = gripper_command(publishers.gripper_id[i], "calibrate", String::new(), 1);
+                let _ = publishers.gripper[i].publish(&msg).await;
+                sent[i] = Some(tokio::time::Instant::now());
             }
             if tokio::time::Instant::now() > deadline {
                 return Err(RosError::GripperCalibration { side });
             }
-            let msg = gripper_command(publishers.gripper_id[i], "calibrate", String::new(), 1);
-            let _ = publishers.gripper[i].publish(&msg).await;
         }
     }
     Ok(())
+}
+
+/// The cuff buttons as gripper buttons: a press (not a hold, not a release) of the upper
+/// (dash) button closes the gripper, of the lower (circle) button opens it.
+struct GripperButtons {
+    enabled: bool,
+    pressed: [[bool; 2]; 2],
+    calibrated: [bool; 2],
+    /// Each cuff as last passed on (the loop starts with both let go).
+    squeezed: [bool; 2],
+}
+
+impl GripperButtons {
+    fn new(enabled: bool) -> GripperButtons {
+        GripperButtons {
+            enabled,
+            pressed: [[false; 2]; 2],
+            calibrated: [false; 2],
+            squeezed: [false; 2],
+        }
+    }
+
+    /// A cuff's newest state, for the loop only when it changed (the robot repeats it at
+    /// 100 Hz).
+    fn on_cuff(&mut self, side: Side, msg: &bx::DigitalIOState) -> Option<Inbound> {
+        let squeezed = msg.state == bx::DigitalIOState::PRESSED;
+        let was = std::mem::replace(&mut self.squeezed[side.index()], squeezed);
+        (squeezed != was).then_some(Inbound::Cuff(side, squeezed))
+    }
+
+    /// A button's newest state; the gripper opening it asks for when it was just pressed.
+    fn update(&mut self, side: Side, upper: bool, pressed: bool) -> Option<f64> {
+        let was = std::mem::replace(&mut self.pressed[side.index()][usize::from(upper)], pressed);
+        (self.enabled && pressed && !was).then_some(if upper { 0.0 } else { 100.0 })
+    }
+
+    /// What a button's message means for the loop: its state when it changed, and the gripper
+    /// command of a press (said to the operator, also when an uncalibrated gripper cannot
+    /// follow it).
+    fn on_state(
+        &mut self,
+        side: Side,
+        upper: bool,
+        msg: &bx::DigitalIOState,
+    ) -> [Option<Inbound>; 2] {
+        let pressed = msg.state == bx::DigitalIOState::PRESSED;
+        let changed = self.pressed[side.index()][usize::from(upper)] != pressed;
+        let state = changed.then_some(Inbound::Button(side, upper, pressed));
+        let Some(target) = self.update(side, upper, pressed) else {
+            return [state, None];
+        };
+        let (name, action) = if upper {
+            ("dash", "closes")
+        } else {
+            ("circle", "opens")
+        };
+        if self.calibrated[side.index()] {
+            eprintln!("tactus robot: the {side} cuff's {name} button {action} the gripper");
+            [state, Some(Inbound::GripperButton(side, target))]
+        } else {
+            eprintln!(
+                "tactus robot: the {side} cuff's {name} button: the {side} gripper is not \
+                 calibrated, nothing done (start with --calibrate-grippers)"
+            );
+            [state, None]
+        }
+    }
 }
 
 fn tristate(v: u8) -> bool {
@@ -809,6 +879,14 @@ pub async fn keep_nodelay() {
     }
 }
 
+/// How the reader task judges what it reads.
+struct ReadRules {
+    /// States older than this are reported stopped [ns].
+    max_state_age_ns: u64,
+    /// The cuff buttons as gripper buttons.
+    buttons: GripperButtons,
+}
+
 /// The reader task: every topic into the loop's ring.
 async fn read_topics(
     mut subs: Subscriptions,
@@ -819,8 +897,9 @@ async fn read_topics(
     _latched: [Publisher<std_msgs::Float64>; 2],
     // What the master watcher found, passed on in order with everything else.
     mut watched: rtrb::Consumer<Inbound>,
-    max_state_age_ns: u64,
+    mut rules: ReadRules,
 ) {
+    let max_state_age_ns = rules.max_state_age_ns;
     let push = |ring: &mut rtrb::Producer<Inbound>, msg: Inbound| {
         if ring.push(msg).is_err() {
             counters.inbound_lost.fetch_add(1, Ordering::Relaxed);
@@ -833,6 +912,7 @@ async fn read_topics(
     let [cl, cr] = &mut subs.cuff;
     let [ll, lr] = &mut subs.lower;
     let [ul, ur] = &mut subs.upper;
+    let buttons = &mut rules.buttons;
     let mut last_state_ns: Option<u64> = Some(monotonic_ns());
     let mut states_stopped = false;
     let mut last_health = 0;
@@ -885,14 +965,28 @@ async fn read_topics(
                 Some(Err(_)) => bad(&counters),
                 None => return,
             },
-            m = gl.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Gripper(Side::Left, f64::from(s.position), tristate(s.calibrated))) },
-            m = gr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Gripper(Side::Right, f64::from(s.position), tristate(s.calibrated))) },
-            m = cl.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Cuff(Side::Left, s.state == bx::DigitalIOState::PRESSED)) },
-            m = cr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Cuff(Side::Right, s.state == bx::DigitalIOState::PRESSED)) },
-            m = ll.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Left, false, s.state == bx::DigitalIOState::PRESSED)) },
-            m = lr.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Right, false, s.state == bx::DigitalIOState::PRESSED)) },
-            m = ul.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Left, true, s.state == bx::DigitalIOState::PRESSED)) },
-            m = ur.next() => if let Some(Ok(s)) = m { push(&mut ring, Inbound::Button(Side::Right, true, s.state == bx::DigitalIOState::PRESSED)) },
+            m = gl.next() => if let Some(Ok(s)) = m {
+                buttons.calibrated[0] = tristate(s.calibrated);
+                push(&mut ring, Inbound::Gripper(Side::Left, f64::from(s.position), tristate(s.calibrated)))
+            },
+            m = gr.next() => if let Some(Ok(s)) = m {
+                buttons.calibrated[1] = tristate(s.calibrated);
+                push(&mut ring, Inbound::Gripper(Side::Right, f64::from(s.position), tristate(s.calibrated)))
+            },
+            m = cl.next() => if let Some(Ok(s)) = m && let Some(msg) = buttons.on_cuff(Side::Left, &s) { push(&mut ring, msg) },
+            m = cr.next() => if let Some(Ok(s)) = m && let Some(msg) = buttons.on_cuff(Side::Right, &s) { push(&mut ring, msg) },
+            m = ll.next() => if let Some(Ok(s)) = m {
+                for msg in buttons.on_state(Side::Left, false, &s).into_iter().flatten() { push(&mut ring, msg) }
+            },
+            m = lr.next() => if let Some(Ok(s)) = m {
+                for msg in buttons.on_state(Side::Right, false, &s).into_iter().flatten() { push(&mut ring, msg) }
+            },
+            m = ul.next() => if let Some(Ok(s)) = m {
+                for msg in buttons.on_state(Side::Left, true, &s).into_iter().flatten() { push(&mut ring, msg) }
+            },
+            m = ur.next() => if let Some(Ok(s)) = m {
+                for msg in buttons.on_state(Side::Right, true, &s).into_iter().flatten() { push(&mut ring, msg) }
+            },
         }
     }
 }
@@ -933,5 +1027,87 @@ fn write_commands(
             }
             Err(_) => std::thread::park_timeout(Duration::from_millis(50)),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cuff_button_press_drives_its_gripper_once_and_only_when_enabled() {
+        let mut b = GripperButtons::new(true);
+        assert_eq!(b.update(Side::Left, true, true), Some(0.0), "dash closes");
+        assert_eq!(b.update(Side::Left, true, true), None, "held: no repeat");
+        assert_eq!(
+            b.update(Side::Left, true, false),
+            None,
+            "a release does nothing"
+        );
+        assert_eq!(
+            b.update(Side::Right, false, true),
+            Some(100.0),
+            "circle opens"
+        );
+        assert_eq!(b.update(Side::Left, true, true), Some(0.0), "pressed again");
+        let pressed = bx::DigitalIOState {
+            state: bx::DigitalIOState::PRESSED,
+            isInputOnly: true,
+        };
+        let [state, go] = b.on_state(Side::Left, false, &pressed);
+        assert!(matches!(
+            state,
+            Some(Inbound::Button(Side::Left, false, true))
+        ));
+        assert!(go.is_none(), "an uncalibrated gripper is not sent a go");
+        b.calibrated[1] = true;
+        b.update(Side::Right, false, false);
+        let [_, go] = b.on_state(Side::Right, false, &pressed);
+        assert!(matches!(go, Some(Inbound::GripperButton(Side::Right, g)) if g == 100.0));
+        let mut off = GripperButtons::new(false);
+        assert_eq!(off.update(Side::Left, true, true), None);
+    }
+
+    #[test]
+    fn cuff_inputs_reach_the_loop_only_when_they_change() {
+        let io = |pressed| bx::DigitalIOState {
+            state: if pressed {
+                bx::DigitalIOState::PRESSED
+            } else {
+                bx::DigitalIOState::UNPRESSED
+            },
+            isInputOnly: true,
+        };
+        let mut b = GripperButtons::new(true);
+        assert!(
+            b.on_cuff(Side::Left, &io(false)).is_none(),
+            "let go, as the loop starts"
+        );
+        assert!(matches!(
+            b.on_cuff(Side::Left, &io(true)),
+            Some(Inbound::Cuff(Side::Left, true))
+        ));
+        assert!(
+            b.on_cuff(Side::Left, &io(true)).is_none(),
+            "repeated at 100 Hz"
+        );
+        assert!(b.on_cuff(Side::Right, &io(false)).is_none());
+        assert!(matches!(
+            b.on_cuff(Side::Left, &io(false)),
+            Some(Inbound::Cuff(Side::Left, false))
+        ));
+        assert!(matches!(
+            b.on_state(Side::Right, true, &io(false)),
+            [None, None]
+        ));
+        assert!(b.on_state(Side::Right, true, &io(true))[0].is_some());
+        assert!(
+            b.on_state(Side::Right, true, &io(true))[0].is_none(),
+            "held"
+        );
+        assert!(
+            b.on_state(Side::Right, true, &io(false))[0].is_some(),
+            "released"
+        );
     }
 }

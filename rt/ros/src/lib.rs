@@ -13,6 +13,7 @@
 pub mod backend;
 pub mod convert;
 pub mod guard;
+pub mod master;
 pub mod nodelay;
 pub mod settings;
 
@@ -149,7 +150,9 @@ pub enum RosError {
         nodes: Vec<String>,
     },
     /// A gripper did not calibrate.
-    #[error("the {side} gripper did not report calibrated in time")]
+    #[error(
+        "the {side} gripper did not report calibrated within 10 s of `calibrate`; is it attached (rostopic echo /robot/end_effector/{side}_gripper/state), or start without --calibrate-grippers"
+    )]
     GripperCalibration {
         /// Which gripper.
         side: Side,

@@ -46,6 +46,10 @@ pub struct RosSettings {
     pub enable: bool,
     /// Calibrate uncalibrated grippers at start.
     pub calibrate_grippers: bool,
+    /// The cuff buttons drive the grippers, as Rethink's `gripper_cuff_control` does and the
+    /// thesis's teacher used them: the upper (dash) button closes, the lower (circle) button
+    /// opens. A person teaching by the cuff then records the grippers with the arm.
+    pub gripper_buttons: bool,
     /// `joint_command_timeout` sent to each arm [s]: after this long without commands the
     /// robot holds the arm itself (Baxter's default is 0.2 s).
     pub command_timeout_s: f64,
@@ -66,6 +70,7 @@ impl Default for RosSettings {
             mode: CommandMode::Position,
             enable: false,
             calibrate_grippers: false,
+            gripper_buttons: true,
             command_timeout_s: 0.2,
             max_step_rad: 0.25,
             connect_timeout_s: 5.0,

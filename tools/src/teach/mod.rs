@@ -1,9 +1,10 @@
 //! `tactus teach`: BLInK, the thesis's Baxter Learning Interface, as a terminal UI (ratatui):
 //! record demonstrations (start/stop) with a live joint view and the sample rate and interval
 //! jitter, list and delete them, learn a task from them (with progress), preview the learned
-//! hand path against the demonstrations, and replay it on the simulated robot.
+//! hand path against the demonstrations, and replay it on the robot they came from.
 //!
-//! Samples come from a running stack (`tactus up`) over iceoryx2, or with `--teacher TASK`
+//! Samples come from a running stack (`tactus up`, the simulator or a Baxter over ROS 1 taught
+//! by its cuffs, whose buttons work its grippers) over iceoryx2, or with `--teacher TASK`
 //! from the simulated kinesthetic teacher played at `--speed` times real time. Recording,
 //! learning and replaying run on their own threads; the UI thread only drains messages,
 //! writes recorded samples and draws.
@@ -39,9 +40,12 @@ use tactus_tasks::replay::{ReplayOptions, replay};
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Keys: r record / stop · s stop · ↑ ↓ select · d delete (then y) · \
-    l learn · v preview the learned path · p replay on the simulated robot · q quit\n\n\
+    l learn · v preview the learned path · p replay on the stack's robot · q quit\n\n\
+On a Baxter (tactus up --robot ros --enable --calibrate-grippers): squeeze a cuff to move \
+the arm by hand; its dash button closes the gripper, its circle button opens it.\n\n\
 Examples:\n  \
     tactus up --realtime &  tactus teach --dir demos/\n  \
+    tactus up --robot ros --enable --calibrate-grippers &  tactus teach --dir demos/\n  \
     tactus teach --teacher pick-and-place --speed 5 --dir demos/"
 )]
 pub struct TeachCmd {
@@ -366,7 +370,11 @@ impl TeachCmd {
             app.status = "nothing to replay: learn first (l)".into();
             return;
         }
-        app.busy = Some("replaying on the simulated robot".into());
+        app.busy = Some(if self.teacher.is_some() {
+            "replaying on the built-in simulated robot".into()
+        } else {
+            format!("replaying on the robot of stack {:?}", self.prefix)
+        });
         let options = ReplayOptions {
             // A stack's robot replays itself; the simulated teacher's demonstrations replay
             // in the built-in simulation.
