@@ -14,6 +14,9 @@
 //! 3. `1 kHz grid, no backend`: the same loop doing nothing, for the lateness without ROS;
 //! 4. `tactus, flood`: commands as fast as the backend takes them (sustained rate);
 //! 5. and 6. the rospy peer (`bench_ros_peer.py`) answering in its callback, and flooding.
+//!
+//! In both floods a second, raw TCPROS reader ([`DeliveryCounter`]) counts what reaches the
+//! wire, so the sustained rate is the sender's, not the harness subscriber's.
 
 use std::collections::HashSet;
 use std::path::PathBuf;
@@ -78,6 +81,9 @@ struct PhaseReport {
     /// Commands the sender says it published, per second (a flood can outrun the harness's
     /// subscriber, which then drops some: both figures are given).
     published_per_s: Option<f64>,
+    /// Commands per second a raw TCPROS reader got in a flood ([`DeliveryCounter`]): what the
+    /// sender sustains on the wire, free of the harness's decoding subscriber.
+    delivered_per_s: Option<f64>,
     /// The 1 kHz loop's wake-up lateness [µs], where the phase ran one.
     loop_lateness: Option<Summary>,
     loop_overruns: Option<u64>,
@@ -224,6 +230,7 @@ impl Harness {
             round_trip: (o.latencies.count() > 0).then(|| o.latencies.summary()),
             commands_per_s: o.commands as f64 / seconds,
             published_per_s: None,
+            delivered_per_s: None,
             loop_lateness: None,
             loop_overruns: None,
         }
@@ -233,6 +240,70 @@ impl Harness {
 impl Drop for Harness {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Counts the messages one publisher delivers on its own TCPROS connection, read raw (a
+/// length, then that many bytes skipped, through a 1 MiB buffer): a reader this cheap keeps up
+/// with any sender on this machine, so its rate is the sender's. The harness's subscriber
+/// decodes every message and drops some when a flood outruns it.
+struct DeliveryCounter {
+    stream: std::net::TcpStream,
+    seen: Arc<[AtomicU64; 3]>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl DeliveryCounter {
+    /// Subscribes to the left arm's commands from the node called `publisher`.
+    fn start(runtime: &tokio::runtime::Runtime, master: &str, publisher: &str) -> Result<Self> {
+        let stream = runtime
+            .block_on(tactus_ros::master::raw_subscription::<bx::JointCommand>(
+                master,
+                "/tactus_bench_counter",
+                publisher,
+                &topics::joint_command(Side::Left),
+            ))
+            .with_context(|| format!("a raw subscription to {publisher}'s commands"))?;
+        // Messages counted, first and last arrival [monotonic ns].
+        let seen: Arc<[AtomicU64; 3]> = Arc::new(Default::default());
+        let mut input = std::io::BufReader::with_capacity(1 << 20, stream.try_clone()?);
+        let counts = seen.clone();
+        let reader = std::thread::spawn(move || {
+            use std::io::Read;
+            let mut len = [0u8; 4];
+            while input.read_exact(&mut len).is_ok() {
+                let n = u64::from(u32::from_le_bytes(len));
+                match std::io::copy(&mut (&mut input).take(n), &mut std::io::sink()) {
+                    Ok(got) if got == n => {}
+                    _ => break,
+                }
+                let now = os::monotonic_ns();
+                if counts[0].fetch_add(1, Ordering::Relaxed) == 0 {
+                    counts[1].store(now, Ordering::Relaxed);
+                }
+                counts[2].store(now, Ordering::Relaxed);
+            }
+        });
+        Ok(DeliveryCounter {
+            stream,
+            seen,
+            reader: Some(reader),
+        })
+    }
+
+    /// Messages per second between the first and the last one received; `None` before two.
+    fn rate(&self) -> Option<f64> {
+        let [n, first, last] = [0, 1, 2].map(|i| self.seen[i].load(Ordering::Relaxed));
+        (n >= 2 && last > first).then(|| (n - 1) as f64 * 1e9 / (last - first) as f64)
+    }
+}
+
+impl Drop for DeliveryCounter {
+    fn drop(&mut self) {
+        let _ = self.stream.shutdown(std::net::Shutdown::Both);
+        if let Some(reader) = self.reader.take() {
+            let _ = reader.join();
+        }
     }
 }
 
@@ -294,13 +365,15 @@ impl RosBenchArgs {
             RosBaxter::connect(&settings, limits, 50_000_000).context("connecting the backend")?;
         reports.push(self.answer_at_once(&harness, &mut robot));
         reports.push(self.answer_on_grid(&harness, &mut robot));
-        reports.push(self.flood(&harness, &mut robot));
+        let counter =
+            DeliveryCounter::start(&runtime, &master, &format!("/{}", settings.node_name))?;
+        reports.push(self.flood(&harness, &mut robot, counter));
         eprintln!("bench ros: backend: {}", robot.counters().summary());
         drop(robot);
         if !self.no_rospy {
             std::thread::sleep(Duration::from_millis(500));
-            reports.push(self.rospy(&harness, &master, "answer")?);
-            reports.push(self.rospy(&harness, &master, "flood")?);
+            reports.push(self.rospy(&harness, &runtime, &master, "answer")?);
+            reports.push(self.rospy(&harness, &runtime, &master, "flood")?);
         }
         drop(harness);
         drop(node);
@@ -389,7 +462,12 @@ impl RosBenchArgs {
         r
     }
 
-    fn flood(&self, harness: &Harness, robot: &mut RosBaxter) -> PhaseReport {
+    fn flood(
+        &self,
+        harness: &Harness,
+        robot: &mut RosBaxter,
+        counter: DeliveryCounter,
+    ) -> PhaseReport {
         let first = harness.begin();
         let published_before = robot.counters().commands_published.load(Ordering::Relaxed);
         let end = os::monotonic_ns() + (self.duration * 1e9) as u64;
@@ -400,7 +478,8 @@ impl RosBenchArgs {
             tick += 1;
             if robot.send_command(&left_hold(&state, tick)).is_err() {
                 // The ring is full: the writer is the limit, which is what this measures.
-                std::thread::yield_now();
+                // Sleeping, not spinning, leaves this 2-core machine's other core to it.
+                std::thread::sleep(Duration::from_micros(50));
             }
         }
         let mut r = harness.end("tactus, flood", first, self.duration);
@@ -409,10 +488,17 @@ impl RosBenchArgs {
         let published =
             robot.counters().commands_published.load(Ordering::Relaxed) - published_before;
         r.published_per_s = Some(published as f64 / self.duration);
+        r.delivered_per_s = counter.rate();
         r
     }
 
-    fn rospy(&self, harness: &Harness, master: &str, mode: &str) -> Result<PhaseReport> {
+    fn rospy(
+        &self,
+        harness: &Harness,
+        runtime: &tokio::runtime::Runtime,
+        master: &str,
+        mode: &str,
+    ) -> Result<PhaseReport> {
         let script =
             std::env::temp_dir().join(format!("tactus-bench-ros-peer-{}.py", std::process::id()));
         std::fs::write(&script, PEER)?;
@@ -440,6 +526,11 @@ impl RosBenchArgs {
             bail!("the rospy peer did not start: {ready}");
         }
         let first = harness.begin();
+        let counter = if mode == "flood" {
+            Some(DeliveryCounter::start(runtime, master, "/rospy_peer")?)
+        } else {
+            None
+        };
         let last = lines.next().transpose()?.unwrap_or_default();
         let status = child.wait()?;
         let _ = std::fs::remove_file(&script);
@@ -456,9 +547,10 @@ impl RosBenchArgs {
         let mut r = harness.end(name, first, self.duration);
         r.states_received = out["states_received"].as_u64();
         r.published_per_s = out["published"].as_f64().map(|n| n / self.duration);
-        if mode == "flood" {
+        if let Some(counter) = counter {
             r.round_trip = None;
             r.answered = 0;
+            r.delivered_per_s = counter.rate();
         }
         Ok(r)
     }
@@ -466,8 +558,17 @@ impl RosBenchArgs {
 
 fn print_reports(reports: &[PhaseReport]) {
     println!(
-        "{:<34} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10} {:>13}",
-        "phase", "states", "lost", "rt p50", "rt p99", "rt max", "recv/s", "sent/s", "loop p99/max"
+        "{:<34} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>13}",
+        "phase",
+        "states",
+        "lost",
+        "rt p50",
+        "rt p99",
+        "rt max",
+        "recv/s",
+        "sent/s",
+        "wire/s",
+        "loop p99/max"
     );
     for r in reports {
         let lost = r
@@ -475,7 +576,7 @@ fn print_reports(reports: &[PhaseReport]) {
             .map(|got| r.states_sent.saturating_sub(got));
         let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0} µs"));
         println!(
-            "{:<34} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10.0} {:>10} {:>13}",
+            "{:<34} {:>7} {:>5} {:>9} {:>9} {:>9} {:>10.0} {:>10} {:>10} {:>13}",
             r.name,
             r.states_sent,
             lost.map_or("-".to_string(), |l| l.to_string()),
@@ -484,6 +585,8 @@ fn print_reports(reports: &[PhaseReport]) {
             f(r.round_trip.map(|s| s.max_us)),
             r.commands_per_s,
             r.published_per_s
+                .map_or("-".to_string(), |v| format!("{v:.0}")),
+            r.delivered_per_s
                 .map_or("-".to_string(), |v| format!("{v:.0}")),
             r.loop_lateness.map_or("-".to_string(), |s| format!(
                 "{:.0}/{:.0} µs",
@@ -506,6 +609,14 @@ fn print_reports(reports: &[PhaseReport]) {
         {
             println!(
                 "sustained commands published: tactus {ts:.0}/s vs rospy {ps:.0}/s = {:.1}×",
+                ts / ps
+            );
+        }
+        if let (Some(ts), Some(ps)) = (t.delivered_per_s, p.delivered_per_s)
+            && ps > 0.0
+        {
+            println!(
+                "sustained commands on the wire (raw TCPROS reader): tactus {ts:.0}/s vs rospy {ps:.0}/s = {:.1}×",
                 ts / ps
             );
         }
