@@ -19,8 +19,16 @@ use tactus_ros::convert::JointStateReader;
 use tactus_ros::msg::{baxter_core_msgs as bx, sensor_msgs, std_msgs};
 use tactus_ros::topics;
 use tactus_sim::poses::named_pose;
+use tactus_sim_ros::server::controls;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// `--max-state-age` of the stacks the tests start, unless a test says otherwise [ms]. On a 2-core CI
+/// machine that runs roscore, the simulated Baxter, the stack and the test's own client, the
+/// scheduler alone has held a 100 Hz state back past the 30 ms default (seen in a full test
+/// run: a goal aborted mid-move). 100 ms still stops a robot whose states stop (the staleness
+/// tests keep the default) and is far under Baxter's own 0.2 s command timeout.
+const LOADED_MACHINE_STATE_AGE_MS: &str = "100";
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
@@ -34,6 +42,9 @@ unsafe extern "C" {
 /// dropped; its stderr goes to a file the test can read.
 struct Proc {
     child: Option<Child>,
+    /// Its process group (its own: what it starts is stopped with it, also after it exited:
+    /// roscore's rosout outlives a master that was killed).
+    group: i32,
     log: PathBuf,
 }
 
@@ -50,6 +61,7 @@ impl Proc {
                 panic!("starting {cmd:?}: {e} (is ros-core installed? scripts/setup.sh --deps)")
             });
         Proc {
+            group: child.id() as i32,
             child: Some(child),
             log,
         }
@@ -64,10 +76,8 @@ impl Proc {
     }
 
     fn signal(&mut self, sig: i32) {
-        if let Some(c) = &self.child {
-            // SAFETY: kill(2) on our own child's process group.
-            unsafe { kill(-(c.id() as i32), sig) };
-        }
+        // SAFETY: kill(2) on our own child's process group.
+        unsafe { kill(-self.group, sig) };
     }
 
     /// Kills it at once (SIGKILL), as a crash would.
@@ -111,22 +121,34 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if self.child.is_some() {
-            self.signal(15);
-            if self.wait_for(Duration::from_secs(5)).is_none() {
-                self.crash();
-            }
+        self.signal(15);
+        if self.child.is_some() && self.wait_for(Duration::from_secs(5)).is_none() {
+            self.crash();
         }
     }
 }
 
 /// A ROS world of one test: its folder, its master, its processes.
 struct World {
+    /// The test's buttons, one publisher per topic for the whole test: a publisher dropped
+    /// right after its message can take the message with it when the receiver is late.
+    buttons: std::cell::RefCell<
+        std::collections::HashMap<String, roslibrust::ros1::Publisher<std_msgs::Bool>>,
+    >,
     dir: common::Scratch,
     master: String,
     roscore: Proc,
     runtime: tokio::runtime::Runtime,
     node: NodeHandle,
+}
+
+impl Drop for World {
+    /// roscore starts rosmaster and rosout in sessions of their own, which outlive roscore
+    /// when the master was killed: they are found by their log folder, this world's.
+    fn drop(&mut self) {
+        let logs = format!("__log:={}/", self.dir.join("ros_home").display());
+        let _ = Command::new("pkill").args(["-f", &logs]).status();
+    }
 }
 
 fn free_port() -> u16 {
@@ -181,6 +203,7 @@ impl World {
             roscore,
             runtime,
             node,
+            buttons: Default::default(),
         }
     }
 
@@ -216,6 +239,9 @@ impl World {
         wait_for_topic(self, topics::JOINT_STATES);
         let mut args = vec!["up", "--robot", "ros", "--enable", "--prefix", prefix];
         args.extend_from_slice(extra);
+        if !extra.contains(&"--max-state-age") {
+            args.extend_from_slice(&["--max-state-age", LOADED_MACHINE_STATE_AGE_MS]);
+        }
         let up = self.tactus(&args, "up.log");
         until(
             Duration::from_secs(30),
@@ -285,19 +311,26 @@ impl World {
     }
 
     fn press(&self, topic: &str, on: bool) {
+        let mut buttons = self.buttons.borrow_mut();
         self.runtime.block_on(async {
-            let p = self
-                .node
-                .advertise::<std_msgs::Bool>(topic, 1, true)
+            if !buttons.contains_key(topic) {
+                let p = self
+                    .node
+                    .advertise::<std_msgs::Bool>(topic, 1, true)
+                    .await
+                    .unwrap();
+                let deadline = Instant::now() + Duration::from_secs(10);
+                while !p.has_connected_clients() {
+                    assert!(Instant::now() < deadline, "nobody subscribes to {topic}");
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                buttons.insert(topic.to_string(), p);
+            }
+            buttons[topic]
+                .publish(&std_msgs::Bool { data: on })
                 .await
                 .unwrap();
-            let deadline = Instant::now() + Duration::from_secs(10);
-            while !p.has_connected_clients() {
-                assert!(Instant::now() < deadline, "nobody subscribes to {topic}");
-                tokio::time::sleep(Duration::from_millis(10)).await;
-            }
-            p.publish(&std_msgs::Bool { data: on }).await.unwrap();
-            // Latched and kept a moment, so the robot surely has it.
+            // A moment for the robot to take it in.
             tokio::time::sleep(Duration::from_millis(200)).await;
         });
     }
@@ -491,7 +524,7 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
         || max_error(&arm(&world.joints(&mut states), Side::Left), &start) > 0.05,
         "the arm starts moving",
     );
-    world.press(tactus_sim_ros::server::controls::ESTOP, true);
+    world.press(controls::ESTOP, true);
     // From now on (fresh subscriptions, so nothing buffered from before counts): no
     // commands, no motion.
     let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Left));
@@ -523,7 +556,8 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
 fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
     let _one = serial();
     let world = World::new("stale");
-    let (mut sim, mut up) = world.sim_and_stack("ros-stale", &[]);
+    // The default bound (30 ms), which this test is about.
+    let (mut sim, mut up) = world.sim_and_stack("ros-stale", &["--max-state-age", "30"]);
     until(
         Duration::from_secs(10),
         &up,
@@ -605,6 +639,74 @@ fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
         .find_map(|r| r.trim().parse().ok())
         .unwrap_or_else(|| panic!("rostopic hz printed no rate: {hz_text}"));
     assert!((95.0..=105.0).contains(&rate), "joint states at {rate} Hz");
+}
+
+/// The raw reader `tactus bench ros` counts a flood with: the TCPROS handshake by the
+/// published protocol against a publisher that is not ours to shape (roslibrust's, in
+/// `tactus sim --ros`), whole messages after it, and a refusal for the wrong message type.
+#[test]
+fn a_raw_tcpros_subscription_reads_whole_messages_and_a_wrong_type_is_refused() {
+    use std::io::Read;
+    let _one = serial();
+    let world = World::new("raw");
+    let _sim = world.sim(&[]);
+    wait_for_topic(&world, topics::JOINT_STATES);
+    let subscribe = |caller| {
+        tactus_ros::master::raw_subscription::<sensor_msgs::JointState>(
+            &world.master,
+            caller,
+            "/baxter_sim",
+            topics::JOINT_STATES,
+        )
+    };
+    let mut stream = world.runtime.block_on(subscribe("/raw_reader")).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut seqs = Vec::new();
+    for _ in 0..5 {
+        let mut len = [0u8; 4];
+        stream.read_exact(&mut len).unwrap();
+        let mut body = vec![0; u32::from_le_bytes(len) as usize];
+        stream.read_exact(&mut body).unwrap();
+        // A JointState: header (seq, stamp, frame_id), then the names: Baxter's 17 joints.
+        let frame_id = u32::from_le_bytes(body[12..16].try_into().unwrap()) as usize;
+        let names = u32::from_le_bytes(body[16 + frame_id..20 + frame_id].try_into().unwrap());
+        assert!(
+            names >= 15,
+            "{names} joint names in a {}-byte state",
+            body.len()
+        );
+        seqs.push(u32::from_le_bytes(body[..4].try_into().unwrap()));
+    }
+    assert!(
+        seqs.windows(2).all(|w| w[1] > w[0]),
+        "states in order: {seqs:?}"
+    );
+    let wrong = world
+        .runtime
+        .block_on(tactus_ros::master::raw_subscription::<bx::JointCommand>(
+            &world.master,
+            "/raw_wrong",
+            "/baxter_sim",
+            topics::JOINT_STATES,
+        ));
+    assert!(
+        wrong.is_err(),
+        "a JointCommand reader of /robot/joint_states is refused"
+    );
+    let absent = world
+        .runtime
+        .block_on(tactus_ros::master::raw_subscription::<
+            sensor_msgs::JointState,
+        >(
+            &world.master,
+            "/raw_absent",
+            "/no_such_node",
+            topics::JOINT_STATES,
+        ));
+    let e = absent.unwrap_err().to_string();
+    assert!(e.contains("/no_such_node"), "{e}");
 }
 
 /// Python classes of `baxter_core_msgs` from the repository's `.msg` files, with Debian's
@@ -714,6 +816,8 @@ fn a_dance_over_ros_lands_its_moves() {
             "--enable",
             "--ros-mode",
             "raw-position",
+            "--max-state-age",
+            LOADED_MACHINE_STATE_AGE_MS,
             "--no-plot",
             "--report",
             "r.json",
@@ -753,9 +857,11 @@ fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
     let _one = serial();
     let world = World::new("commander-mid-run");
     let (_sim, mut up) = world.sim_and_stack("ros-mid", &[]);
-    assert!(
-        commands_in_a_second(&world, Side::Left) > 500,
-        "commanding at 1 kHz"
+    until(
+        Duration::from_secs(10),
+        &up,
+        || commands_in_a_second(&world, Side::Left) > 500,
+        "commanding at 1 kHz",
     );
     let other = world
         .runtime
@@ -831,4 +937,154 @@ fn a_master_that_dies_is_reported_and_the_robot_keeps_its_connections() {
     );
     assert!(!up.log().contains("robot state too old"), "{}", up.log());
     let _ = up.interrupt();
+}
+
+/// Waits until `side`'s gripper reports an opening [%] that `ok` accepts; its last opening.
+fn gripper_until(world: &World, side: Side, ok: impl Fn(f64) -> bool, why: &str) -> f64 {
+    let mut states = world.subscribe::<bx::EndEffectorState>(&topics::gripper_state(side));
+    world.runtime.block_on(async {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+        let mut last = f64::NAN;
+        while let Ok(Some(Ok(s))) = tokio::time::timeout_at(deadline, states.next()).await {
+            last = f64::from(s.position);
+            if ok(last) {
+                return last;
+            }
+        }
+        panic!("{why}: the {side} gripper is at {last:.1} % after 10 s");
+    })
+}
+
+#[test]
+fn a_demonstration_taught_by_the_cuff_records_the_arm_free_and_its_grasps() {
+    let _one = serial();
+    let world = World::new("cuff");
+    let (_sim, mut up) = world.sim_and_stack(
+        "ros-cuff",
+        &["--calibrate-grippers", "--ros-mode", "raw-position"],
+    );
+    gripper_until(
+        &world,
+        Side::Left,
+        |g| g > 95.0,
+        "calibrated grippers start open",
+    );
+    let mut capture = world.tactus(
+        &[
+            "capture",
+            "--prefix",
+            "ros-cuff",
+            "--arm",
+            "left",
+            "--out",
+            "cuff.mcap",
+        ],
+        "capture.log",
+    );
+    until(
+        Duration::from_secs(20),
+        &capture,
+        || capture.log().contains("receiving samples"),
+        "capture receives the stack's samples",
+    );
+    // The teacher squeezes the cuff, closes the gripper with the dash button, opens it again
+    // with the circle button, and lets go.
+    world.press(&controls::cuff(Side::Left), true);
+    world.press(&controls::upper_button(Side::Left), true);
+    gripper_until(&world, Side::Left, |g| g < 5.0, "the dash button closes");
+    world.press(&controls::upper_button(Side::Left), false);
+    world.press(&controls::lower_button(Side::Left), true);
+    gripper_until(&world, Side::Left, |g| g > 95.0, "the circle button opens");
+    world.press(&controls::lower_button(Side::Left), false);
+    world.press(&controls::cuff(Side::Left), false);
+    assert!(capture.interrupt().success(), "{}", capture.log());
+    let rec = tactus_record::read_recording(&world.dir.join("cuff.mcap")).unwrap();
+    let samples: Vec<_> = rec.samples.iter().map(|r| r.sample).collect();
+    assert!(samples.len() > 1_000, "{} samples", samples.len());
+    let free = samples
+        .iter()
+        .position(|s| s.arm_mode(Side::Left) == tactus_ipc::ArmMode::ZeroGravity)
+        .expect("the squeezed cuff is recorded as zero-gravity");
+    let closed = free
+        + samples[free..]
+            .iter()
+            .position(|s| s.gripper[0] < 5.0)
+            .expect("the grasp is recorded while the arm is free");
+    let opened = closed
+        + samples[closed..]
+            .iter()
+            .position(|s| s.gripper[0] > 95.0)
+            .expect("the release is recorded");
+    assert!(
+        samples[free..opened]
+            .iter()
+            .all(|s| s.arm_mode(Side::Left) == tactus_ipc::ArmMode::ZeroGravity),
+        "the arm stays free while the cuff is squeezed"
+    );
+    assert!(samples[..free].iter().all(|s| s.gripper[0] > 95.0));
+    assert!(
+        up.log()
+            .contains("left cuff's dash button closes the gripper")
+            && up
+                .log()
+                .contains("left cuff's circle button opens the gripper"),
+        "{}",
+        up.log()
+    );
+    assert!(up.interrupt().success(), "{}", up.log());
+}
+
+#[test]
+fn a_learned_task_replays_on_a_baxter_over_ros() {
+    let _one = serial();
+    let world = World::new("replay");
+    let (_sim, mut up) = world.sim_and_stack(
+        "ros-replay",
+        &["--calibrate-grippers", "--ros-mode", "raw-position"],
+    );
+    let run = |args: &[&str]| {
+        let out = common::tactus_in(&world.dir, args);
+        assert!(out.status.success(), "{}", common::text(&out));
+        out
+    };
+    run(&[
+        "capture",
+        "--teacher",
+        "pick-and-place",
+        "--demos",
+        "2",
+        "--demo-seconds",
+        "3",
+        "--out",
+        "demos",
+    ]);
+    run(&["learn", "demos", "--out", "model"]);
+    let out = run(&[
+        "replay",
+        "model",
+        "--stack",
+        "ros-replay",
+        "--report",
+        "replay.json",
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(world.dir.join("replay.json")).unwrap())
+            .unwrap();
+    let arm = &report["arms"][0];
+    assert_eq!(
+        arm["vs_intended"]["events_in_order"],
+        true,
+        "{arm}\n{}\n{}",
+        common::text(&out),
+        up.log()
+    );
+    let rmse = arm["vs_learned_path_rmse_m"].as_f64().unwrap();
+    eprintln!(
+        "replay over ROS: hand {:.2} mm RMSE from the learned path",
+        rmse * 1e3
+    );
+    // The bound of the replay on a real-time iceoryx2 stack (tests/learn.rs); over ROS 1 with
+    // 100 Hz states this measured 4.1 mm.
+    assert!(rmse < 0.01, "{arm}");
+    assert!(up.interrupt().success(), "{}", up.log());
 }

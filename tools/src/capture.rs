@@ -187,6 +187,12 @@ impl CaptureCmd {
                 }
                 Err(crossbeam_channel::RecvTimeoutError::Disconnected) => break,
             };
+            if counts.samples == 0 {
+                eprintln!(
+                    "tactus capture: receiving samples from robot tick {}",
+                    sample.robot.tick
+                );
+            }
             counts.max_queue = counts.max_queue.max(rx.len() + 1);
             counts.see(&sample);
             let time_ns = if sample.sampled.monotonic_ns > 0 {
