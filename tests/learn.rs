@@ -20,27 +20,6 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// Two 3 s pick-and-place demonstrations of the simulated teacher, learned into `model/`.
-fn short_model(dir: &Path) {
-    let out = tactus(
-        dir,
-        &[
-            "capture",
-            "--teacher",
-            "pick-and-place",
-            "--demos",
-            "2",
-            "--demo-seconds",
-            "3",
-            "--out",
-            "demos",
-        ],
-    );
-    assert!(out.status.success(), "{}", text(&out));
-    let out = tactus(dir, &["learn", "demos", "--out", "model"]);
-    assert!(out.status.success(), "{}", text(&out));
-}
-
 fn teacher_demos(dir: &Path, task: &str, n: &str) {
     let out = tactus(
         dir,
@@ -274,7 +253,7 @@ fn a_truncated_demonstration_still_teaches_what_it_holds() {
 #[test]
 fn a_learned_task_replays_on_a_running_stack() {
     let dir = scratch("stack");
-    short_model(&dir);
+    common::short_model(&dir);
     let prefix = format!("replay{}", std::process::id());
     let _stack = common::Stack::start(&["--realtime"], &prefix);
     let out = tactus(
@@ -326,7 +305,7 @@ fn interpolator_pid(prefix: &str) -> Option<i32> {
 #[test]
 fn a_replay_whose_interpolator_dies_fails_saying_so() {
     let dir = scratch("dead-interp");
-    short_model(&dir);
+    common::short_model(&dir);
     let prefix = format!("deadinterp{}", std::process::id());
     let _stack = common::Stack::start(&["--realtime"], &prefix);
     let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))

@@ -1042,31 +1042,19 @@ fn a_learned_task_replays_on_a_baxter_over_ros() {
         "ros-replay",
         &["--calibrate-grippers", "--ros-mode", "raw-position"],
     );
-    let run = |args: &[&str]| {
-        let out = common::tactus_in(&world.dir, args);
-        assert!(out.status.success(), "{}", common::text(&out));
-        out
-    };
-    run(&[
-        "capture",
-        "--teacher",
-        "pick-and-place",
-        "--demos",
-        "2",
-        "--demo-seconds",
-        "3",
-        "--out",
-        "demos",
-    ]);
-    run(&["learn", "demos", "--out", "model"]);
-    let out = run(&[
-        "replay",
-        "model",
-        "--stack",
-        "ros-replay",
-        "--report",
-        "replay.json",
-    ]);
+    common::short_model(&world.dir);
+    let out = common::tactus_in(
+        &world.dir,
+        &[
+            "replay",
+            "model",
+            "--stack",
+            "ros-replay",
+            "--report",
+            "replay.json",
+        ],
+    );
+    assert!(out.status.success(), "{}", common::text(&out));
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(world.dir.join("replay.json")).unwrap())
             .unwrap();

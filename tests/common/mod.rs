@@ -85,3 +85,23 @@ impl Drop for Stack {
         let _ = self.0.wait();
     }
 }
+
+/// Two 3 s pick-and-place demonstrations of the simulated teacher in `dir/demos`, learned
+/// into `dir/model`.
+pub fn short_model(dir: &Path) {
+    let demos = [
+        "capture",
+        "--teacher",
+        "pick-and-place",
+        "--demos",
+        "2",
+        "--demo-seconds",
+        "3",
+        "--out",
+        "demos",
+    ];
+    for args in [&demos[..], &["learn", "demos", "--out", "model"]] {
+        let out = tactus_in(dir, args);
+        assert!(out.status.success(), "{}", text(&out));
+    }
+}

@@ -592,7 +592,7 @@ async fn open(
         watch_rx,
         ReadRules {
             max_state_age_ns,
-            buttons: GripperButtons::new(settings.gripper_buttons),
+            cuffs: CuffInputs::new(settings.gripper_buttons),
         },
     ));
     tokio::spawn(watch_master(
@@ -753,9 +753,10 @@ async fn calibrate_grippers(
     Ok(())
 }
 
-/// The cuff buttons as gripper buttons: a press (not a hold, not a release) of the upper
-/// (dash) button closes the gripper, of the lower (circle) button opens it.
-struct GripperButtons {
+/// The cuffs and their buttons as the reader sees them: passed on to the loop when they
+/// change, and the buttons as gripper buttons: a press (not a hold, not a release) of the
+/// upper (dash) button closes the gripper, of the lower (circle) button opens it.
+struct CuffInputs {
     enabled: bool,
     pressed: [[bool; 2]; 2],
     calibrated: [bool; 2],
@@ -763,9 +764,9 @@ struct GripperButtons {
     squeezed: [bool; 2],
 }
 
-impl GripperButtons {
-    fn new(enabled: bool) -> GripperButtons {
-        GripperButtons {
+impl CuffInputs {
+    fn new(enabled: bool) -> CuffInputs {
+        CuffInputs {
             enabled,
             pressed: [[false; 2]; 2],
             calibrated: [false; 2],
@@ -883,8 +884,8 @@ pub async fn keep_nodelay() {
 struct ReadRules {
     /// States older than this are reported stopped [ns].
     max_state_age_ns: u64,
-    /// The cuff buttons as gripper buttons.
-    buttons: GripperButtons,
+    /// The cuffs and their buttons.
+    cuffs: CuffInputs,
 }
 
 /// The reader task: every topic into the loop's ring.
@@ -912,7 +913,7 @@ async fn read_topics(
     let [cl, cr] = &mut subs.cuff;
     let [ll, lr] = &mut subs.lower;
     let [ul, ur] = &mut subs.upper;
-    let buttons = &mut rules.buttons;
+    let cuffs = &mut rules.cuffs;
     let mut last_state_ns: Option<u64> = Some(monotonic_ns());
     let mut states_stopped = false;
     let mut last_health = 0;
@@ -966,26 +967,26 @@ async fn read_topics(
                 None => return,
             },
             m = gl.next() => if let Some(Ok(s)) = m {
-                buttons.calibrated[0] = tristate(s.calibrated);
+                cuffs.calibrated[0] = tristate(s.calibrated);
                 push(&mut ring, Inbound::Gripper(Side::Left, f64::from(s.position), tristate(s.calibrated)))
             },
             m = gr.next() => if let Some(Ok(s)) = m {
-                buttons.calibrated[1] = tristate(s.calibrated);
+                cuffs.calibrated[1] = tristate(s.calibrated);
                 push(&mut ring, Inbound::Gripper(Side::Right, f64::from(s.position), tristate(s.calibrated)))
             },
-            m = cl.next() => if let Some(Ok(s)) = m && let Some(msg) = buttons.on_cuff(Side::Left, &s) { push(&mut ring, msg) },
-            m = cr.next() => if let Some(Ok(s)) = m && let Some(msg) = buttons.on_cuff(Side::Right, &s) { push(&mut ring, msg) },
+            m = cl.next() => if let Some(Ok(s)) = m && let Some(msg) = cuffs.on_cuff(Side::Left, &s) { push(&mut ring, msg) },
+            m = cr.next() => if let Some(Ok(s)) = m && let Some(msg) = cuffs.on_cuff(Side::Right, &s) { push(&mut ring, msg) },
             m = ll.next() => if let Some(Ok(s)) = m {
-                for msg in buttons.on_state(Side::Left, false, &s).into_iter().flatten() { push(&mut ring, msg) }
+                for msg in cuffs.on_state(Side::Left, false, &s).into_iter().flatten() { push(&mut ring, msg) }
             },
             m = lr.next() => if let Some(Ok(s)) = m {
-                for msg in buttons.on_state(Side::Right, false, &s).into_iter().flatten() { push(&mut ring, msg) }
+                for msg in cuffs.on_state(Side::Right, false, &s).into_iter().flatten() { push(&mut ring, msg) }
             },
             m = ul.next() => if let Some(Ok(s)) = m {
-                for msg in buttons.on_state(Side::Left, true, &s).into_iter().flatten() { push(&mut ring, msg) }
+                for msg in cuffs.on_state(Side::Left, true, &s).into_iter().flatten() { push(&mut ring, msg) }
             },
             m = ur.next() => if let Some(Ok(s)) = m {
-                for msg in buttons.on_state(Side::Right, true, &s).into_iter().flatten() { push(&mut ring, msg) }
+                for msg in cuffs.on_state(Side::Right, true, &s).into_iter().flatten() { push(&mut ring, msg) }
             },
         }
     }
@@ -1036,7 +1037,7 @@ mod tests {
 
     #[test]
     fn a_cuff_button_press_drives_its_gripper_once_and_only_when_enabled() {
-        let mut b = GripperButtons::new(true);
+        let mut b = CuffInputs::new(true);
         assert_eq!(b.update(Side::Left, true, true), Some(0.0), "dash closes");
         assert_eq!(b.update(Side::Left, true, true), None, "held: no repeat");
         assert_eq!(
@@ -1064,7 +1065,7 @@ mod tests {
         b.update(Side::Right, false, false);
         let [_, go] = b.on_state(Side::Right, false, &pressed);
         assert!(matches!(go, Some(Inbound::GripperButton(Side::Right, g)) if g == 100.0));
-        let mut off = GripperButtons::new(false);
+        let mut off = CuffInputs::new(false);
         assert_eq!(off.update(Side::Left, true, true), None);
     }
 
@@ -1078,7 +1079,7 @@ mod tests {
             },
             isInputOnly: true,
         };
-        let mut b = GripperButtons::new(true);
+        let mut b = CuffInputs::new(true);
         assert!(
             b.on_cuff(Side::Left, &io(false)).is_none(),
             "let go, as the loop starts"

@@ -341,6 +341,33 @@ mod with_the_interpolator {
     use tactus_sim::poses::named_pose;
     use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
 
+    /// The robot's sample of tick `t`: the arms at `q` (perfect tracking).
+    fn sample_at(t: u64, q: [f64; NUM_JOINTS]) -> JointSample {
+        let stamp = Stamp {
+            tick: t,
+            monotonic_ns: 0,
+        };
+        JointSample {
+            robot: stamp,
+            sampled: stamp,
+            position: q,
+            ..JointSample::default()
+        }
+    }
+
+    /// The guard's verdict on the left arm of `cmd`, sent at tick `t`: it must pass.
+    fn check_left(guard: &mut CommandGuard, cmd: &tactus_ipc::JointCommand, t: u64) {
+        let target: [f64; 7] = std::array::from_fn(|j| cmd.position[j]);
+        guard
+            .check(
+                Side::Left,
+                Tick(cmd.stamp.tick),
+                &target,
+                1_000_000 + t * 1_000_000,
+            )
+            .unwrap_or_else(|e| panic!("tick {t}: {e}"));
+    }
+
     /// Everything the interpolator sends for a fast move passes, although the loop skips
     /// commands now and then and the states arrive at 100 Hz: the guard must never stop a
     /// good motion (a refusal holds the arm mid-move).
@@ -355,18 +382,7 @@ mod with_the_interpolator {
         let goals = [TrajectoryGoal::target(1, Side::Left, up, 700)];
         let mut passed = 0;
         for t in 0..2000u64 {
-            let sample = JointSample {
-                robot: Stamp {
-                    tick: t,
-                    monotonic_ns: 0,
-                },
-                sampled: Stamp {
-                    tick: t,
-                    monotonic_ns: 0,
-                },
-                position: q,
-                ..JointSample::default()
-            };
+            let sample = sample_at(t, q);
             let cmd = interp
                 .step(Some(&sample), if t == 0 { &goals } else { &[] })
                 .unwrap();
@@ -376,15 +392,7 @@ mod with_the_interpolator {
             }
             // The loop misses a command now and then.
             if t % 7 != 3 {
-                let target: [f64; 7] = std::array::from_fn(|j| cmd.position[j]);
-                guard
-                    .check(
-                        Side::Left,
-                        Tick(cmd.stamp.tick),
-                        &target,
-                        1_000_000 + t * 1_000_000,
-                    )
-                    .unwrap_or_else(|e| panic!("tick {t}: {e}"));
+                check_left(&mut guard, &cmd, t);
                 passed += 1;
             }
             q = cmd.position;
@@ -414,18 +422,6 @@ mod with_the_interpolator {
                 let k = i as f64;
                 NEUTRAL[i % 7] + 0.3 * ((phase + k).sin() - k.sin())
             })
-        };
-        let sample_of = |t: u64, q: [f64; NUM_JOINTS]| JointSample {
-            robot: Stamp {
-                tick: t,
-                monotonic_ns: 0,
-            },
-            sampled: Stamp {
-                tick: t,
-                monotonic_ns: 0,
-            },
-            position: q,
-            ..JointSample::default()
         };
         let (step, t0) = (200u64, 10u64);
         let renew = step * (MAX_WAYPOINTS as u64 / 2);
@@ -475,7 +471,7 @@ mod with_the_interpolator {
                 jumps += 1;
                 continue; // the loop never ran for this tick
             }
-            let mut steps: Vec<Option<JointSample>> = vec![Some(sample_of(t, q))];
+            let mut steps: Vec<Option<JointSample>> = vec![Some(sample_at(t, q))];
             let on_renewal = renewal(t).is_some_and(|m| m.is_multiple_of(2));
             if on_renewal || t % 131 == 70 || t == 16_000 {
                 steps.insert(0, None); // counted without a sample, then the sample comes late
@@ -490,15 +486,7 @@ mod with_the_interpolator {
                 if t % 10 == 0 {
                     guard.measured(&q, 1_000_000 + t * 1_000_000);
                 }
-                let target: [f64; 7] = std::array::from_fn(|j| cmd.position[j]);
-                guard
-                    .check(
-                        Side::Left,
-                        Tick(cmd.stamp.tick),
-                        &target,
-                        1_000_000 + t * 1_000_000,
-                    )
-                    .unwrap_or_else(|e| panic!("tick {t}: {e}"));
+                check_left(&mut guard, &cmd, t);
                 checked += 1;
                 q = cmd.position;
             }
