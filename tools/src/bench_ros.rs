@@ -249,8 +249,16 @@ impl Drop for Harness {
 /// decodes every message and drops some when a flood outruns it.
 struct DeliveryCounter {
     stream: std::net::TcpStream,
-    seen: Arc<[AtomicU64; 3]>,
+    seen: Arc<Seen>,
     reader: Option<std::thread::JoinHandle<()>>,
+}
+
+/// What the counter's reader saw: messages, and the first and last arrival [monotonic ns].
+#[derive(Default)]
+struct Seen {
+    messages: AtomicU64,
+    first_ns: AtomicU64,
+    last_ns: AtomicU64,
 }
 
 impl DeliveryCounter {
@@ -264,8 +272,7 @@ impl DeliveryCounter {
                 &topics::joint_command(Side::Left),
             ))
             .with_context(|| format!("a raw subscription to {publisher}'s commands"))?;
-        // Messages counted, first and last arrival [monotonic ns].
-        let seen: Arc<[AtomicU64; 3]> = Arc::new(Default::default());
+        let seen = Arc::new(Seen::default());
         let mut input = std::io::BufReader::with_capacity(1 << 20, stream.try_clone()?);
         let counts = seen.clone();
         let reader = std::thread::spawn(move || {
@@ -278,10 +285,10 @@ impl DeliveryCounter {
                     _ => break,
                 }
                 let now = os::monotonic_ns();
-                if counts[0].fetch_add(1, Ordering::Relaxed) == 0 {
-                    counts[1].store(now, Ordering::Relaxed);
+                if counts.messages.fetch_add(1, Ordering::Relaxed) == 0 {
+                    counts.first_ns.store(now, Ordering::Relaxed);
                 }
-                counts[2].store(now, Ordering::Relaxed);
+                counts.last_ns.store(now, Ordering::Relaxed);
             }
         });
         Ok(DeliveryCounter {
@@ -293,7 +300,9 @@ impl DeliveryCounter {
 
     /// Messages per second between the first and the last one received; `None` before two.
     fn rate(&self) -> Option<f64> {
-        let [n, first, last] = [0, 1, 2].map(|i| self.seen[i].load(Ordering::Relaxed));
+        let s = &self.seen;
+        let [n, first, last] =
+            [&s.messages, &s.first_ns, &s.last_ns].map(|a| a.load(Ordering::Relaxed));
         (n >= 2 && last > first).then(|| (n - 1) as f64 * 1e9 / (last - first) as f64)
     }
 }
@@ -596,29 +605,24 @@ fn print_reports(reports: &[PhaseReport]) {
     }
     let find = |name: &str| reports.iter().find(|r| r.name.starts_with(name));
     if let (Some(t), Some(p)) = (find("tactus, flood"), find("rospy, flood")) {
-        if p.commands_per_s > 0.0 {
-            println!(
-                "sustained commands received: tactus {:.0}/s vs rospy {:.0}/s = {:.1}×",
-                t.commands_per_s,
-                p.commands_per_s,
-                t.commands_per_s / p.commands_per_s
-            );
-        }
-        if let (Some(ts), Some(ps)) = (t.published_per_s, p.published_per_s)
-            && ps > 0.0
-        {
-            println!(
-                "sustained commands published: tactus {ts:.0}/s vs rospy {ps:.0}/s = {:.1}×",
-                ts / ps
-            );
-        }
-        if let (Some(ts), Some(ps)) = (t.delivered_per_s, p.delivered_per_s)
-            && ps > 0.0
-        {
-            println!(
-                "sustained commands on the wire (raw TCPROS reader): tactus {ts:.0}/s vs rospy {ps:.0}/s = {:.1}×",
-                ts / ps
-            );
+        let rates = [
+            ("received", Some(t.commands_per_s), Some(p.commands_per_s)),
+            ("published", t.published_per_s, p.published_per_s),
+            (
+                "on the wire (raw TCPROS reader)",
+                t.delivered_per_s,
+                p.delivered_per_s,
+            ),
+        ];
+        for (what, ours, theirs) in rates {
+            if let (Some(ts), Some(ps)) = (ours, theirs)
+                && ps > 0.0
+            {
+                println!(
+                    "sustained commands {what}: tactus {ts:.0}/s vs rospy {ps:.0}/s = {:.1}×",
+                    ts / ps
+                );
+            }
         }
     }
 }
