@@ -11,10 +11,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-ros-figures}
 mkdir -p "$out"
+out=$(cd "$out" && pwd)
 bin=$PWD/target/release/tactus
 [ -x "$bin" ] || { echo "build it first: cargo build --release -p tactus" >&2; exit 1; }
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
-export ROS_MASTER_URI=http://127.0.0.1:$port ROS_IP=127.0.0.1 ROS_HOME=$PWD/$out/ros_home
+export ROS_MASTER_URI=http://127.0.0.1:$port ROS_IP=127.0.0.1 ROS_HOME=$out/ros_home
 roscore -p "$port" > "$out/roscore.log" 2>&1 &
 core=$!
 sim=""

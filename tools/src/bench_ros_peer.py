@@ -34,9 +34,10 @@ def main():
             received[0] += 1
             q = dict(zip(msg.name, msg.position))
             pub.publish(JointCommand(mode=1, command=[q[n] for n in JOINTS], names=JOINTS))
-        rospy.Subscriber("/robot/joint_states", JointState, on_state, tcp_nodelay=True)
+        sub = rospy.Subscriber("/robot/joint_states", JointState, on_state, tcp_nodelay=True)
         print(json.dumps({"ready": True}), flush=True)
         time.sleep(duration)
+        sub.unregister()  # no callback publishing while rospy shuts down
         print(json.dumps({"states_received": received[0]}), flush=True)
     else:
         while pub.get_num_connections() == 0:

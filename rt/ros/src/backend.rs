@@ -13,7 +13,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use roslibrust::ros1::{NodeHandle, Publisher, Subscriber};
+use roslibrust::RosMessageType;
+use roslibrust::ros1::{NodeHandle, Publisher, PublisherAny, Subscriber};
 use tactus_ipc::robot::{BackendError, RobotBackend, RobotClock, RobotCommand, RobotState};
 use tactus_ipc::{ARM_JOINTS, ArmLimits, ArmMode, Side, Tick, fault};
 use tactus_rt::os::monotonic_ns;
@@ -130,7 +131,8 @@ pub fn not_enabled_advice(state: &bx::AssemblyState) -> RosError {
 }
 
 struct Publishers {
-    command: [Publisher<bx::JointCommand>; 2],
+    /// Each arm's `joint_command`, written as raw frames (see [`CommandFrames`]).
+    command: [PublisherAny; 2],
     gripper: [Publisher<bx::EndEffectorCommand>; 2],
     gripper_id: [u32; 2],
 }
@@ -478,13 +480,24 @@ async fn open(
         lower: sub_pair(&node, both(topics::lower_button)).await?,
         upper: sub_pair(&node, both(topics::upper_button)).await?,
     };
+    let raw_command = |side| {
+        let topic = topics::joint_command(side);
+        let node = &node;
+        async move {
+            node.advertise_any(
+                &topic,
+                bx::JointCommand::DESCRIPTION.ros_type_name,
+                bx::JointCommand::DESCRIPTION.definition,
+                1,
+                false,
+            )
+            .await
+            .map_err(ros)
+        }
+    };
     let command = [
-        node.advertise(&topics::joint_command(Side::Left), 1, false)
-            .await
-            .map_err(ros)?,
-        node.advertise(&topics::joint_command(Side::Right), 1, false)
-            .await
-            .map_err(ros)?,
+        raw_command(Side::Left).await?,
+        raw_command(Side::Right).await?,
     ];
     let gripper = [
         node.advertise(&topics::gripper_command(Side::Left), 4, false)
@@ -558,7 +571,7 @@ async fn open(
     // The robot's command subscriptions connect a moment after we advertise: commands sent
     // before then would be lost, so wait until each arm's is there.
     let deadline = tokio::time::Instant::now() + timeout;
-    while !command.iter().all(Publisher::has_connected_clients) {
+    while !command.iter().all(PublisherAny::has_connected_clients) {
         if tokio::time::Instant::now() > deadline {
             return Err(RosError::NoRobot {
                 master: master.to_string(),
@@ -992,7 +1005,55 @@ async fn read_topics(
     }
 }
 
+/// Most commands one socket write carries: a batch is only ever what the loop has already
+/// queued (the writer never waits to fill one), so this bounds a write's size (about 40 KiB)
+/// after a stall, not the latency of a command.
+const MAX_BATCH: usize = 256;
+
+/// One arm's joint commands framed for the wire, back to back: each a TCPROS frame (length,
+/// then the message), so the subscriber reads them as separate messages while the publisher
+/// writes them all in one socket write. roslibrust's typed publisher writes every message on
+/// its own, one system call per message and subscriber, which capped the sustained rate below
+/// what a 1 kHz loop flooding commands can push (`tactus bench ros`).
+struct CommandFrames {
+    message: bx::JointCommand,
+    wire: std::io::Cursor<Vec<u8>>,
+    count: u64,
+}
+
+impl CommandFrames {
+    fn new(side: Side, mode: i32) -> Self {
+        CommandFrames {
+            message: joint_command(side, mode, &[0.0; ARM_JOINTS]),
+            wire: std::io::Cursor::new(Vec::with_capacity(4096)),
+            count: 0,
+        }
+    }
+
+    /// Appends a command to hold `position`.
+    fn push(&mut self, position: &[f64; ARM_JOINTS]) -> Result<(), RosError> {
+        self.message.command.copy_from_slice(position);
+        roslibrust_serde_rosmsg::ser::to_writer(&mut self.wire, &self.message)
+            .map_err(|e| RosError::Io(format!("serialising a joint command: {e}")))?;
+        self.count += 1;
+        Ok(())
+    }
+
+    /// The frames so far, leaving this empty; `None` when there are none.
+    fn take(&mut self) -> Option<(bytes::Bytes, u64)> {
+        if self.count == 0 {
+            return None;
+        }
+        let count = std::mem::take(&mut self.count);
+        let wire = std::mem::replace(self.wire.get_mut(), Vec::with_capacity(4096));
+        self.wire.set_position(0);
+        Some((bytes::Bytes::from(wire), count))
+    }
+}
+
 /// The writer thread: publishes what the loop pushed, sleeping (parked) while there is none.
+/// Each arm's commands queued since the last write go out in one write ([`CommandFrames`]),
+/// in the order the loop sent them.
 fn write_commands(
     mut ring: rtrb::Consumer<Outbound>,
     publishers: Publishers,
@@ -1002,31 +1063,52 @@ fn write_commands(
     counters: Arc<IoCounters>,
 ) {
     let mut sequence = 1u32;
+    let mut frames = [
+        CommandFrames::new(Side::Left, mode),
+        CommandFrames::new(Side::Right, mode),
+    ];
     while !shutdown.load(Ordering::Relaxed) {
-        match ring.pop() {
-            Ok(Outbound::Arm(side, q)) => {
-                let msg = joint_command(side, mode, &q);
-                match runtime.block_on(publishers.command[side.index()].publish(&msg)) {
-                    Ok(()) => counters.commands_published.fetch_add(1, Ordering::Relaxed),
-                    Err(_) => counters.publish_errors.fetch_add(1, Ordering::Relaxed),
-                };
-            }
-            Ok(Outbound::GripperGo(side, position)) => {
-                sequence = sequence.wrapping_add(1);
-                let msg = gripper_command(
-                    publishers.gripper_id[side.index()],
-                    "go",
-                    serde_json::json!({ "position": position }).to_string(),
-                    sequence,
-                );
-                if runtime
-                    .block_on(publishers.gripper[side.index()].publish(&msg))
-                    .is_err()
-                {
-                    counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+        let mut popped = 0;
+        while popped < MAX_BATCH {
+            let Ok(out) = ring.pop() else { break };
+            popped += 1;
+            match out {
+                Outbound::Arm(side, q) => {
+                    if frames[side.index()].push(&q).is_err() {
+                        counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Outbound::GripperGo(side, position) => {
+                    sequence = sequence.wrapping_add(1);
+                    let msg = gripper_command(
+                        publishers.gripper_id[side.index()],
+                        "go",
+                        serde_json::json!({ "position": position }).to_string(),
+                        sequence,
+                    );
+                    if runtime
+                        .block_on(publishers.gripper[side.index()].publish(&msg))
+                        .is_err()
+                    {
+                        counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
             }
-            Err(_) => std::thread::park_timeout(Duration::from_millis(50)),
+        }
+        if popped == 0 {
+            std::thread::park_timeout(Duration::from_millis(50));
+            continue;
+        }
+        for (publisher, frames) in publishers.command.iter().zip(&mut frames) {
+            let Some((wire, count)) = frames.take() else {
+                continue;
+            };
+            match runtime.block_on(publisher.publish_bytes(wire)) {
+                Ok(()) => counters
+                    .commands_published
+                    .fetch_add(count, Ordering::Relaxed),
+                Err(_) => counters.publish_errors.fetch_add(count, Ordering::Relaxed),
+            };
         }
     }
 }
@@ -1067,6 +1149,43 @@ mod tests {
         assert!(matches!(go, Some(Inbound::GripperButton(Side::Right, g)) if g == 100.0));
         let mut off = CuffInputs::new(false);
         assert_eq!(off.update(Side::Left, true, true), None);
+    }
+
+    #[test]
+    fn batched_command_frames_read_back_as_the_commands_in_order() {
+        let md5 = roslibrust::md5sum::from_message_definition(
+            bx::JointCommand::DESCRIPTION.ros_type_name,
+            bx::JointCommand::DESCRIPTION.definition,
+        )
+        .unwrap();
+        assert_eq!(
+            md5,
+            bx::JointCommand::DESCRIPTION.md5sum,
+            "the raw publisher advertises the typed message's md5sum"
+        );
+        let mut frames = CommandFrames::new(Side::Right, 4);
+        assert!(frames.take().is_none(), "nothing queued, nothing written");
+        let commands: Vec<[f64; ARM_JOINTS]> = (0..3)
+            .map(|k| std::array::from_fn(|j| k as f64 + j as f64 * 0.1))
+            .collect();
+        for q in &commands {
+            frames.push(q).unwrap();
+        }
+        let (wire, count) = frames.take().unwrap();
+        assert_eq!(count, 3);
+        let mut rest = &wire[..];
+        for q in &commands {
+            let len = u32::from_le_bytes(rest[..4].try_into().unwrap()) as usize;
+            let msg: bx::JointCommand =
+                roslibrust_serde_rosmsg::from_slice_known_length(&rest[4..4 + len], len as u32)
+                    .unwrap();
+            assert_eq!(msg, joint_command(Side::Right, 4, q));
+            rest = &rest[4 + len..];
+        }
+        assert!(rest.is_empty(), "frames back to back, nothing after them");
+        assert!(frames.take().is_none(), "taken: empty again");
+        frames.push(&commands[0]).unwrap();
+        assert_eq!(frames.take().unwrap().0.len(), wire.len() / 3);
     }
 
     #[test]
