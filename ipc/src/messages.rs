@@ -50,6 +50,14 @@ pub mod fault {
     /// Another program commands the same arm (two commanders make it jump between their
     /// targets).
     pub const OTHER_COMMANDER: u32 = 1 << 8;
+    /// The holding bit of `side` ([`LEFT_HOLDING`] or [`RIGHT_HOLDING`]).
+    pub const fn holding(side: crate::Side) -> u32 {
+        match side {
+            crate::Side::Left => LEFT_HOLDING,
+            crate::Side::Right => RIGHT_HOLDING,
+        }
+    }
+
     /// The bits under which nothing may be commanded: the interpolator stops, reports the
     /// fault, and starts again from the measured position once the state is healthy.
     pub const BLOCKS_COMMANDS: u32 =
@@ -384,6 +392,9 @@ pub enum GoalReason {
     /// The robot reported it cannot be commanded (disabled, e-stop, error, state too old); the
     /// interpolator stopped commanding.
     RobotNotReady = 11,
+    /// The motion stalled (this process or the robot paused while the robot held the arm) and
+    /// was planned again from the measured state; the goal goes on, perhaps late.
+    Resumed = 12,
 }
 
 impl GoalReason {
@@ -402,6 +413,7 @@ impl GoalReason {
             SamplesStale,
             Planner,
             RobotNotReady,
+            Resumed,
         ]
         .into_iter()
         .find(|r| *r as u16 == v)

@@ -16,6 +16,14 @@ pub const TICK_NS: u64 = 1_000_000;
 /// Length of one control tick in seconds.
 pub const TICK_S: f64 = TICK_NS as f64 * 1e-9;
 
+/// The most ticks between two commands that still continue one motion. A longer gap means
+/// the commander (or the robot's loop) stalled and the robot held the arm meanwhile: the
+/// interpolator then carries the motion on from the last command, shifted by the stall, and
+/// the robot's guard takes the next command as the first of a new run (near the measured
+/// position), so a stall never turns into a jump. At 5 ms the step a shorter gap can carry is
+/// a few mrad at Baxter's speeds.
+pub const MAX_COMMAND_GAP_TICKS: u64 = 5;
+
 /// Joint suffixes in Baxter's order; a joint's full name is `<side>_<suffix>`.
 pub const JOINT_SUFFIXES: [&str; ARM_JOINTS] = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"];
 

@@ -11,7 +11,11 @@
 //! outside its range, an arrival in the past or non-increasing waypoint times is rejected with the reason and the arm keeps its
 //! motion; a goal whose sender stops renewing its lease is stopped (decelerate within limits,
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
-//! commanding and reports the fault. The step allocates nothing, takes no lock and makes no
+//! commanding and reports the fault. A stall (the clock jumping by more than `max_tick_gap`
+//! between two steps, while the robot held) shifts the motion so it goes on from the last
+//! command; a robot that says it held a moving arm has the motion planned again from its
+//! measured state; after a fault the arm starts from its measured position and velocity. Both
+//! are reported as [`GoalReason::Resumed`]; none of them makes the command jump. The step allocates nothing, takes no lock and makes no
 //! system call (tested with a counting allocator).
 
 use core::fmt::Write as _;
@@ -32,14 +36,24 @@ pub struct InterpConfig {
     pub limits: [ArmLimits; 2],
     /// Ticks without a new robot sample after which commanding stops.
     pub sample_timeout_ticks: u64,
+    /// The most ticks the clock may advance between two steps while the motion carries on
+    /// along its trajectory. Beyond it this process (or the robot's) was stalled, and the
+    /// robot held the arm meanwhile: sampling the trajectory at the new tick would command
+    /// the progress of the whole stall at once, so each moving arm's motion is shifted by
+    /// the stall and goes on from the state last commanded ([`GoalReason::Resumed`]). The
+    /// robot's guard uses the same bound ([`tactus_ipc::MAX_COMMAND_GAP_TICKS`]).
+    pub max_tick_gap: u64,
 }
 
 impl InterpConfig {
-    /// The interpolator within `limits` (left, right), stopping after 20 ticks without samples.
+    /// The interpolator within `limits` (left, right), stopping after 20 ticks without samples
+    /// and starting again from the measured state after a stall of more than
+    /// [`tactus_ipc::MAX_COMMAND_GAP_TICKS`].
     pub fn new(limits: [ArmLimits; 2]) -> InterpConfig {
         InterpConfig {
             limits,
             sample_timeout_ticks: 20,
+            max_tick_gap: tactus_ipc::MAX_COMMAND_GAP_TICKS,
         }
     }
 }
@@ -61,6 +75,10 @@ pub const GOAL_SOLVE_BUDGET: u32 = 2 * MAX_SOLVES_PER_GOAL;
 /// The bound on Ruckig solves in any one tick: the goals' budget, a lease stop per arm, and
 /// per arm a waypoint segment (5) with the stop of a goal whose segment cannot be planned (2).
 pub const MAX_SOLVES_PER_TICK: u32 = GOAL_SOLVE_BUDGET + 2 + 2 * (5 + 2);
+/// Joint speeds below this [rad/s] on every joint of an arm are sensor noise on a standing
+/// arm (the simulator's is 0.002 rad/s): restarting from the measured state holds such an
+/// arm rather than "stopping" it from noise (a stop from 0.02 rad/s moves it 0.1 mrad).
+const STILL_RAD_S: f64 = 0.02;
 /// Ticks a gripper goal's opening is repeated in the commands (a lost command is not fatal).
 const GRIPPER_COMMAND_TICKS: u64 = 50;
 
@@ -80,6 +98,9 @@ struct ActiveGoal {
     lease_ticks: u64,
     renewed: u64,
     started: bool,
+    /// A target goal's target for this arm and its requested arrival tick (to plan it again
+    /// after a stall).
+    target: Option<([f64; ARM_JOINTS], u64)>,
     waypoints: Option<WaypointPlan>,
 }
 
@@ -91,6 +112,7 @@ impl ActiveGoal {
             lease_ticks: u64::from(goal.lease_ticks),
             renewed: now,
             started: false,
+            target: None,
             waypoints: None,
         }
     }
@@ -120,6 +142,8 @@ struct Arm {
     sampled_at: u64,
     goal: Option<ActiveGoal>,
     commanded: bool,
+    /// The robot's holding bit for this arm in the newest sample (its commands timed out).
+    holding: bool,
     /// Ruckig solves made (all time; the interpolator takes differences per tick).
     solves: u32,
 }
@@ -141,6 +165,7 @@ impl Arm {
             sampled_at: 0,
             goal: None,
             commanded: true,
+            holding: false,
             solves: 0,
         }
     }
@@ -215,6 +240,29 @@ impl Arm {
             start: now,
             end: now + ticks,
         };
+    }
+
+    /// Starts over from the robot's measured state: its position and velocity (within the
+    /// limits), no acceleration, sampled at `now`. A moving arm then decelerates from how it
+    /// actually moves rather than being commanded to stand still at once.
+    fn restart_from_measured(&mut self, s: &JointSample, now: u64) {
+        let o = self.side.joint_offset();
+        let still = s.velocity[o..o + ARM_JOINTS]
+            .iter()
+            .all(|v| v.abs() < STILL_RAD_S);
+        for j in 0..ARM_JOINTS {
+            let l = &self.limits;
+            self.p[j] = s.position[o + j].clamp(l.lower[j], l.upper[j]);
+            let v = s.velocity[o + j];
+            self.v[j] = if v.is_finite() && !still {
+                v.clamp(-l.velocity[j], l.velocity[j])
+            } else {
+                0.0
+            };
+            self.a[j] = 0.0;
+        }
+        self.sampled_at = now;
+        self.motion = Motion::Hold;
     }
 
     /// State at tick `tick` of the current trajectory.
@@ -455,16 +503,38 @@ impl Interpolator {
 
     /// Intake: the robot's state, the mode of each arm.
     fn take_sample(&mut self, s: &JointSample) {
+        let running = self.initialized && !self.faulted;
+        let gap = if running {
+            s.robot.tick.saturating_sub(self.now)
+        } else {
+            0
+        };
         self.clock_from(s);
-        if !self.initialized || self.faulted {
+        if !running {
+            // The first sample, or the first after a fault: start from where the arm is and
+            // how it moves (a coasting arm is stopped within the limits, not at once).
+            let now = self.now;
             for arm in &mut self.arms {
-                arm.p = s.arm_position(arm.side);
-                arm.v = [0.0; ARM_JOINTS];
-                arm.a = [0.0; ARM_JOINTS];
-                arm.motion = Motion::Hold;
+                arm.restart_from_measured(s, now);
+                arm.plan_stop(now);
             }
             self.initialized = true;
             self.faulted = false;
+        }
+        let mut held = [false; 2];
+        let mut stalled = [false; 2];
+        for (a, arm) in self.arms.iter_mut().enumerate() {
+            let holding = s.faults & fault::holding(arm.side) != 0;
+            let moving = running && matches!(arm.motion, Motion::Moving { .. });
+            held[a] = moving && holding && !arm.holding;
+            stalled[a] = moving && !held[a] && gap > self.config.max_tick_gap;
+            arm.holding = holding;
+        }
+        if held.contains(&true) {
+            self.resume_from_measured(s, held);
+        }
+        if stalled.contains(&true) {
+            self.carry_on_after_stall(stalled, gap);
         }
         for a in 0..2 {
             let side = self.arms[a].side;
@@ -486,6 +556,145 @@ impl Interpolator {
                 arm.motion = Motion::Hold;
             }
             self.arms[a].commanded = !free;
+        }
+    }
+
+    /// The clock jumped by `gap` ticks while the arms in `stalled` were moving: this process
+    /// (or the robot's loop) stalled, so no command reached the robot meanwhile and it held
+    /// the last one. Sampling the trajectory at the new tick would command all the progress
+    /// of the stall at once; instead each such arm's motion is shifted by the stall and goes
+    /// on from exactly the state last commanded, that much later (the robot's guard takes the
+    /// command after such a gap as the first of a new run, near the measured position).
+    fn carry_on_after_stall(&mut self, stalled: [bool; 2], gap: u64) {
+        let now = self.now;
+        let mut said = [0u64; 2];
+        for a in 0..2 {
+            let arm = &mut self.arms[a];
+            let Motion::Moving { start, end } = arm.motion else {
+                continue;
+            };
+            if !stalled[a] || arm.sampled_at >= now {
+                continue;
+            }
+            let shift = now - arm.sampled_at;
+            arm.motion = Motion::Moving {
+                start: start + shift,
+                end: end + shift,
+            };
+            arm.sampled_at = now;
+            let Some(goal) = arm.goal else { continue };
+            let late = goal
+                .target
+                .map_or(0, |(_, arrival)| (end + shift).saturating_sub(arrival));
+            if said.contains(&goal.id) {
+                continue;
+            }
+            said[a] = goal.id;
+            let mut text = Text::new();
+            let _ = write!(
+                text,
+                "stalled {gap} ms: the motion goes on from where it stopped, {shift} ms later"
+            );
+            let state = if late > 0 {
+                GoalState::Late
+            } else {
+                GoalState::Active
+            };
+            self.say(
+                goal.id,
+                state,
+                GoalReason::Resumed,
+                &text,
+                end + shift,
+                late as f64,
+            );
+        }
+    }
+
+    /// The arms in `held` were moving, but the robot says it held them (their commands timed
+    /// out on the way): the trajectory ran on without the arm. Each starts again from its
+    /// measured state, and its goal is planned again from there: a target to its requested
+    /// arrival (late if it must be), waypoints from the segment in progress; an arm that was
+    /// stopping stops from how it moves.
+    fn resume_from_measured(&mut self, s: &JointSample, held: [bool; 2]) {
+        let stalled = held;
+        let now = self.now;
+        let mut said = [0u64; 2];
+        for a in 0..2 {
+            if !stalled[a] {
+                continue;
+            }
+            self.arms[a].restart_from_measured(s, now);
+            let goal = self.arms[a].goal;
+            let mut late_ticks = 0;
+            match goal {
+                Some(ActiveGoal {
+                    target: Some((target, arrival)),
+                    ..
+                }) => {
+                    let arm = &mut self.arms[a];
+                    let zero = [0.0; ARM_JOINTS];
+                    let requested = arrival.saturating_sub(now) as f64 * TICK_S;
+                    let planned = arm
+                        .plan(&target, &zero, &zero, None, true)
+                        .and_then(|optimal| {
+                            arm.plan(&target, &zero, &zero, Some(requested.max(optimal)), false)
+                        });
+                    if planned.is_ok() {
+                        arm.start(now);
+                        if let Motion::Moving { end, .. } = arm.motion {
+                            late_ticks = end.saturating_sub(arrival);
+                        }
+                    } else {
+                        let id = goal.map_or(0, |g| g.id);
+                        self.abort_goal(
+                            id,
+                            GoalReason::Planner,
+                            "no trajectory within the limits from where the arm stood after a stall",
+                        );
+                        continue;
+                    }
+                }
+                Some(ActiveGoal {
+                    waypoints: Some(mut plan),
+                    ..
+                }) => {
+                    // The segment in progress, again, from here.
+                    plan.next = plan.next.saturating_sub(1);
+                    let late = plan.ticks[plan.next];
+                    self.start_waypoint_segment(a, &mut plan, now);
+                    if let Some(g) = self.arms[a].goal.as_mut() {
+                        g.waypoints = Some(plan);
+                    }
+                    if let Motion::Moving { end, .. } = self.arms[a].motion {
+                        late_ticks = end.saturating_sub(late);
+                    }
+                }
+                _ => self.arms[a].plan_stop(now),
+            }
+            let Some(id) = self.arms[a].goal.map(|g| g.id) else {
+                continue;
+            };
+            if said.contains(&id) && id != 0 {
+                continue;
+            }
+            said[a] = id;
+            let mut text = Text::new();
+            let _ = write!(
+                text,
+                "the robot held the arm (its commands timed out): planned again from where it is"
+            );
+            let (state, late_ms) = if late_ticks > 0 {
+                let _ = write!(text, ", {late_ticks} ms late");
+                (GoalState::Late, late_ticks as f64)
+            } else {
+                (GoalState::Active, 0.0)
+            };
+            let arrival = match self.arms[a].motion {
+                Motion::Moving { end, .. } => end,
+                Motion::Hold => now,
+            };
+            self.say(id, state, GoalReason::Resumed, &text, arrival, late_ms);
         }
     }
 
@@ -912,7 +1121,9 @@ impl Interpolator {
                 arrival = arrival.max(end);
                 late_ms = late_ms.max(end.saturating_sub(goal.arrival_tick[a]) as f64);
             }
-            self.arms[a].goal = Some(ActiveGoal::new(goal, self.now));
+            let mut active = ActiveGoal::new(goal, self.now);
+            active.target = Some((target, goal.arrival_tick[a]));
+            self.arms[a].goal = Some(active);
         }
         if late_ms > 0.0 {
             let _ = write!(

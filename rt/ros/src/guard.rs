@@ -4,7 +4,9 @@
 //!
 //! - a fresh state has arrived and the robot is enabled, not e-stopped, not in error;
 //! - the first command (of a run, and after any refusal or fault) is the measured position
-//!   (within [`FIRST_COMMAND_RAD`]): no jump on connect or on recovery;
+//!   (within [`FIRST_COMMAND_RAD`]): no jump on connect or on recovery; after a gap of more
+//!   than [`MAX_COMMAND_GAP_TICKS`] in the commands' ticks (a stall, while the robot held)
+//!   the measured position or the last command, where the robot held: no jump after a stall;
 //! - every joint is inside its position limits and within `max_step_rad` of its measured
 //!   angle, and moves within the velocity and acceleration limits from the commands before
 //!   (differences over the commands' ticks, so wall-clock jitter does not count).
@@ -12,7 +14,10 @@
 //! Pure: no I/O, no allocation on the pass path (a refusal formats its message).
 
 use tactus_ipc::robot::BackendError;
-use tactus_ipc::{ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, NUM_JOINTS, Side, TICK_S, Tick, fault};
+use tactus_ipc::{
+    ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, MAX_COMMAND_GAP_TICKS, NUM_JOINTS, Side, TICK_S, Tick,
+    fault,
+};
 
 /// How far the first command may be from the measured position [rad]: sensor noise and
 /// the motion during one state's age, nothing more.
@@ -113,7 +118,13 @@ impl CommandGuard {
         let (measured, _) = self.measured.expect("checked by not_ready");
         let limits = self.limits[side.index()];
         let o = side.joint_offset();
-        let previous = self.sent[side.index()];
+        // After a gap the robot held the arm: the command is the first of a new run, near
+        // the measurement, and its velocity owes nothing to the one before the gap.
+        let last = self.sent[side.index()];
+        let previous = last.filter(|p| tick.0.saturating_sub(p.tick.0) <= MAX_COMMAND_GAP_TICKS);
+        // Where the robot held after a gap: the last command, which a measurement that is
+        // a state old may not show yet (a fast wrist moves 0.04 rad in 10 ms).
+        let held = last.filter(|_| previous.is_none()).map(|p| p.position);
         let step_bound = if previous.is_some() {
             self.max_step_rad
         } else {
@@ -135,7 +146,8 @@ impl CommandGuard {
                 );
             }
             let step = (q - measured[o + j]).abs();
-            if step > step_bound {
+            let near_held = held.is_some_and(|h| (q - h[j]).abs() <= FIRST_COMMAND_RAD);
+            if step > step_bound && !near_held {
                 let what = if previous.is_some() {
                     "step bound"
                 } else {
@@ -266,6 +278,60 @@ mod tests {
             .check(Side::Right, Tick(7), &[0.33; 7], 4_000)
             .unwrap_err();
         assert!(err.to_string().contains("first command bound"), "{err}");
+    }
+
+    #[test]
+    fn after_a_gap_in_the_ticks_the_next_command_starts_a_new_run_at_the_measurement() {
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        // Moving at 1.5 rad/s on s0.
+        for t in 1..=4u64 {
+            let q: [f64; 7] = std::array::from_fn(|j| if j == 0 { 0.0015 * t as f64 } else { 0.0 });
+            g.check(Side::Left, Tick(t), &q, 2_000).unwrap();
+        }
+        // The commander stalled; the robot held at 0.006 (measured). The command after the
+        // gap goes on from there at the same speed: over the gap's ticks that reads as a
+        // sudden slow-down, but the robot already stood still: it is a new run.
+        let mut held = [0.0; NUM_JOINTS];
+        held[0] = 0.006;
+        g.measured(&held, 3_000);
+        let mut q = [0.0; 7];
+        q[0] = 0.0075;
+        let gap = 4 + MAX_COMMAND_GAP_TICKS + 1;
+        g.check(Side::Left, Tick(gap), &q, 3_000).unwrap();
+        // Near where it held, while the measurement (a state old) still lags 0.05 rad: passes.
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        let mut q = [0.0; 7];
+        g.check(Side::Left, Tick(1), &q, 2_000).unwrap();
+        q[0] = 0.002;
+        g.check(Side::Left, Tick(2), &q, 2_000).unwrap();
+        g.measured(&[-0.05; NUM_JOINTS], 3_000);
+        q[0] = 0.003;
+        let err = g.check(Side::Left, Tick(3), &q, 3_000).unwrap_err();
+        assert!(
+            err.to_string().contains("accelerate"),
+            "no gap: checked as a run, {err}"
+        );
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        g.check(Side::Left, Tick(1), &[0.0; 7], 2_000).unwrap();
+        g.measured(&[-0.05; NUM_JOINTS], 3_000);
+        g.check(Side::Left, Tick(20), &[0.001; 7], 3_000).unwrap();
+        // A far command after a gap is refused by the first-command bound, not passed.
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        g.check(Side::Left, Tick(1), &[0.0; 7], 2_000).unwrap();
+        let mut far = [0.0; 7];
+        far[1] = 0.1;
+        let err = g.check(Side::Left, Tick(300), &far, 2_000).unwrap_err();
+        assert!(err.to_string().contains("first command bound"), "{err}");
+        // Within the gap bound the run goes on, checked against the command before.
+        let mut g = ready_guard([0.0; NUM_JOINTS]);
+        g.check(Side::Left, Tick(1), &[0.0; 7], 2_000).unwrap();
+        g.check(Side::Left, Tick(2), &[0.0; 7], 2_000).unwrap();
+        let mut on = [0.0; 7];
+        on[0] = 0.0015 * MAX_COMMAND_GAP_TICKS as f64;
+        let err = g
+            .check(Side::Left, Tick(2 + MAX_COMMAND_GAP_TICKS), &on, 2_000)
+            .unwrap_err();
+        assert!(err.to_string().contains("accelerate"), "{err}");
     }
 
     #[test]

@@ -1,6 +1,6 @@
 use super::*;
 use proptest::prelude::*;
-use tactus_ipc::{GoalWaypoint, NUM_JOINTS};
+use tactus_ipc::{GoalWaypoint, MAX_COMMAND_GAP_TICKS, NUM_JOINTS};
 use tactus_sim::NEUTRAL;
 
 // The integration tests' helper, compiled here against this crate's own paths.
@@ -619,4 +619,202 @@ fn a_robot_that_cannot_be_commanded_stops_the_commands_until_it_is_healthy() {
     assert_eq!(interp.robot_faults(), 0);
     assert_eq!(cmd.position, moved);
     assert!(cmd.velocity.iter().all(|v| *v == 0.0));
+}
+
+/// An ideal robot: each tick it is where the last command put it, moving as it said.
+struct Follower {
+    position: [f64; NUM_JOINTS],
+    velocity: [f64; NUM_JOINTS],
+    faults: u32,
+}
+
+impl Follower {
+    fn new() -> Follower {
+        Follower {
+            position: neutral14(),
+            velocity: [0.0; NUM_JOINTS],
+            faults: 0,
+        }
+    }
+
+    fn sample(&self, tick: u64) -> JointSample {
+        JointSample {
+            velocity: self.velocity,
+            faults: self.faults,
+            ..sample(tick, self.position)
+        }
+    }
+
+    /// Steps the interpolator at `tick`; the robot follows the command (if any).
+    fn step(
+        &mut self,
+        interp: &mut Interpolator,
+        tick: u64,
+        goals: &[TrajectoryGoal],
+        statuses: &mut Vec<GoalStatus>,
+    ) -> Option<JointCommand> {
+        let cmd = interp.step(Some(&self.sample(tick)), goals);
+        if let Some(c) = &cmd {
+            self.position = c.position;
+            self.velocity = c.velocity;
+        }
+        statuses.extend(std::iter::from_fn(|| interp.pop_status()));
+        cmd
+    }
+
+    /// The robot holds: it stands where it is.
+    fn hold(&mut self) {
+        self.velocity = [0.0; NUM_JOINTS];
+    }
+}
+
+/// Largest joint change between `cmd` and where the robot stood [rad].
+fn step_from(cmd: &JointCommand, robot: &[f64; NUM_JOINTS]) -> f64 {
+    (0..NUM_JOINTS)
+        .map(|i| (cmd.position[i] - robot[i]).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_stall_while_moving_plans_again_from_where_the_robot_held_instead_of_jumping() {
+    let cfg = baxter_config();
+    let one_tick: f64 = cfg.limits[0].velocity.iter().fold(0.0f64, |m, v| m.max(*v)) * TICK_S;
+    for (gap, expect_resume) in [(300u64, true), (6, true), (MAX_COMMAND_GAP_TICKS, false)] {
+        let mut interp = Interpolator::new(cfg);
+        let mut robot = Follower::new();
+        let mut statuses = Vec::new();
+        let goal = TrajectoryGoal::target(50, Side::Left, target(Side::Left), 2000);
+        robot.step(&mut interp, 0, &[goal], &mut statuses);
+        for t in 1..700 {
+            robot.step(&mut interp, t, &[], &mut statuses);
+        }
+        assert!(robot.velocity[0].abs() > 0.1, "moving when the stall comes");
+        // This process stalls for `gap` ticks; the robot holds the last command.
+        robot.hold();
+        let held = robot.position;
+        let mut cmds = Vec::new();
+        let resume_at = 700 + gap - 1;
+        let cmd = robot
+            .step(&mut interp, resume_at, &[], &mut statuses)
+            .expect("commands again at once");
+        let step = step_from(&cmd, &held);
+        let resumed = statuses
+            .iter()
+            .any(|s| GoalReason::from_u16(s.reason) == GoalReason::Resumed);
+        assert_eq!(resumed, expect_resume, "gap {gap}: {statuses:?}");
+        if expect_resume {
+            assert!(
+                step <= one_tick * 1.01,
+                "gap {gap}: the first command after the stall is {step} rad from where the robot held (one tick at full speed is {one_tick})"
+            );
+        }
+        cmds.push(cmd);
+        for t in resume_at + 1..resume_at + 2500 {
+            cmds.push(robot.step(&mut interp, t, &[], &mut statuses).unwrap());
+        }
+        assert_within_limits(&cmds);
+        assert_eq!(
+            *states_of(&statuses, 50).last().unwrap(),
+            GoalState::Reached,
+            "gap {gap}: the goal goes on to its target"
+        );
+        let last = cmds.last().unwrap();
+        for j in 0..7 {
+            assert!((last.position[j] - target(Side::Left)[j]).abs() < 1e-6);
+        }
+    }
+}
+
+#[test]
+fn a_robot_that_held_a_moving_arm_is_followed_from_where_it_stands() {
+    let mut interp = Interpolator::new(baxter_config());
+    let mut robot = Follower::new();
+    let mut statuses = Vec::new();
+    let mut goal = TrajectoryGoal::empty(GoalKind::Waypoints, 51);
+    goal.arms = arm_bits::of(Side::Right);
+    for (k, tick) in [900u64, 1800].into_iter().enumerate() {
+        let mut q = neutral14();
+        q[7] = -0.3 - 0.3 * k as f64;
+        goal.waypoints[k] = GoalWaypoint { tick, position: q };
+    }
+    goal.waypoint_count = 2;
+    robot.step(&mut interp, 0, &[goal], &mut statuses);
+    for t in 1..500 {
+        robot.step(&mut interp, t, &[], &mut statuses);
+    }
+    // The robot's commands timed out (they were lost on the way): it held for 300 ticks while
+    // this interpolator, getting samples, went on along the trajectory.
+    let held = robot.position;
+    robot.hold();
+    for t in 500..800 {
+        let _ = interp.step(Some(&robot.sample(t)), &[]);
+    }
+    robot.faults = fault::RIGHT_HOLDING;
+    let cmd = robot.step(&mut interp, 800, &[], &mut statuses).unwrap();
+    assert!(
+        step_from(&cmd, &held) < 0.01,
+        "the command after the holding bit is {} rad from where the robot held",
+        step_from(&cmd, &held)
+    );
+    let resumed: Vec<&GoalStatus> = statuses
+        .iter()
+        .filter(|s| GoalReason::from_u16(s.reason) == GoalReason::Resumed)
+        .collect();
+    assert_eq!(resumed.len(), 1, "said once");
+    assert!(resumed[0].text().contains("held"), "{}", resumed[0].text());
+    let mut cmds = vec![cmd];
+    for t in 801..2600 {
+        // The bit clears a few samples later (the robot's answer to the new commands).
+        robot.faults = if t < 810 { fault::RIGHT_HOLDING } else { 0 };
+        cmds.push(robot.step(&mut interp, t, &[], &mut statuses).unwrap());
+    }
+    assert_within_limits(&cmds);
+    assert_eq!(
+        statuses
+            .iter()
+            .filter(|s| GoalReason::from_u16(s.reason) == GoalReason::Resumed)
+            .count(),
+        1,
+        "a holding bit that stays for a while is one resume, not one per tick"
+    );
+    assert_eq!(
+        *states_of(&statuses, 51).last().unwrap(),
+        GoalState::Reached
+    );
+    assert!((cmds.last().unwrap().position[7] + 0.6).abs() < 1e-6);
+}
+
+#[test]
+fn after_a_fault_a_moving_arm_is_stopped_from_how_it_moves_not_at_once() {
+    let cfg = baxter_config();
+    let mut interp = Interpolator::new(cfg);
+    interp.step(Some(&sample(0, neutral14())), &[]).unwrap();
+    let mut faulty = sample(1, neutral14());
+    faulty.faults = fault::ROBOT_DISABLED;
+    assert!(interp.step(Some(&faulty), &[]).is_none());
+    // Enabled again while the arm still swings (it coasted while disabled).
+    let mut robot = Follower::new();
+    robot.velocity[2] = 0.8;
+    robot.velocity[9] = -0.5;
+    let mut statuses = Vec::new();
+    let first = robot.step(&mut interp, 2, &[], &mut statuses).unwrap();
+    assert!(
+        (first.velocity[2] - 0.8).abs() < 0.8 * cfg.limits[0].acceleration[2] * TICK_S + 1e-9,
+        "carries on from the measured velocity: {}",
+        first.velocity[2]
+    );
+    assert!(
+        first.position[2] > neutral14()[2],
+        "moving the way it moves"
+    );
+    let mut cmds = vec![first];
+    for t in 3..1500 {
+        cmds.push(robot.step(&mut interp, t, &[], &mut statuses).unwrap());
+    }
+    assert_within_limits(&cmds);
+    let last = cmds.last().unwrap();
+    assert!(
+        last.velocity.iter().all(|v| *v == 0.0),
+        "stopped and holding"
+    );
 }

@@ -342,8 +342,8 @@ pub fn run_interp(
 ) -> Result<(), StackError> {
     os::install_termination_handler();
     let mut interp = Interpolator::new(InterpConfig {
-        limits,
         sample_timeout_ticks: config.sample_timeout_ticks,
+        ..InterpConfig::new(limits)
     });
     let bus = Bus::new(&config.prefix, "tactus-interp")?;
     let samples = bus.subscriber::<SampleTopic>()?;
