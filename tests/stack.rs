@@ -190,6 +190,15 @@ fn hash_commands(cmds: &[JointCommand]) -> u64 {
     h.finish()
 }
 
+/// Polls `done` every 2 ms until it holds; fails the test after `limit`.
+fn wait_until(what: &str, limit: Duration, mut done: Box<dyn FnMut() -> bool + '_>) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < limit, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
 fn arms_up() -> [f64; 7] {
     named_pose("arms-up", Side::Left).unwrap()
 }
@@ -405,13 +414,6 @@ fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
     let mut sampler = spawn(&[&["sampler"][..], &common[..]].concat());
     let _sim = spawn(&[&["sim"][..], &common[..]].concat());
     // Real time: wait (bounded) for the stack to run, then send a goal due in 5 s.
-    let wait_until = |what: &str, limit: Duration, mut done: Box<dyn FnMut() -> bool + '_>| {
-        let start = Instant::now();
-        while !done() {
-            assert!(start.elapsed() < limit, "timed out waiting for {what}");
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    };
     // The interpolator commands only once it listens for goals too.
     wait_until(
         "the interpolator's commands",
@@ -472,5 +474,99 @@ fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
     assert!(
         commands.next().unwrap().is_none(),
         "the interpolator still commands without samples"
+    );
+}
+
+#[test]
+fn in_real_time_a_stalled_interpolator_resumes_without_a_jump_the_robot_would_refuse() {
+    let prefix = unique_prefix("rt-stall");
+    let bus = Bus::new(&prefix, "test-stall").unwrap();
+    let goals = bus.publisher::<GoalTopic>().unwrap();
+    let statuses = bus.subscriber::<StatusTopic>().unwrap();
+    let samples = bus.subscriber::<SampleTopic>().unwrap();
+    let commands = bus.subscriber::<RobotCommandTopic>().unwrap();
+    let common = ["--realtime", "--prefix", prefix.as_str()];
+    let interp = spawn(&[&["interp"][..], &common[..]].concat());
+    let _sampler = spawn(&[&["sampler"][..], &common[..]].concat());
+    let _sim = spawn(&[&["sim"][..], &common[..]].concat());
+    wait_until(
+        "the interpolator's commands",
+        Duration::from_secs(20),
+        Box::new(|| commands.latest().unwrap().is_some()),
+    );
+    let mut tick = 0;
+    wait_until(
+        "samples",
+        Duration::from_secs(20),
+        Box::new(|| {
+            if let Some(s) = samples.latest().unwrap() {
+                tick = s.robot.tick;
+            }
+            tick > 0
+        }),
+    );
+    while samples.next().unwrap().is_some() {}
+    goals
+        .send(&TrajectoryGoal::target(
+            22,
+            Side::Left,
+            arms_up(),
+            tick + 3000,
+        ))
+        .unwrap();
+    let mut seen: Vec<GoalStatus> = Vec::new();
+    let mut refused = 0;
+    let drain = |seen: &mut Vec<GoalStatus>, refused: &mut u32| {
+        while let Some(s) = statuses.next().unwrap() {
+            if s.goal_id == 22 {
+                seen.push(s);
+            }
+        }
+        while let Some(s) = samples.next().unwrap() {
+            *refused += u32::from(s.faults & fault::COMMAND_REFUSED != 0);
+        }
+    };
+    wait_until(
+        "the goal to move",
+        Duration::from_secs(20),
+        Box::new(|| {
+            drain(&mut seen, &mut refused);
+            seen.iter().any(|s| s.goal_state() == GoalState::Active)
+        }),
+    );
+    // Mid-move, the interpolator stops for 300 ms (the robot holds its last command), then
+    // goes on.
+    std::thread::sleep(Duration::from_millis(800));
+    let pid = interp.0.as_ref().unwrap().id() as i32;
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc_kill(pid, 19) }; // SIGSTOP
+    std::thread::sleep(Duration::from_millis(300));
+    unsafe { libc_kill(pid, 18) }; // SIGCONT
+    wait_until(
+        "the goal to end",
+        Duration::from_secs(30),
+        Box::new(|| {
+            drain(&mut seen, &mut refused);
+            seen.iter().any(|s| s.goal_state().is_final())
+        }),
+    );
+    let said: Vec<String> = seen
+        .iter()
+        .map(|s| format!("{:?}: {}", s.goal_state(), s.text()))
+        .collect();
+    assert_eq!(
+        seen.last().unwrap().goal_state(),
+        GoalState::Reached,
+        "the move goes on after the stall: {said:?}"
+    );
+    assert!(
+        seen.iter()
+            .any(|s| GoalReason::from_u16(s.reason) == GoalReason::Resumed
+                && s.text().contains("stalled")),
+        "the stall is said: {said:?}"
+    );
+    assert_eq!(
+        refused, 0,
+        "the robot process's guard refused no command (a jump would be refused)"
     );
 }

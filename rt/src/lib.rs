@@ -14,6 +14,7 @@ extern crate self as tactus_rt;
 
 pub mod driver;
 pub mod fsutil;
+pub mod guard;
 pub mod histogram;
 pub mod interp;
 pub mod os;
@@ -22,6 +23,7 @@ pub mod sampler;
 pub mod stack;
 
 pub use driver::{Flow, RtOptions, RtStats};
+pub use guard::{CommandGuard, RobotGuard};
 pub use histogram::Histogram;
 pub use interp::{
     ArmLimits, GOAL_INTAKE, GOAL_SOLVE_BUDGET, InterpConfig, Interpolator, MAX_SOLVES_PER_GOAL,

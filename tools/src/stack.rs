@@ -147,7 +147,8 @@ pub fn run_robot(args: &RobotProcessArgs) -> Result<()> {
         c.model = args.model.source();
     })?;
     let mut backend = crate::robots::open_backend(&config)?;
-    tactus_rt::stack::run_robot(&config, backend.as_mut(), stats.as_deref())?;
+    let limits = load_model(&config.model)?.arm_limits(&load_robot_config(&config.model)?);
+    tactus_rt::stack::run_robot(&config, limits, backend.as_mut(), stats.as_deref())?;
     Ok(())
 }
 

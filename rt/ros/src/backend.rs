@@ -20,11 +20,11 @@ use tactus_ipc::{ARM_JOINTS, ArmLimits, ArmMode, Side, Tick, fault};
 use tactus_rt::os::monotonic_ns;
 
 use crate::convert::{ArmJoints, JointStateReader, joint_command};
-use crate::guard::CommandGuard;
 use crate::master::publishers_of;
 use crate::msg::{baxter_core_msgs as bx, sensor_msgs, std_msgs};
 use crate::settings::RosSettings;
 use crate::{RosError, topics};
+use tactus_rt::guard::CommandGuard;
 
 /// Capacity of each ring between the loop and the ROS threads. The loop drains it every
 /// millisecond; what fills it is the joint and both gripper states at 100 Hz (the cuffs and

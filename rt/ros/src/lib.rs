@@ -12,7 +12,6 @@
 
 pub mod backend;
 pub mod convert;
-pub mod guard;
 pub mod master;
 pub mod nodelay;
 pub mod settings;
@@ -24,8 +23,9 @@ pub mod msg {
 }
 
 pub use backend::{Inbound, IoCounters, RosBaxter};
-pub use guard::CommandGuard;
 pub use settings::{CommandMode, RosSettings};
+/// The command guard, shared with the robot process of every backend (`tactus_rt::guard`).
+pub use tactus_rt::guard::{self, CommandGuard};
 
 use tactus_ipc::Side;
 

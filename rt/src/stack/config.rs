@@ -55,6 +55,12 @@ pub struct RobotSettings {
     /// state every 10 ms: 30 ms lets two late or lost states pass, and at Baxter's fastest
     /// joint speed (4 rad/s, the wrist) the arm moves at most 0.12 rad unseen.
     pub max_state_age_ms: f64,
+    /// The robot process passes its backend no arm command farther than this from the measured
+    /// position [rad] (nor one beyond the limits, nor a jump after a stall): it holds that arm
+    /// and the next state says the command was refused ([`tactus_ipc::fault::COMMAND_REFUSED`]).
+    /// 0.25 rad is well above what the interpolator's commands lead the arm by (millimetres
+    /// while tracking) and well below what would hurt.
+    pub max_step_rad: f64,
     /// Settings of the robot kind's own backend (for `ros`: the master, the command mode,
     /// …), read by whatever opens that backend; the library passes them on unread.
     pub backend: toml::Table,
@@ -68,6 +74,7 @@ impl Default for RobotSettings {
             ticks: None,
             paused: false,
             max_state_age_ms: 30.0,
+            max_step_rad: 0.25,
             backend: toml::Table::new(),
         }
     }
@@ -180,6 +187,12 @@ impl StackConfig {
         if !(age.is_finite() && age > 0.0 && age <= 10_000.0) {
             return Err(StackError::Config(format!(
                 "robot.max_state_age_ms {age} must be a number of milliseconds in (0, 10000]"
+            )));
+        }
+        let step = self.robot.max_step_rad;
+        if !(step.is_finite() && step > 0.0 && step <= 1.0) {
+            return Err(StackError::Config(format!(
+                "robot.max_step_rad {step} must be a number of radians in (0, 1]"
             )));
         }
         if self.sample_timeout_ticks == 0 {

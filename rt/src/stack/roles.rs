@@ -7,10 +7,11 @@ use std::time::Duration;
 use tactus_ipc::bus::{
     ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic,
 };
-use tactus_ipc::robot::{RobotBackend, RobotClock, RobotCommand};
+use tactus_ipc::robot::{BackendError, RobotBackend, RobotClock, RobotCommand, RobotState};
 use tactus_ipc::{ArmLimits, Bus, GoalKind, IpcError, JointCommand, Sub, Tick, TrajectoryGoal};
 
 use crate::driver::{WaitError, prepare_thread, run_realtime, wait_for};
+use crate::guard::RobotGuard;
 use crate::stack::{ProcessStats, Role, StackConfig, StackError, grid_start};
 use crate::{Flow, Histogram, InterpConfig, Interpolator, RtOptions, RtStats, Sampler, os};
 
@@ -92,26 +93,52 @@ impl FaultReports {
 }
 
 /// Commands the robot refused (the interpolator validates them; the robot still checks).
-#[derive(Default)]
+/// The robot process's check of the interpolator's commands ([`RobotGuard`]) and the count
+/// of what it or the backend refused.
 struct Refusals {
-    count: u64,
+    guard: RobotGuard,
+    by_backend: u64,
 }
 
 impl Refusals {
-    /// Passes `cmd` to the robot; a refusal is counted, and the first one reported at once
-    /// (rare: only a broken interpolator sends what the robot refuses).
+    /// Passes `cmd` to the robot, less any arm the guard refuses; a refusal is counted, and
+    /// the first one reported at once (rare: only a broken or stalled interpolator sends what
+    /// the robot refuses).
     fn send(&mut self, backend: &mut dyn RobotBackend, cmd: &JointCommand) {
-        if let Err(e) = backend.send_command(&RobotCommand::from_message(cmd)) {
-            if self.count == 0 {
+        let before = self.count();
+        let (passed, refused) = self.guard.filter(&RobotCommand::from_message(cmd));
+        if let Some(e) = refused
+            && before == 0
+            && self.count() > 0
+        {
+            eprintln!("tactus robot: held an arm, its command refused: {e}");
+        }
+        if let Err(e) = backend.send_command(&passed) {
+            if self.count() == 0 {
                 eprintln!("tactus robot: refused a command: {e}");
             }
-            self.count += 1;
+            self.by_backend += 1;
         }
     }
 
+    /// The backend's newest state, checked by the guard, for publishing.
+    fn state(&mut self, backend: &mut dyn RobotBackend) -> Result<RobotState, BackendError> {
+        let mut state = backend.read_state()?;
+        self.guard.observe(&mut state);
+        Ok(state)
+    }
+
+    fn count(&self) -> u64 {
+        self.guard.refusals() + self.by_backend
+    }
+
     fn report(&self) {
-        if self.count > 0 {
-            eprintln!("tactus robot: refused {} commands in all", self.count);
+        if self.count() > 0 {
+            eprintln!(
+                "tactus robot: refused {} commands in all ({} arm commands held by the robot process's guard)",
+                self.count(),
+                self.guard.refusals()
+            );
         }
     }
 }
@@ -122,6 +149,7 @@ impl Refusals {
 /// the wall clock, catching up lost steps after an overrun.
 pub fn run_robot(
     config: &StackConfig,
+    limits: [ArmLimits; 2],
     backend: &mut dyn RobotBackend,
     stats_path: Option<&Path>,
 ) -> Result<(), StackError> {
@@ -131,7 +159,10 @@ pub fn run_robot(
     let grants = bus.subscriber::<ClockTopic>()?;
     let states = bus.publisher::<RobotStateTopic>()?;
     let limit = config.robot.ticks.unwrap_or(u64::MAX);
-    let mut refusals = Refusals::default();
+    let mut refusals = Refusals {
+        guard: RobotGuard::new(limits, config.robot.max_step_rad),
+        by_backend: 0,
+    };
     let max_age_ns = config.max_state_age_ns();
     if config.realtime() {
         let mut latency = Histogram::new();
@@ -149,7 +180,7 @@ pub fn run_robot(
             // Robot time follows the wall clock: after an overrun, catch up the lost steps.
             let target_tick = (deadline - start) / 1_000_000 + 1;
             backend.advance_to(Tick(target_tick.min(limit)))?;
-            let mut state = backend.read_state()?;
+            let mut state = refusals.state(backend)?;
             let now = os::monotonic_ns();
             state.mark_if_older_than(now, max_age_ns);
             states.send(&state.to_message(now))?;
@@ -164,7 +195,7 @@ pub fn run_robot(
             let mut s = ProcessStats::new(Role::Robot.stats_name(), &stats);
             s.sampler_to_robot = Some(latency.summary());
             s.latency_samples = Some(latency.count());
-            s.refused_commands = Some(refusals.count);
+            s.refused_commands = Some(refusals.count());
             s.write(path)?;
         }
         return Ok(());
@@ -174,7 +205,7 @@ pub fn run_robot(
             robot: backend.describe(),
         });
     }
-    states.send(&backend.read_state()?.to_message(0))?;
+    states.send(&refusals.state(backend)?.to_message(0))?;
     let watchdog = config.watchdog();
     let mut granted = if config.robot.paused { 0 } else { u64::MAX };
     let mut saw_interp = false;
@@ -227,7 +258,7 @@ pub fn run_robot(
             refusals.send(backend, &cmd);
         }
         backend.advance_to(Tick(n + 1))?;
-        states.send(&backend.read_state()?.to_message(0))?;
+        states.send(&refusals.state(backend)?.to_message(0))?;
     }
     refusals.report();
     Ok(())

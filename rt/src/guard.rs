@@ -11,9 +11,12 @@
 //!   angle, and moves within the velocity and acceleration limits from the commands before
 //!   (differences over the commands' ticks, so wall-clock jitter does not count).
 //!
+//! The ROS backend checks its commands with a [`CommandGuard`]; the robot process checks what
+//! it passes to any backend, the simulator's included, with a [`RobotGuard`].
+//!
 //! Pure: no I/O, no allocation on the pass path (a refusal formats its message).
 
-use tactus_ipc::robot::BackendError;
+use tactus_ipc::robot::{BackendError, RobotCommand, RobotState};
 use tactus_ipc::{
     ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, MAX_COMMAND_GAP_TICKS, NUM_JOINTS, Side, TICK_S, Tick,
     fault,
@@ -216,6 +219,68 @@ impl CommandGuard {
             span,
         });
         Ok(())
+    }
+}
+
+/// The robot process's own check of every command before its backend gets it, whatever the
+/// backend: a robot that does not trust its commander. A [`CommandGuard`] fed with the
+/// backend's state each tick; an arm whose command it refuses is not commanded (the robot
+/// holds it), and the next state carries [`fault::COMMAND_REFUSED`], so the interpolator
+/// stops and starts again from where the arm is. The state's age is the backend's business
+/// (it reports [`fault::STATE_OLD`]), so this guard checks positions and their motion only.
+#[derive(Debug, Clone)]
+pub struct RobotGuard {
+    guard: CommandGuard,
+    refused_since_state: bool,
+    refusals: u64,
+}
+
+impl RobotGuard {
+    /// A guard within `limits` (left, right), a command at most `max_step_rad` from the
+    /// measured position.
+    pub fn new(limits: [ArmLimits; 2], max_step_rad: f64) -> RobotGuard {
+        RobotGuard {
+            guard: CommandGuard::new(limits, max_step_rad, u64::MAX),
+            refused_since_state: false,
+            refusals: 0,
+        }
+    }
+
+    /// The backend's newest state, before it is published: the guard measures against it,
+    /// and marks it [`fault::COMMAND_REFUSED`] if a command was refused since the last one.
+    pub fn observe(&mut self, state: &mut RobotState) {
+        self.guard.measured(&state.position, 0);
+        self.guard.health(state.faults & fault::BLOCKS_COMMANDS);
+        if std::mem::take(&mut self.refused_since_state) {
+            state.faults |= fault::COMMAND_REFUSED;
+        }
+    }
+
+    /// `command` without the arms the guard refuses (their grippers pass), and why the first
+    /// was refused. An arm refused as unsafe counts ([`RobotGuard::refusals`]); one refused
+    /// because the robot cannot be commanded now (disabled, e-stop) does not.
+    pub fn filter(&mut self, command: &RobotCommand) -> (RobotCommand, Option<BackendError>) {
+        let mut passed = *command;
+        let mut first = None;
+        for side in Side::BOTH {
+            let Some(arm) = &command.arms[side.index()] else {
+                continue;
+            };
+            if let Err(e) = self.guard.check(side, command.tick, &arm.position, 0) {
+                if matches!(e, BackendError::Unsafe { .. }) {
+                    self.refused_since_state = true;
+                    self.refusals += 1;
+                }
+                passed.arms[side.index()] = None;
+                first.get_or_insert(e);
+            }
+        }
+        (passed, first)
+    }
+
+    /// Arm commands refused as unsafe so far.
+    pub fn refusals(&self) -> u64 {
+        self.refusals
     }
 }
 
@@ -565,5 +630,85 @@ mod with_the_interpolator {
             .map(|j| (q[j] - path(30_000 - t0)[j]).abs())
             .fold(0.0, f64::max);
         assert!(d < 0.05, "the arm follows the path: {d} rad off at the end");
+    }
+
+    fn robot_state(position: [f64; NUM_JOINTS]) -> RobotState {
+        RobotState {
+            tick: Tick(0),
+            position,
+            velocity: [0.0; NUM_JOINTS],
+            effort: [0.0; NUM_JOINTS],
+            gripper: [0.0; 2],
+            mode: [tactus_ipc::ArmMode::Position; 2],
+            holding: [false; 2],
+            measured_ns: 0,
+            faults: 0,
+        }
+    }
+
+    fn both(tick: u64, left: [f64; 7], right: [f64; 7]) -> RobotCommand {
+        use tactus_ipc::robot::ArmCommand;
+        RobotCommand {
+            tick: Tick(tick),
+            arms: [Some(ArmCommand::hold(left)), Some(ArmCommand::hold(right))],
+            grippers: [Some(40.0), None],
+        }
+    }
+
+    #[test]
+    fn the_robot_process_holds_an_arm_whose_command_jumps_and_says_so_in_the_next_state() {
+        let l = ArmLimits {
+            lower: [-1.5; 7],
+            upper: [1.5; 7],
+            velocity: [2.0; 7],
+            acceleration: [10.0; 7],
+            jerk: [100.0; 7],
+        };
+        let mut g = RobotGuard::new([l; 2], 0.25);
+        let mut state = robot_state([0.0; NUM_JOINTS]);
+        let (passed, why) = g.filter(&both(1, [0.0; 7], [0.0; 7]));
+        assert!(
+            passed.arms.iter().all(Option::is_none),
+            "nothing before a state"
+        );
+        assert!(why.unwrap().to_string().contains("no joint state"));
+        g.observe(&mut state);
+        assert_eq!(state.faults, 0);
+        for t in 1..=3 {
+            let (passed, why) = g.filter(&both(t, [0.0; 7], [0.0; 7]));
+            assert!(why.is_none() && passed.arms.iter().all(Option::is_some));
+        }
+        // A stalled interpolator of old resumes 300 ticks on, its left arm far ahead along
+        // the trajectory: that arm is held, the right one (where it was) passes, the gripper
+        // too, and the next state says a command was refused.
+        let mut far = [0.0; 7];
+        far[1] = 0.3;
+        let (passed, why) = g.filter(&both(303, far, [0.0; 7]));
+        assert!(passed.arms[0].is_none() && passed.arms[1].is_some());
+        assert_eq!(passed.grippers[0], Some(40.0));
+        assert!(matches!(
+            why,
+            Some(BackendError::Unsafe {
+                side: Side::Left,
+                ..
+            })
+        ));
+        assert_eq!(g.refusals(), 1);
+        g.observe(&mut state);
+        assert_eq!(state.faults, fault::COMMAND_REFUSED);
+        let mut next = robot_state([0.0; NUM_JOINTS]);
+        g.observe(&mut next);
+        assert_eq!(next.faults, 0, "said once");
+        // The interpolator starts again from where the arm is: that passes.
+        let (_, why) = g.filter(&both(310, [0.0; 7], [0.0; 7]));
+        assert!(why.is_none());
+        // A disabled robot: nothing passes, and it is not counted as unsafe.
+        let mut disabled = robot_state([0.0; NUM_JOINTS]);
+        disabled.faults = fault::ROBOT_DISABLED;
+        g.observe(&mut disabled);
+        let (passed, why) = g.filter(&both(311, [0.0; 7], [0.0; 7]));
+        assert!(passed.arms.iter().all(Option::is_none));
+        assert!(why.unwrap().to_string().contains("disabled"));
+        assert_eq!(g.refusals(), 1);
     }
 }
