@@ -33,8 +33,9 @@ pub mod fault {
     pub const LEFT_HOLDING: u32 = 1 << 0;
     /// The arm is holding because its commands timed out.
     pub const RIGHT_HOLDING: u32 = 1 << 1;
-    /// The sampler saw the robot's state stop advancing.
-    pub const ROBOT_STALE: u32 = 1 << 2;
+    // Bit 2 is unused (it was a "robot state stopped advancing" bit that nothing set: the
+    // interpolator counts ticks without a sample instead, and STATE_OLD covers a hardware
+    // robot's states stopping).
     /// The robot's newest measured state is older than the stack's bound (a hardware robot
     /// whose states stopped arriving): commanding stops until fresh states come again.
     pub const STATE_OLD: u32 = 1 << 3;
@@ -50,6 +51,17 @@ pub mod fault {
     /// Another program commands the same arm (two commanders make it jump between their
     /// targets).
     pub const OTHER_COMMANDER: u32 = 1 << 8;
+    /// Every bit defined above: a sample with another bit set comes from a robot speaking
+    /// another version of the protocol, and is not used.
+    pub const KNOWN: u32 = LEFT_HOLDING
+        | RIGHT_HOLDING
+        | STATE_OLD
+        | ROBOT_DISABLED
+        | ROBOT_ESTOP
+        | ROBOT_ERROR
+        | COMMAND_REFUSED
+        | OTHER_COMMANDER;
+
     /// The holding bit of `side` ([`LEFT_HOLDING`] or [`RIGHT_HOLDING`]).
     pub const fn holding(side: crate::Side) -> u32 {
         match side {

@@ -304,6 +304,10 @@ pub struct Interpolator {
     commanded_tick: Option<u64>,
     ticks_without_sample: u64,
     last_sample: Stamp,
+    /// The robot tick of the newest sample taken.
+    last_robot_tick: Option<u64>,
+    /// Samples not used because they were malformed, and why the newest was.
+    bad_samples: (u64, Option<&'static str>),
     pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
     /// Gripper openings [%] a gripper goal set, and the tick until which they are sent.
     gripper: [Option<(f64, u64)>; 2],
@@ -332,6 +336,8 @@ impl Interpolator {
             commanded_tick: None,
             ticks_without_sample: 0,
             last_sample: Stamp::default(),
+            last_robot_tick: None,
+            bad_samples: (0, None),
             pending: FixedVec::new(),
             gripper: [None, None],
             statuses: Deque::new(),
@@ -436,6 +442,7 @@ impl Interpolator {
         goals: &[TrajectoryGoal],
     ) -> Option<JointCommand> {
         let solves_before = self.total_solves();
+        let sample = sample.filter(|s| self.usable(s));
         let commanding = match sample {
             Some(s) if s.faults & fault::BLOCKS_COMMANDS != 0 => {
                 self.robot_not_ready(s);
@@ -468,6 +475,72 @@ impl Interpolator {
         self.last_tick_solves = self.total_solves().wrapping_sub(solves_before);
         self.max_tick_solves = self.max_tick_solves.max(self.last_tick_solves);
         command
+    }
+
+    /// Samples not used so far (wrong version, NaN or infinite values, unknown fault bits,
+    /// a robot tick going backwards), and why the newest of them was not.
+    pub fn bad_samples(&self) -> (u64, Option<&'static str>) {
+        self.bad_samples
+    }
+
+    /// Whether `s` can be used; a sample that cannot counts as a tick without one. A robot
+    /// tick going back after the samples had stopped (the fault) is a new robot — a restarted
+    /// simulator counts from 1 again —: the interpolator starts over on its clock and drops
+    /// the goals still waiting for a tick of the old one, each with a status.
+    fn usable(&mut self, s: &JointSample) -> bool {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let why = if s.version != MESSAGE_VERSION {
+            Some("unknown message version")
+        } else if !finite(&s.position) || !finite(&s.velocity) {
+            Some("a joint position or velocity is NaN or infinite")
+        } else if s.faults & !fault::KNOWN != 0 {
+            Some("unknown fault bits")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            self.bad_samples = (self.bad_samples.0 + 1, Some(why));
+            return false;
+        }
+        let Some(last) = self.last_robot_tick else {
+            self.last_robot_tick = Some(s.robot.tick);
+            return true;
+        };
+        if s.robot.tick >= last {
+            self.last_robot_tick = Some(s.robot.tick);
+            return true;
+        }
+        if !self.faulted {
+            self.bad_samples = (
+                self.bad_samples.0 + 1,
+                Some("the robot's tick went backwards"),
+            );
+            return false;
+        }
+        self.new_robot(s.robot.tick);
+        true
+    }
+
+    /// A robot whose ticks start again at `tick`: the clock follows it from the next sample
+    /// on; goals waiting for a tick of the old clock, and those deferred, are dropped.
+    fn new_robot(&mut self, tick: u64) {
+        self.initialized = false;
+        self.last_robot_tick = Some(tick);
+        self.commanded_tick = None;
+        while let Some(goal) = self.pending.pop() {
+            self.reject(
+                goal.goal_id,
+                GoalReason::RobotNotReady,
+                "the robot restarted (its ticks began again): a goal timed on the old clock is dropped",
+            );
+        }
+        while let Some(goal) = self.intake.pop_front() {
+            self.reject(
+                goal.goal_id,
+                GoalReason::RobotNotReady,
+                "the robot restarted (its ticks began again): a goal timed on the old clock is dropped",
+            );
+        }
     }
 
     /// Puts each moving arm's state at `now`, the tick a goal taken now plans from. One

@@ -4,10 +4,19 @@
 
 use tactus_ipc::{JointSample, Stamp};
 
+/// Ticks without a new robot state after which a state with an older tick is taken as a new
+/// robot (a restarted simulator counts from 1 again) rather than an old state: longer than the
+/// interpolator's sample timeout, so the interpolator has stopped commanding the old one.
+pub const RESTART_QUIET_TICKS: u64 = 50;
+
 /// Sampler state between ticks.
 #[derive(Debug, Clone, Default)]
 pub struct Sampler {
     last_robot_tick: Option<u64>,
+    /// Ticks since the last new robot state.
+    quiet_ticks: u64,
+    /// Robots that started again (ticks going back after [`RESTART_QUIET_TICKS`] of quiet).
+    pub restarts: u64,
     /// Robot ticks skipped between two states the sampler saw.
     pub skipped: u64,
     /// Ticks on which no new robot state had arrived.
@@ -28,17 +37,24 @@ impl Sampler {
     pub fn step(&mut self, robot: Option<&JointSample>, now_ns: u64) -> Option<JointSample> {
         let Some(state) = robot else {
             self.idle_ticks += 1;
+            self.quiet_ticks += 1;
             return None;
         };
         let tick = state.robot.tick;
         if let Some(last) = self.last_robot_tick {
-            if tick <= last {
+            if tick < last && self.quiet_ticks >= RESTART_QUIET_TICKS {
+                // The old robot fell silent and this one counts from the start: a new robot.
+                self.restarts += 1;
+            } else if tick <= last {
                 // An old or repeated state: nothing new to sample.
                 self.idle_ticks += 1;
+                self.quiet_ticks += 1;
                 return None;
+            } else {
+                self.skipped += tick - last - 1;
             }
-            self.skipped += tick - last - 1;
         }
+        self.quiet_ticks = 0;
         self.last_robot_tick = Some(tick);
         let mut sample = *state;
         sample.sequence = self.produced;
@@ -83,5 +99,25 @@ mod tests {
         assert_eq!(s.skipped, 2);
         assert_eq!(s.idle_ticks, 2);
         assert_eq!(s.produced, 2);
+    }
+
+    #[test]
+    fn a_restarted_robot_is_sampled_after_the_old_one_fell_silent() {
+        let mut s = Sampler::new();
+        for t in 1..=500 {
+            s.step(Some(&state(t)), 0).unwrap();
+        }
+        assert!(s.step(Some(&state(3)), 0).is_none(), "an old state at once");
+        for _ in 0..RESTART_QUIET_TICKS {
+            assert!(s.step(Some(&state(500)), 0).is_none());
+        }
+        let out = s
+            .step(Some(&state(1)), 0)
+            .expect("the new robot's first state");
+        assert_eq!(out.robot.tick, 1);
+        assert_eq!(s.restarts, 1);
+        s.step(Some(&state(2)), 0).unwrap();
+        assert!(s.step(Some(&state(2)), 0).is_none());
+        assert_eq!(s.skipped, 0);
     }
 }

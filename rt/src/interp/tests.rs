@@ -818,3 +818,97 @@ fn after_a_fault_a_moving_arm_is_stopped_from_how_it_moves_not_at_once() {
         "stopped and holding"
     );
 }
+
+#[test]
+fn a_malformed_sample_is_not_used_and_counts_as_a_tick_without_one() {
+    let mut interp = Interpolator::new(baxter_config());
+    let goal = TrajectoryGoal::target(60, Side::Left, target(Side::Left), 1500);
+    let mut robot = Follower::new();
+    let mut statuses = Vec::new();
+    robot.step(&mut interp, 0, &[goal], &mut statuses);
+    for t in 1..300 {
+        robot.step(&mut interp, t, &[], &mut statuses);
+    }
+    type Spoil = fn(&mut JointSample);
+    let bad: [(&str, Spoil); 4] = [
+        ("NaN", |s| s.position[3] = f64::NAN),
+        ("infinite", |s| s.velocity[9] = f64::INFINITY),
+        ("version", |s| s.version = MESSAGE_VERSION + 1),
+        ("fault bits", |s| s.faults = 1 << 30),
+    ];
+    for (k, (what, spoil)) in bad.iter().enumerate() {
+        let t = 300 + k as u64;
+        let mut s = robot.sample(t);
+        spoil(&mut s);
+        // Not used: the interpolator carries on as for a tick without a sample, so the
+        // command is the trajectory's next one, not a jump to what the sample says.
+        let cmd = interp.step(Some(&s), &[]).expect("still commanding");
+        assert!(cmd.position.iter().all(|p| p.is_finite()), "{what}");
+        assert!(step_from(&cmd, &robot.position) < 0.01, "{what}");
+        robot.position = cmd.position;
+        assert_eq!(interp.bad_samples().0, k as u64 + 1, "{what}");
+    }
+    // A tick going backwards while samples flow: not used either.
+    let mut old = robot.sample(100);
+    old.position = neutral14();
+    interp.step(Some(&old), &[]).expect("still commanding");
+    assert_eq!(
+        interp.bad_samples(),
+        (5, Some("the robot's tick went backwards"))
+    );
+    // Too many in a row is the stopped-samples fault.
+    let mut nan = robot.sample(305);
+    nan.position[0] = f64::NAN;
+    for _ in 0..30 {
+        let _ = interp.step(Some(&nan), &[]);
+    }
+    assert!(interp.faulted());
+    // Faulted, a NaN sample must not become the position the arm starts again from.
+    assert!(
+        interp.step(Some(&nan), &[]).is_none(),
+        "no command from NaN"
+    );
+    let mut healthy = robot.sample(340);
+    healthy.velocity = [0.0; NUM_JOINTS];
+    let cmd = interp.step(Some(&healthy), &[]).expect("healthy again");
+    assert_eq!(cmd.position, healthy.position);
+}
+
+#[test]
+fn a_restarted_robot_is_followed_from_its_new_clock_and_old_goals_are_dropped() {
+    let mut interp = Interpolator::new(baxter_config());
+    interp.step(Some(&sample(5000, neutral14())), &[]).unwrap();
+    // A goal waiting for its apply tick on the old robot's clock.
+    let mut later = TrajectoryGoal::target(61, Side::Right, target(Side::Right), 9000);
+    later.apply_tick = 6000;
+    interp
+        .step(Some(&sample(5001, neutral14())), &[later])
+        .unwrap();
+    for _ in 0..25 {
+        let _ = interp.step(None, &[]);
+    }
+    assert!(interp.faulted(), "the old robot fell silent");
+    // The simulator restarted: its ticks begin again at 1.
+    let cmd = interp
+        .step(Some(&sample(1, neutral14())), &[])
+        .expect("commands the new robot");
+    assert_eq!(cmd.stamp.tick, 1);
+    assert_eq!(cmd.position, neutral14());
+    let statuses: Vec<GoalStatus> = std::iter::from_fn(|| interp.pop_status()).collect();
+    let dropped = statuses
+        .iter()
+        .find(|s| s.goal_id == 61)
+        .expect("the waiting goal gets a status");
+    assert_eq!(dropped.goal_state(), GoalState::Rejected);
+    assert!(dropped.text().contains("restarted"), "{}", dropped.text());
+    // And goals on the new clock work.
+    let goal = TrajectoryGoal::target(62, Side::Left, target(Side::Left), 1500);
+    interp.step(Some(&sample(2, neutral14())), &[goal]).unwrap();
+    let mut reached = false;
+    for t in 3..2000 {
+        interp.step(Some(&sample(t, neutral14())), &[]).unwrap();
+        reached |= std::iter::from_fn(|| interp.pop_status())
+            .any(|s| s.goal_id == 62 && s.goal_state() == GoalState::Reached);
+    }
+    assert!(reached);
+}

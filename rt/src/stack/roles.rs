@@ -92,7 +92,35 @@ impl FaultReports {
     }
 }
 
-/// Commands the robot refused (the interpolator validates them; the robot still checks).
+/// Samples the interpolator could not use: the first is said at once (it means a robot or
+/// sampler speaking another protocol, or a broken one), the count at the end.
+#[derive(Default)]
+struct BadSamples {
+    said: bool,
+}
+
+impl BadSamples {
+    fn note(&mut self, interp: &Interpolator) {
+        if let (n, Some(why)) = interp.bad_samples()
+            && n > 0
+            && !self.said
+        {
+            self.said = true;
+            eprintln!(
+                "tactus interp: a robot sample is not used: {why} (counted as a missing sample)"
+            );
+        }
+    }
+
+    fn summary(&self, interp: &Interpolator) {
+        if let (n, Some(why)) = interp.bad_samples()
+            && n > 0
+        {
+            eprintln!("tactus interp: {n} robot samples not used (the last: {why})");
+        }
+    }
+}
+
 /// The robot process's check of the interpolator's commands ([`RobotGuard`]) and the count
 /// of what it or the backend refused.
 struct Refusals {
@@ -286,6 +314,12 @@ pub fn run_sampler(config: &StackConfig, stats_path: Option<&Path>) -> Result<()
             s.skipped_robot_ticks = Some(sampler.skipped);
             s.write(path)?;
         }
+        if sampler.restarts > 0 {
+            eprintln!(
+                "tactus sampler: the robot started again {} times (its ticks went back after a silence)",
+                sampler.restarts
+            );
+        }
         return Ok(());
     }
     let watchdog = config.watchdog();
@@ -305,6 +339,12 @@ pub fn run_sampler(config: &StackConfig, stats_path: Option<&Path>) -> Result<()
         if let Some(s) = sampler.step(Some(&state), 0) {
             samples.send(&s)?;
         }
+    }
+    if sampler.restarts > 0 {
+        eprintln!(
+            "tactus sampler: the robot started again {} times (its ticks went back after a silence)",
+            sampler.restarts
+        );
     }
     if sampler.skipped > 0 {
         eprintln!(
@@ -402,6 +442,7 @@ pub fn run_interp(
         warn_all(Role::Interp, prepare_thread(&opts));
         let mut was = (false, 0);
         let mut reports = FaultReports::default();
+        let mut bad = BadSamples::default();
         let stats = run_on_grid(&opts, grid_start(), |_, _| {
             let now_state = (interp.faulted(), interp.robot_faults());
             if now_state != was {
@@ -421,9 +462,11 @@ pub fn run_interp(
                 latency.record(now.saturating_sub(s.sampled.monotonic_ns));
             }
             let cmd = interp.step(sample.as_ref(), batch.as_slice());
+            bad.note(&interp);
             publish(&mut interp, cmd, now)?;
             Ok(Flow::Continue)
         })?;
+        bad.summary(&interp);
         if let Some(path) = stats_path {
             let mut s = ProcessStats::new(Role::Interp.stats_name(), &stats);
             s.sampler_to_interp = Some(latency.summary());
@@ -434,6 +477,7 @@ pub fn run_interp(
         return Ok(());
     }
     let watchdog = config.watchdog();
+    let mut bad = BadSamples::default();
     while !os::termination_requested() {
         let sample = match wait_for(watchdog, || samples.next()) {
             Ok(s) => s,
@@ -446,7 +490,9 @@ pub fn run_interp(
         };
         batch.fill(&goals, interp.goal_room())?;
         let cmd = interp.step(Some(&sample), batch.as_slice());
+        bad.note(&interp);
         publish(&mut interp, cmd, 0)?;
     }
+    bad.summary(&interp);
     Ok(())
 }
