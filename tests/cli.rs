@@ -518,3 +518,30 @@ fn listen_without_the_named_device_lists_devices_and_suggests_a_file() {
         "{err}"
     );
 }
+
+#[test]
+fn durations_and_channel_counts_out_of_range_are_refused_with_the_reason_not_a_panic() {
+    for args in [
+        vec!["goal", "--pose", "arms-up", "--timeout", "nan"],
+        vec!["goal", "--pose", "arms-up", "--timeout", "1e30"],
+        vec!["up", "--watchdog", "inf"],
+        vec!["capture", "--duration", "-3"],
+        vec!["dance", "--duration", "0"],
+        vec![
+            "beats",
+            "-",
+            "--raw",
+            "s16le",
+            "--channels",
+            "9223372036854775808",
+        ],
+        vec!["beats", "-", "--raw", "s16le", "--channels", "0"],
+    ] {
+        let o = tactus(&args);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: a usage error\n{err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        let value = args.last().unwrap();
+        assert!(err.contains(value), "{args:?}: names the value\n{err}");
+    }
+}

@@ -111,6 +111,25 @@ fn teacher_demonstrations_are_learned_and_replayed() {
         text(&out)
     );
     assert!(dir.join("demos/demo_01.mcap").exists());
+    // A model folder that also holds the user's own file is not replaced (that file would be
+    // deleted), nor is a folder whose model.json is someone else's.
+    std::fs::write(dir.join("model/notes.txt"), "mine").unwrap();
+    let out = tactus(&dir, &["learn", "demos", "--out", "model"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("notes.txt"), "{}", text(&out));
+    assert!(dir.join("model/notes.txt").exists() && dir.join("model/model.json").exists());
+    std::fs::create_dir_all(dir.join("other")).unwrap();
+    std::fs::write(dir.join("other/model.json"), "{\"name\": \"not ours\"}").unwrap();
+    let out = tactus(&dir, &["learn", "demos", "--out", "other"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("not a tactus model"), "{}", text(&out));
+    assert!(dir.join("other/model.json").exists());
+    let stray: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".partial"))
+        .collect();
+    assert!(stray.is_empty(), "nothing half-written left: {stray:?}");
 }
 
 #[test]

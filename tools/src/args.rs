@@ -1,4 +1,5 @@
-//! Argument groups many subcommands share: where the robot model comes from.
+//! Argument groups many subcommands share: where the robot model comes from, and the parser
+//! of durations in seconds.
 
 use std::path::PathBuf;
 
@@ -56,5 +57,40 @@ pub fn load_robot_config(source: &ModelSource) -> Result<RobotConfig> {
             RobotConfig::from_toml(&text).with_context(|| format!("in {}", path.display()))
         }
         None => Ok(RobotConfig::default()),
+    }
+}
+
+/// The longest duration any option takes [s]: a day. Longer is a typo (or `inf`), and
+/// `std::time::Duration` cannot hold every `f64` anyway.
+pub const MAX_SECONDS: f64 = 86_400.0;
+
+/// Parses a duration option [s]: a finite number above zero, at most [`MAX_SECONDS`]; `nan`,
+/// `inf`, zero and negatives are refused with the reason.
+pub fn seconds(text: &str) -> Result<f64, String> {
+    let value: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    if value.is_finite() && value > 0.0 && value <= MAX_SECONDS {
+        Ok(value)
+    } else {
+        Err(format!(
+            "{text} must be a number of seconds above 0 and at most {MAX_SECONDS} (a day)"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seconds_are_finite_positive_and_at_most_a_day() {
+        assert_eq!(seconds("2.5"), Ok(2.5));
+        assert_eq!(seconds("86400"), Ok(86_400.0));
+        for bad in ["nan", "inf", "-1", "0", "1e30", "ten"] {
+            let err = seconds(bad).unwrap_err();
+            assert!(err.contains(bad), "{bad}: {err}");
+        }
     }
 }

@@ -98,8 +98,8 @@ pub struct BeatsCmd {
     #[arg(long, default_value_t = 44_100)]
     pub rate: u32,
     /// Channels of raw PCM on stdin (interleaved).
-    #[arg(long, default_value_t = 1)]
-    pub channels: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=tactus_beat::source::MAX_CHANNELS as i64))]
+    pub channels: u16,
     #[command(flatten)]
     pub tracker: TrackerArgs,
 }
@@ -119,7 +119,7 @@ impl BeatsCmd {
                 std::io::stdin().lock(),
                 self.raw,
                 self.rate,
-                self.channels,
+                usize::from(self.channels),
             )?)
         } else {
             Box::new(FileSource::open(input)?)

@@ -63,7 +63,7 @@ pub struct CaptureCmd {
     #[arg(long, value_enum, default_value_t = ArmChoice::Both)]
     pub arm: ArmChoice,
     /// Stop after this many seconds of samples (default: until Ctrl-C).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
     /// Name prefix of the stack's iceoryx2 services.
     #[arg(long, env = "TACTUS_PREFIX", default_value = tactus_ipc::bus::DEFAULT_PREFIX)]
@@ -80,7 +80,7 @@ pub struct CaptureCmd {
     pub demos: u32,
     /// With --teacher: every demonstration lasts this long [s] instead of the teacher's
     /// random 5–15 s.
-    #[arg(long, value_name = "S", requires = "teacher")]
+    #[arg(long, value_name = "S", requires = "teacher", value_parser = crate::args::seconds)]
     pub demo_seconds: Option<f64>,
     /// With --teacher: seed of the first demonstration (demonstration k uses seed + k).
     #[arg(long, default_value_t = 1)]

@@ -35,7 +35,7 @@ pub struct ListenCmd {
     #[arg(long, value_name = "FILE")]
     pub file: Option<PathBuf>,
     /// Stop after this many seconds of audio.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
     /// Do not publish BeatEvents over iceoryx2.
     #[arg(long)]

@@ -63,7 +63,7 @@ pub struct RosArgs {
     #[arg(long)]
     pub no_gripper_buttons: bool,
     /// Seconds without commands after which the robot itself holds each arm.
-    #[arg(long, value_name = "S", default_value_t = 0.2)]
+    #[arg(long, value_name = "S", default_value_t = 0.2, value_parser = crate::args::seconds)]
     pub ros_command_timeout: f64,
     /// No command may be further than this from the measured joint angle [rad].
     #[arg(long, value_name = "RAD", default_value_t = 0.25)]

@@ -38,7 +38,7 @@ pub struct StackArgs {
     #[arg(long, value_name = "US", default_value_t = 0)]
     pub spin_us: u64,
     /// Lockstep: give up when the input stops for this long [s] (a peer died).
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = crate::args::seconds)]
     pub watchdog: f64,
 }
 
@@ -293,7 +293,7 @@ pub struct GoalArgs {
     #[arg(long, default_value_t = 300)]
     pub lease_ms: u32,
     /// Give up waiting for the stack after this long [s].
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, value_name = "S", default_value_t = 30.0, value_parser = crate::args::seconds)]
     pub timeout: f64,
 }
 

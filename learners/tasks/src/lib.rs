@@ -38,6 +38,15 @@ pub enum TaskError {
     /// The output folder exists and holds something other than a model.
     #[error("{} exists and is not a tactus model folder (no model.json): choose another --out", .0.display())]
     NotAModel(PathBuf),
+    /// The output folder is a model folder, but holds a file tactus did not write there (or
+    /// its model.json is not tactus's): replacing the folder would destroy it.
+    #[error("{} holds {what}, which tactus did not write: not replacing it (choose another --out, or move that away)", .dir.display())]
+    ForeignFiles {
+        /// The output folder.
+        dir: PathBuf,
+        /// What was found.
+        what: String,
+    },
     /// The demonstrations cannot be used.
     #[error("{0}")]
     Demos(String),

@@ -252,6 +252,16 @@ pub fn write_model_dir(
             return Err(TaskError::NotAModel(out.to_path_buf()));
         }
     }
+    if out.join("model.json").exists() {
+        let json = out.join("model.json");
+        let text = std::fs::read_to_string(&json).map_err(io(&json))?;
+        if serde_json::from_str::<ModelMeta>(&text).is_err() {
+            return Err(TaskError::ForeignFiles {
+                dir: out.to_path_buf(),
+                what: "a model.json that is not a tactus model".into(),
+            });
+        }
+    }
     let name = out
         .file_name()
         .map_or("model".into(), |n| n.to_string_lossy().into_owned());
@@ -284,10 +294,44 @@ pub fn write_model_dir(
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(e);
     }
-    if out.exists() {
-        std::fs::remove_dir_all(out).map_err(io(out))?;
+    replace_model_dir(&tmp, out)
+}
+
+/// Puts the model written in `tmp` at `out`. An old model there is replaced only if every
+/// entry in it is a file the new model has too (tactus's own files: nothing a user put there
+/// is deleted); it is moved aside first and removed only once the new one is in place, so a
+/// failure at any point leaves one whole model at `out`.
+fn replace_model_dir(tmp: &Path, out: &Path) -> Result<(), TaskError> {
+    if !out.exists() {
+        return std::fs::rename(tmp, out).map_err(io(out));
     }
-    std::fs::rename(&tmp, out).map_err(io(out))
+    let ours: Vec<std::ffi::OsString> = std::fs::read_dir(tmp)
+        .map_err(io(tmp))?
+        .filter_map(|e| e.ok().map(|e| e.file_name()))
+        .collect();
+    for entry in std::fs::read_dir(out).map_err(io(out))? {
+        let entry = entry.map_err(io(out))?;
+        let is_file = entry.file_type().map(|t| t.is_file()).unwrap_or(false);
+        if !is_file || !ours.contains(&entry.file_name()) {
+            let _ = std::fs::remove_dir_all(tmp);
+            return Err(TaskError::ForeignFiles {
+                dir: out.to_path_buf(),
+                what: format!("{:?}", entry.file_name()),
+            });
+        }
+    }
+    let aside = tmp.with_extension("old");
+    let _ = std::fs::remove_dir_all(&aside);
+    std::fs::rename(out, &aside).map_err(io(out))?;
+    if let Err(e) = std::fs::rename(tmp, out) {
+        let _ = std::fs::rename(&aside, out);
+        return Err(io(out)(e));
+    }
+    for entry in std::fs::read_dir(&aside).map_err(io(&aside))? {
+        let path = entry.map_err(io(&aside))?.path();
+        std::fs::remove_file(&path).map_err(io(&path))?;
+    }
+    std::fs::remove_dir(&aside).map_err(io(&aside))
 }
 
 /// A model folder read back.

@@ -320,6 +320,10 @@ pub struct RawSource<R: Read> {
     odd_tail: bool,
 }
 
+/// The most channels a raw PCM stream may have: far beyond any microphone array, and small
+/// enough that a block of frames is a sane allocation.
+pub const MAX_CHANNELS: usize = 64;
+
 impl<R: Read> RawSource<R> {
     /// Raw PCM of the given encoding, rate and channel count.
     pub fn new(reader: R, format: RawFormat, rate: u32, channels: usize) -> Result<Self> {
@@ -327,6 +331,11 @@ impl<R: Read> RawSource<R> {
             return Err(AudioError::Format(
                 "raw PCM needs a sample rate and channel count above zero".into(),
             ));
+        }
+        if channels > MAX_CHANNELS {
+            return Err(AudioError::Format(format!(
+                "raw PCM with {channels} channels: at most {MAX_CHANNELS} are supported"
+            )));
         }
         Ok(Self {
             reader,

@@ -84,7 +84,7 @@ pub struct DanceCmd {
     #[arg(long)]
     pub no_plot: bool,
     /// Stop after this many seconds of audio.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
     /// Seed of the choice among equally good moves.
     #[arg(long, default_value_t = 1)]
