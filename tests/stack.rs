@@ -401,36 +401,63 @@ fn a_dead_interpolator_leaves_the_robot_holding_without_a_jump() {
     stop(sampler);
 }
 
+/// A real-time stack of separate processes (interpolator, sampler, simulated robot) on its
+/// own prefix, with the test's ends of its topics; started when its commands and samples flow.
+struct RealtimeStack {
+    goals: tactus_ipc::Pub<GoalTopic>,
+    statuses: tactus_ipc::Sub<StatusTopic>,
+    samples: tactus_ipc::Sub<SampleTopic>,
+    commands: tactus_ipc::Sub<RobotCommandTopic>,
+    interp: Proc,
+    sampler: Proc,
+    _sim: Proc,
+    /// The robot tick of the newest sample when it was running.
+    tick: u64,
+}
+
+impl RealtimeStack {
+    fn start(name: &str) -> RealtimeStack {
+        let prefix = unique_prefix(name);
+        let bus = Bus::new(&prefix, "test-rt").unwrap();
+        let common = ["--realtime", "--prefix", prefix.as_str()];
+        let mut stack = RealtimeStack {
+            goals: bus.publisher::<GoalTopic>().unwrap(),
+            statuses: bus.subscriber::<StatusTopic>().unwrap(),
+            samples: bus.subscriber::<SampleTopic>().unwrap(),
+            commands: bus.subscriber::<RobotCommandTopic>().unwrap(),
+            interp: spawn(&[&["interp"][..], &common[..]].concat()),
+            sampler: spawn(&[&["sampler"][..], &common[..]].concat()),
+            _sim: spawn(&[&["sim"][..], &common[..]].concat()),
+            tick: 0,
+        };
+        // The interpolator commands only once it listens for goals too.
+        wait_until(
+            "the interpolator's commands",
+            Duration::from_secs(20),
+            Box::new(|| stack.commands.latest().unwrap().is_some()),
+        );
+        let mut tick = 0;
+        wait_until(
+            "samples",
+            Duration::from_secs(20),
+            Box::new(|| {
+                if let Some(s) = stack.samples.latest().unwrap() {
+                    tick = s.robot.tick;
+                }
+                tick > 0
+            }),
+        );
+        stack.tick = tick;
+        stack
+    }
+}
+
 #[test]
 fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
-    let prefix = unique_prefix("rt-stale");
-    let bus = Bus::new(&prefix, "test-rt").unwrap();
-    let goals = bus.publisher::<GoalTopic>().unwrap();
-    let statuses = bus.subscriber::<StatusTopic>().unwrap();
-    let samples = bus.subscriber::<SampleTopic>().unwrap();
-    let commands = bus.subscriber::<RobotCommandTopic>().unwrap();
-    let common = ["--realtime", "--prefix", prefix.as_str()];
-    let _interp = spawn(&[&["interp"][..], &common[..]].concat());
-    let mut sampler = spawn(&[&["sampler"][..], &common[..]].concat());
-    let _sim = spawn(&[&["sim"][..], &common[..]].concat());
-    // Real time: wait (bounded) for the stack to run, then send a goal due in 5 s.
-    // The interpolator commands only once it listens for goals too.
-    wait_until(
-        "the interpolator's commands",
-        Duration::from_secs(20),
-        Box::new(|| commands.latest().unwrap().is_some()),
-    );
-    let mut tick = 0;
-    wait_until(
-        "samples",
-        Duration::from_secs(20),
-        Box::new(|| {
-            if let Some(s) = samples.latest().unwrap() {
-                tick = s.robot.tick;
-            }
-            tick > 0
-        }),
-    );
+    let mut stack = RealtimeStack::start("rt-stale");
+    let (goals, statuses, commands) = (&stack.goals, &stack.statuses, &stack.commands);
+    let tick = stack.tick;
+    // Real time: send a goal due in 5 s.
     goals
         .send(&TrajectoryGoal::target(
             21,
@@ -450,7 +477,7 @@ fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
             accepted
         }),
     );
-    sampler.kill_now();
+    stack.sampler.kill_now();
     let mut aborted = None;
     wait_until(
         "the stale-samples fault",
@@ -479,32 +506,9 @@ fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
 
 #[test]
 fn in_real_time_a_stalled_interpolator_resumes_without_a_jump_the_robot_would_refuse() {
-    let prefix = unique_prefix("rt-stall");
-    let bus = Bus::new(&prefix, "test-stall").unwrap();
-    let goals = bus.publisher::<GoalTopic>().unwrap();
-    let statuses = bus.subscriber::<StatusTopic>().unwrap();
-    let samples = bus.subscriber::<SampleTopic>().unwrap();
-    let commands = bus.subscriber::<RobotCommandTopic>().unwrap();
-    let common = ["--realtime", "--prefix", prefix.as_str()];
-    let interp = spawn(&[&["interp"][..], &common[..]].concat());
-    let _sampler = spawn(&[&["sampler"][..], &common[..]].concat());
-    let _sim = spawn(&[&["sim"][..], &common[..]].concat());
-    wait_until(
-        "the interpolator's commands",
-        Duration::from_secs(20),
-        Box::new(|| commands.latest().unwrap().is_some()),
-    );
-    let mut tick = 0;
-    wait_until(
-        "samples",
-        Duration::from_secs(20),
-        Box::new(|| {
-            if let Some(s) = samples.latest().unwrap() {
-                tick = s.robot.tick;
-            }
-            tick > 0
-        }),
-    );
+    let stack = RealtimeStack::start("rt-stall");
+    let (goals, statuses, samples) = (&stack.goals, &stack.statuses, &stack.samples);
+    let tick = stack.tick;
     while samples.next().unwrap().is_some() {}
     goals
         .send(&TrajectoryGoal::target(
@@ -537,7 +541,7 @@ fn in_real_time_a_stalled_interpolator_resumes_without_a_jump_the_robot_would_re
     // Mid-move, the interpolator stops for 300 ms (the robot holds its last command), then
     // goes on.
     std::thread::sleep(Duration::from_millis(800));
-    let pid = interp.0.as_ref().unwrap().id() as i32;
+    let pid = stack.interp.0.as_ref().unwrap().id() as i32;
     // SAFETY: kill(2) on our own child.
     unsafe { libc_kill(pid, 19) }; // SIGSTOP
     std::thread::sleep(Duration::from_millis(300));
