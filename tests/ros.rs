@@ -401,12 +401,23 @@ fn a_goal_over_ros_reaches_the_pose_on_time() {
         )
     });
     let took = (reached - moved).as_secs_f64();
+    // A stall of the stack on a loaded machine shifts the motion rather than jumping it,
+    // and the goal's statuses say by how much ("late by N ms").
+    let late_s = goal
+        .log()
+        .split("late by ")
+        .skip(1)
+        .filter_map(|rest| rest.split(" ms").next()?.parse::<f64>().ok())
+        .fold(0.0, f64::max)
+        / 1e3;
     // Planned as a 2 s move. The joint states (100 Hz) show it from 0.005 rad after the
     // start to 0.0087 rad before the end, which cuts the slow ends of a jerk-limited move:
-    // not sooner than 1.5 s (no jump), and not later than the plan and two states.
+    // not sooner than 1.5 s (no jump), and not later than the plan, two states and any
+    // lateness the statuses reported.
     assert!(
-        (1.5..=2.02).contains(&took),
-        "moved for {took:.3} s, planned 2 s"
+        (1.5..=2.02 + late_s).contains(&took),
+        "moved for {took:.3} s, planned 2 s, reported late by {late_s:.3} s: {}",
+        goal.log()
     );
     assert!(up.interrupt().success(), "{}", up.log());
     assert!(up.log().contains("arm commands published"), "{}", up.log());

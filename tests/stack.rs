@@ -179,6 +179,34 @@ fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run 
     driver.run
 }
 
+#[test]
+fn a_paused_lockstep_stack_waits_past_its_watchdog_for_the_next_grant() {
+    let prefix = unique_prefix("paused");
+    let mut driver = Driver::new(&prefix);
+    let up = spawn(&[
+        "up",
+        "--lockstep",
+        "--paused",
+        "--prefix",
+        &prefix,
+        "--ticks",
+        "400",
+        "--watchdog",
+        "1",
+    ]);
+    driver.wait_command(0);
+    driver.advance(100, &mut Vec::new());
+    // The conductor pauses for over two watchdog periods: nobody died, so nobody exits.
+    std::thread::sleep(Duration::from_millis(2500));
+    driver.advance(300, &mut Vec::new());
+    driver.drain();
+    assert!(
+        driver.run.commands.last().unwrap().stamp.tick >= 300,
+        "the stack goes on after the pause"
+    );
+    stop(up);
+}
+
 fn hash_commands(cmds: &[JointCommand]) -> u64 {
     let mut h = DefaultHasher::new();
     for c in cmds {

@@ -159,7 +159,8 @@ impl Topic for BeatTopic {
     };
 }
 
-/// Lockstep clock grants to the simulator; history 1 so a late simulator sees the grant.
+/// Lockstep clock grants to the simulator; history 1 so a late simulator sees the grant. The
+/// sampler and interpolator listen too, so that a paused stack is not taken for a dead one.
 pub struct ClockTopic;
 impl Topic for ClockTopic {
     type Msg = ClockGrant;
@@ -168,7 +169,7 @@ impl Topic for ClockTopic {
         history: 1,
         buffer: 16,
         publishers: 2,
-        subscribers: 2,
+        subscribers: 6,
     };
 }
 

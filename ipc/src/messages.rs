@@ -46,7 +46,8 @@ pub mod fault {
     /// The robot reports an error.
     pub const ROBOT_ERROR: u32 = 1 << 6;
     /// The robot's backend refused a command as unsafe (a jump, a limit): the arm holds, so
-    /// the interpolator must start again from where it is.
+    /// the interpolator starts again from where it is (its goals planned again from there;
+    /// not a fault that stops commanding).
     pub const COMMAND_REFUSED: u32 = 1 << 7;
     /// Another program commands the same arm (two commanders make it jump between their
     /// targets).

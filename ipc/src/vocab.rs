@@ -24,6 +24,16 @@ pub const TICK_S: f64 = TICK_NS as f64 * 1e-9;
 /// a few mrad at Baxter's speeds.
 pub const MAX_COMMAND_GAP_TICKS: u64 = 5;
 
+/// The largest tick a robot sample may carry: 2^53 ticks is 285 000 years at 1 kHz, so a tick
+/// plus any duration the stack can plan never overflows, and every tick converts to `f64`
+/// exactly. A sample beyond it is not used.
+pub const MAX_TICK: u64 = 1 << 53;
+
+/// How far ahead of now a goal may be timed [ticks]: a day. A goal for later is refused with
+/// the reason (a typo, or a client flooding the queue with far-future goals), and tick
+/// arithmetic stays far from overflow.
+pub const MAX_GOAL_HORIZON_TICKS: u64 = 86_400_000;
+
 /// Joint suffixes in Baxter's order; a joint's full name is `<side>_<suffix>`.
 pub const JOINT_SUFFIXES: [&str; ARM_JOINTS] = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"];
 

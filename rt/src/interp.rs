@@ -238,7 +238,7 @@ impl Arm {
         let ticks = (self.traj.get_duration() / TICK_S).round() as u64;
         self.motion = Motion::Moving {
             start: now,
-            end: now + ticks,
+            end: now.saturating_add(ticks),
         };
     }
 
@@ -444,7 +444,7 @@ impl Interpolator {
         let solves_before = self.total_solves();
         let sample = sample.filter(|s| self.usable(s));
         let commanding = match sample {
-            Some(s) if s.faults & fault::BLOCKS_COMMANDS != 0 => {
+            Some(s) if s.faults & fault::BLOCKS_COMMANDS & !fault::COMMAND_REFUSED != 0 => {
                 self.robot_not_ready(s);
                 false
             }
@@ -477,6 +477,11 @@ impl Interpolator {
         command
     }
 
+    /// The robot tick of the newest sample taken.
+    pub fn last_robot_tick(&self) -> Option<u64> {
+        self.last_robot_tick
+    }
+
     /// Samples not used so far (wrong version, NaN or infinite values, unknown fault bits,
     /// a robot tick going backwards), and why the newest of them was not.
     pub fn bad_samples(&self) -> (u64, Option<&'static str>) {
@@ -495,6 +500,8 @@ impl Interpolator {
             Some("a joint position or velocity is NaN or infinite")
         } else if s.faults & !fault::KNOWN != 0 {
             Some("unknown fault bits")
+        } else if s.robot.tick > tactus_ipc::MAX_TICK {
+            Some("a robot tick beyond 2^53")
         } else {
             None
         };
@@ -603,8 +610,14 @@ impl Interpolator {
             stalled[a] = moving && !held[a] && gap > self.config.max_tick_gap;
             arm.holding = holding;
         }
-        if held.contains(&true) {
-            self.resume_from_measured(s, held);
+        if running && s.faults & fault::COMMAND_REFUSED != 0 {
+            // The robot refused a command (its guard: a jump after its own loop stalled, say)
+            // and held the arm: every commanded arm starts again from where it is, its goal
+            // planned again from there.
+            let commanded = [self.arms[0].commanded, self.arms[1].commanded];
+            self.resume_from_measured(s, commanded, "the robot refused a command and held");
+        } else if held.contains(&true) {
+            self.resume_from_measured(s, held, "the robot held the arm (its commands timed out)");
         }
         if stalled.contains(&true) {
             self.carry_on_after_stall(stalled, gap);
@@ -689,7 +702,7 @@ impl Interpolator {
     /// measured state, and its goal is planned again from there: a target to its requested
     /// arrival (late if it must be), waypoints from the segment in progress; an arm that was
     /// stopping stops from how it moves.
-    fn resume_from_measured(&mut self, s: &JointSample, held: [bool; 2]) {
+    fn resume_from_measured(&mut self, s: &JointSample, held: [bool; 2], why: &str) {
         let stalled = held;
         let now = self.now;
         let mut said = [0u64; 2];
@@ -753,10 +766,7 @@ impl Interpolator {
             }
             said[a] = id;
             let mut text = Text::new();
-            let _ = write!(
-                text,
-                "the robot held the arm (its commands timed out): planned again from where it is"
-            );
+            let _ = write!(text, "{why}: planned again from where it is");
             let (state, late_ms) = if late_ticks > 0 {
                 let _ = write!(text, ", {late_ticks} ms late");
                 (GoalState::Late, late_ticks as f64)
@@ -874,7 +884,26 @@ impl Interpolator {
 
     /// A goal taken now: into the pending list if its apply tick is still to come, else
     /// handled.
+    /// Why `tick` (the goal's `what`) is too far ahead, if it is more than
+    /// [`tactus_ipc::MAX_GOAL_HORIZON_TICKS`] after now.
+    fn beyond_horizon(&self, what: &str, tick: u64) -> Option<Text> {
+        let ahead = tick.saturating_sub(self.now);
+        (ahead > tactus_ipc::MAX_GOAL_HORIZON_TICKS).then(|| {
+            let mut text = Text::new();
+            let _ = write!(
+                text,
+                "{what} {tick} is {:.0} h ahead (now {}): at most a day",
+                ahead as f64 * TICK_S / 3600.0,
+                self.now
+            );
+            text
+        })
+    }
+
     fn route_goal(&mut self, goal: &TrajectoryGoal) {
+        if let Some(text) = self.beyond_horizon("apply tick", goal.apply_tick) {
+            return self.reject(goal.goal_id, GoalReason::OutOfRange, &text);
+        }
         if goal.apply_tick > self.now && GoalKind::from_u8(goal.kind) != Some(GoalKind::KeepAlive) {
             if self.pending.push(*goal).is_err() {
                 let now = self.now;
@@ -1139,6 +1168,9 @@ impl Interpolator {
                 );
                 return self.reject(id, GoalReason::InThePast, &text);
             }
+            if let Some(text) = self.beyond_horizon("arrival tick", arrival) {
+                return self.reject(id, GoalReason::OutOfRange, &text);
+            }
         }
         // Time-optimal durations first, to know whether the requested arrival is feasible.
         let mut duration = [0.0f64; 2];
@@ -1235,6 +1267,11 @@ impl Interpolator {
         }
         let mut text = Text::new();
         let mut previous = self.now;
+        if let Some(text) =
+            self.beyond_horizon("last waypoint tick", goal.waypoints[count - 1].tick)
+        {
+            return self.reject(id, GoalReason::OutOfRange, &text);
+        }
         for (k, w) in goal.waypoints[..count].iter().enumerate() {
             if w.tick <= previous {
                 let reason = if k == 0 {

@@ -31,6 +31,11 @@ impl Sampler {
         Sampler::default()
     }
 
+    /// The tick of the newest robot state sampled.
+    pub fn last_robot_tick(&self) -> Option<u64> {
+        self.last_robot_tick
+    }
+
     /// One tick: `robot` is the newest robot state received this tick (if any), `now_ns` the
     /// monotonic time of this tick (0 in lockstep). Returns the sample to publish.
     #[inline]

@@ -912,3 +912,45 @@ fn a_restarted_robot_is_followed_from_its_new_clock_and_old_goals_are_dropped() 
     }
     assert!(reached);
 }
+
+#[test]
+fn goals_timed_beyond_a_day_and_samples_beyond_2_53_ticks_are_refused_not_overflowed() {
+    let mut interp = Interpolator::new(baxter_config());
+    interp.step(Some(&sample(10, neutral14())), &[]).unwrap();
+    let far = TrajectoryGoal::target(70, Side::Left, target(Side::Left), u64::MAX);
+    let mut later = TrajectoryGoal::target(71, Side::Left, target(Side::Left), 2000);
+    later.apply_tick = u64::MAX - 5;
+    let mut waypoints = TrajectoryGoal::empty(GoalKind::Waypoints, 72);
+    waypoints.arms = arm_bits::of(Side::Right);
+    waypoints.waypoints[0] = GoalWaypoint {
+        tick: 500,
+        position: neutral14(),
+    };
+    waypoints.waypoints[1] = GoalWaypoint {
+        tick: 20 + tactus_ipc::MAX_GOAL_HORIZON_TICKS,
+        position: neutral14(),
+    };
+    waypoints.waypoint_count = 2;
+    interp
+        .step(Some(&sample(11, neutral14())), &[far, later, waypoints])
+        .unwrap();
+    let statuses: Vec<GoalStatus> = std::iter::from_fn(|| interp.pop_status()).collect();
+    for id in [70, 71, 72] {
+        let s = statuses.iter().find(|s| s.goal_id == id).expect("a status");
+        assert_eq!(s.goal_state(), GoalState::Rejected, "{id}");
+        assert_eq!(GoalReason::from_u16(s.reason), GoalReason::OutOfRange);
+        assert!(s.text().contains("at most a day"), "{}", s.text());
+    }
+    // A sample from the far future is not used; the clock stays sane.
+    let cmd = interp
+        .step(Some(&sample(u64::MAX, neutral14())), &[])
+        .expect("still commanding");
+    assert_eq!(cmd.stamp.tick, 12);
+    assert_eq!(interp.bad_samples().1, Some("a robot tick beyond 2^53"));
+    // Within the horizon the planner decides (a minute ahead is a slow, fine move).
+    let ok = TrajectoryGoal::target(73, Side::Left, target(Side::Left), 13 + 60_000);
+    interp.step(Some(&sample(13, neutral14())), &[ok]).unwrap();
+    let s = interp.pop_status().unwrap();
+    assert_eq!(s.goal_id, 73);
+    assert_eq!(s.goal_state(), GoalState::Accepted, "{}", s.text());
+}

@@ -92,6 +92,43 @@ impl FaultReports {
     }
 }
 
+/// A paused lockstep stack's clock as the sampler and interpolator see it: while the robot has
+/// run to its newest clock grant and waits for the next, no input is the conductor pausing,
+/// not a dead peer, so the watchdog does not end the process.
+struct PausedClock {
+    grants: Option<Sub<ClockTopic>>,
+    granted: Option<u64>,
+}
+
+impl PausedClock {
+    /// Listens to the grants only when the stack is paused (`robot.paused`).
+    fn new(bus: &Bus, config: &StackConfig) -> Result<PausedClock, IpcError> {
+        Ok(PausedClock {
+            grants: if config.robot.paused {
+                Some(bus.subscriber::<ClockTopic>()?)
+            } else {
+                None
+            },
+            granted: None,
+        })
+    }
+
+    /// Whether the robot, whose newest state seen is of tick `tick`, is waiting for a grant.
+    fn waiting(&mut self, tick: Option<u64>) -> Result<bool, IpcError> {
+        let Some(grants) = &self.grants else {
+            return Ok(false);
+        };
+        if let Some(g) = grants.latest()? {
+            self.granted = Some(g.run_until_tick);
+        }
+        Ok(match (self.granted, tick) {
+            (None, _) => true,
+            (Some(until), Some(t)) => t >= until,
+            (Some(_), None) => false,
+        })
+    }
+}
+
 /// Samples the interpolator could not use: the first is said at once (it means a robot or
 /// sampler speaking another protocol, or a broken one), the count at the end.
 #[derive(Default)]
@@ -323,6 +360,7 @@ pub fn run_sampler(config: &StackConfig, stats_path: Option<&Path>) -> Result<()
         return Ok(());
     }
     let watchdog = config.watchdog();
+    let mut paused = PausedClock::new(&bus, config)?;
     while !os::termination_requested() {
         let state = match wait_for(watchdog, || {
             samples.update_connections()?;
@@ -330,6 +368,7 @@ pub fn run_sampler(config: &StackConfig, stats_path: Option<&Path>) -> Result<()
         }) {
             Ok(s) => s,
             Err(WaitError::Terminated) => break,
+            Err(WaitError::Timeout(_)) if paused.waiting(sampler.last_robot_tick())? => continue,
             Err(WaitError::Timeout(_)) => {
                 eprintln!("tactus sampler: robot state stopped for {watchdog:?}; exiting");
                 break;
@@ -478,10 +517,12 @@ pub fn run_interp(
     }
     let watchdog = config.watchdog();
     let mut bad = BadSamples::default();
+    let mut paused = PausedClock::new(&bus, config)?;
     while !os::termination_requested() {
         let sample = match wait_for(watchdog, || samples.next()) {
             Ok(s) => s,
             Err(WaitError::Terminated) => break,
+            Err(WaitError::Timeout(_)) if paused.waiting(interp.last_robot_tick())? => continue,
             Err(WaitError::Timeout(_)) => {
                 eprintln!("tactus interp: samples stopped for {watchdog:?}; exiting");
                 break;
