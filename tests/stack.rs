@@ -157,20 +157,30 @@ impl Driver {
     }
 }
 
-/// Runs a paused lockstep stack (`tactus up`) for `ticks` with goals sent at given ticks.
-fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run {
+/// Starts a paused lockstep stack (`tactus up --lockstep --paused`, then `extra`) of `ticks`
+/// on its own prefix, with a driver; returns once its first command has arrived.
+fn paused_stack(name: &str, ticks: u64, extra: &[&str]) -> (Driver, Proc) {
     let prefix = unique_prefix(name);
     let mut driver = Driver::new(&prefix);
-    let up = spawn(&[
+    let ticks = ticks.to_string();
+    let mut args = vec![
         "up",
         "--lockstep",
         "--paused",
         "--prefix",
         &prefix,
         "--ticks",
-        &ticks.to_string(),
-    ]);
+        &ticks,
+    ];
+    args.extend_from_slice(extra);
+    let up = spawn(&args);
     driver.wait_command(0);
+    (driver, up)
+}
+
+/// Runs a paused lockstep stack (`tactus up`) for `ticks` with goals sent at given ticks.
+fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run {
+    let (mut driver, up) = paused_stack(name, ticks, &[]);
     let mut pending = goals.to_vec();
     driver.advance(ticks - 1, &mut pending);
     driver.drain();
@@ -181,20 +191,7 @@ fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run 
 
 #[test]
 fn a_paused_lockstep_stack_waits_past_its_watchdog_for_the_next_grant() {
-    let prefix = unique_prefix("paused");
-    let mut driver = Driver::new(&prefix);
-    let up = spawn(&[
-        "up",
-        "--lockstep",
-        "--paused",
-        "--prefix",
-        &prefix,
-        "--ticks",
-        "400",
-        "--watchdog",
-        "1",
-    ]);
-    driver.wait_command(0);
+    let (mut driver, up) = paused_stack("paused", 400, &["--watchdog", "1"]);
     driver.advance(100, &mut Vec::new());
     // The conductor pauses for over two watchdog periods: nobody died, so nobody exits.
     std::thread::sleep(Duration::from_millis(2500));
