@@ -462,6 +462,79 @@ mod tests {
             }
         }
     }
+
+    fn robot_state(position: [f64; NUM_JOINTS]) -> RobotState {
+        RobotState {
+            tick: Tick(0),
+            position,
+            velocity: [0.0; NUM_JOINTS],
+            effort: [0.0; NUM_JOINTS],
+            gripper: [0.0; 2],
+            mode: [tactus_ipc::ArmMode::Position; 2],
+            holding: [false; 2],
+            measured_ns: 0,
+            faults: 0,
+        }
+    }
+
+    fn both(tick: u64, left: [f64; 7], right: [f64; 7]) -> RobotCommand {
+        use tactus_ipc::robot::ArmCommand;
+        RobotCommand {
+            tick: Tick(tick),
+            arms: [Some(ArmCommand::hold(left)), Some(ArmCommand::hold(right))],
+            grippers: [Some(40.0), None],
+        }
+    }
+
+    #[test]
+    fn the_robot_process_holds_an_arm_whose_command_jumps_and_says_so_in_the_next_state() {
+        let mut g = RobotGuard::new([limits(); 2], 0.25);
+        let mut state = robot_state([0.0; NUM_JOINTS]);
+        let (passed, why) = g.filter(&both(1, [0.0; 7], [0.0; 7]));
+        assert!(
+            passed.arms.iter().all(Option::is_none),
+            "nothing before a state"
+        );
+        assert!(why.unwrap().to_string().contains("no joint state"));
+        g.observe(&mut state);
+        assert_eq!(state.faults, 0);
+        for t in 1..=3 {
+            let (passed, why) = g.filter(&both(t, [0.0; 7], [0.0; 7]));
+            assert!(why.is_none() && passed.arms.iter().all(Option::is_some));
+        }
+        // A stalled interpolator of old resumes 300 ticks on, its left arm far ahead along
+        // the trajectory: that arm is held, the right one (where it was) passes, the gripper
+        // too, and the next state says a command was refused.
+        let mut far = [0.0; 7];
+        far[1] = 0.3;
+        let (passed, why) = g.filter(&both(303, far, [0.0; 7]));
+        assert!(passed.arms[0].is_none() && passed.arms[1].is_some());
+        assert_eq!(passed.grippers[0], Some(40.0));
+        assert!(matches!(
+            why,
+            Some(BackendError::Unsafe {
+                side: Side::Left,
+                ..
+            })
+        ));
+        assert_eq!(g.refusals(), 1);
+        g.observe(&mut state);
+        assert_eq!(state.faults, fault::COMMAND_REFUSED);
+        let mut next = robot_state([0.0; NUM_JOINTS]);
+        g.observe(&mut next);
+        assert_eq!(next.faults, 0, "said once");
+        // The interpolator starts again from where the arm is: that passes.
+        let (_, why) = g.filter(&both(310, [0.0; 7], [0.0; 7]));
+        assert!(why.is_none());
+        // A disabled robot: nothing passes, and it is not counted as unsafe.
+        let mut disabled = robot_state([0.0; NUM_JOINTS]);
+        disabled.faults = fault::ROBOT_DISABLED;
+        g.observe(&mut disabled);
+        let (passed, why) = g.filter(&both(311, [0.0; 7], [0.0; 7]));
+        assert!(passed.arms.iter().all(Option::is_none));
+        assert!(why.unwrap().to_string().contains("disabled"));
+        assert_eq!(g.refusals(), 1);
+    }
 }
 
 #[cfg(test)]
@@ -499,15 +572,20 @@ mod with_the_interpolator {
             .unwrap_or_else(|e| panic!("tick {t}: {e}"));
     }
 
+    /// The built-in Baxter's interpolator, and a guard of its limits for a healthy robot.
+    fn baxter_interp_and_guard() -> (Box<Interpolator>, CommandGuard) {
+        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
+        let mut guard = CommandGuard::new(limits, 0.25, 30_000_000);
+        guard.health(0);
+        (Interpolator::new(InterpConfig::new(limits)), guard)
+    }
+
     /// Everything the interpolator sends for a fast move passes, although the loop skips
     /// commands now and then and the states arrive at 100 Hz: the guard must never stop a
     /// good motion (a refusal holds the arm mid-move).
     #[test]
     fn the_guard_passes_every_command_of_a_fast_move_with_skipped_ticks() {
-        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
-        let mut interp = Interpolator::new(InterpConfig::new(limits));
-        let mut guard = CommandGuard::new(limits, 0.25, 30_000_000);
-        guard.health(0);
+        let (mut interp, mut guard) = baxter_interp_and_guard();
         let mut q: [f64; NUM_JOINTS] = std::array::from_fn(|i| NEUTRAL[i % 7]);
         let up = named_pose("arms-up", Side::Left).unwrap();
         let goals = [TrajectoryGoal::target(1, Side::Left, up, 700)];
@@ -543,10 +621,7 @@ mod with_the_interpolator {
     #[test]
     fn the_guard_passes_every_command_of_a_renewed_waypoint_replay_on_an_uneven_clock() {
         use tactus_ipc::{GoalKind, GoalWaypoint, MAX_WAYPOINTS, arm_bits};
-        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
-        let mut interp = Interpolator::new(InterpConfig::new(limits));
-        let mut guard = CommandGuard::new(limits, 0.25, 30_000_000);
-        guard.health(0);
+        let (mut interp, mut guard) = baxter_interp_and_guard();
         let path = |t: u64| -> [f64; NUM_JOINTS] {
             let phase = t as f64 / 6000.0 * std::f64::consts::TAU;
             std::array::from_fn(|i| {
@@ -630,85 +705,5 @@ mod with_the_interpolator {
             .map(|j| (q[j] - path(30_000 - t0)[j]).abs())
             .fold(0.0, f64::max);
         assert!(d < 0.05, "the arm follows the path: {d} rad off at the end");
-    }
-
-    fn robot_state(position: [f64; NUM_JOINTS]) -> RobotState {
-        RobotState {
-            tick: Tick(0),
-            position,
-            velocity: [0.0; NUM_JOINTS],
-            effort: [0.0; NUM_JOINTS],
-            gripper: [0.0; 2],
-            mode: [tactus_ipc::ArmMode::Position; 2],
-            holding: [false; 2],
-            measured_ns: 0,
-            faults: 0,
-        }
-    }
-
-    fn both(tick: u64, left: [f64; 7], right: [f64; 7]) -> RobotCommand {
-        use tactus_ipc::robot::ArmCommand;
-        RobotCommand {
-            tick: Tick(tick),
-            arms: [Some(ArmCommand::hold(left)), Some(ArmCommand::hold(right))],
-            grippers: [Some(40.0), None],
-        }
-    }
-
-    #[test]
-    fn the_robot_process_holds_an_arm_whose_command_jumps_and_says_so_in_the_next_state() {
-        let l = ArmLimits {
-            lower: [-1.5; 7],
-            upper: [1.5; 7],
-            velocity: [2.0; 7],
-            acceleration: [10.0; 7],
-            jerk: [100.0; 7],
-        };
-        let mut g = RobotGuard::new([l; 2], 0.25);
-        let mut state = robot_state([0.0; NUM_JOINTS]);
-        let (passed, why) = g.filter(&both(1, [0.0; 7], [0.0; 7]));
-        assert!(
-            passed.arms.iter().all(Option::is_none),
-            "nothing before a state"
-        );
-        assert!(why.unwrap().to_string().contains("no joint state"));
-        g.observe(&mut state);
-        assert_eq!(state.faults, 0);
-        for t in 1..=3 {
-            let (passed, why) = g.filter(&both(t, [0.0; 7], [0.0; 7]));
-            assert!(why.is_none() && passed.arms.iter().all(Option::is_some));
-        }
-        // A stalled interpolator of old resumes 300 ticks on, its left arm far ahead along
-        // the trajectory: that arm is held, the right one (where it was) passes, the gripper
-        // too, and the next state says a command was refused.
-        let mut far = [0.0; 7];
-        far[1] = 0.3;
-        let (passed, why) = g.filter(&both(303, far, [0.0; 7]));
-        assert!(passed.arms[0].is_none() && passed.arms[1].is_some());
-        assert_eq!(passed.grippers[0], Some(40.0));
-        assert!(matches!(
-            why,
-            Some(BackendError::Unsafe {
-                side: Side::Left,
-                ..
-            })
-        ));
-        assert_eq!(g.refusals(), 1);
-        g.observe(&mut state);
-        assert_eq!(state.faults, fault::COMMAND_REFUSED);
-        let mut next = robot_state([0.0; NUM_JOINTS]);
-        g.observe(&mut next);
-        assert_eq!(next.faults, 0, "said once");
-        // The interpolator starts again from where the arm is: that passes.
-        let (_, why) = g.filter(&both(310, [0.0; 7], [0.0; 7]));
-        assert!(why.is_none());
-        // A disabled robot: nothing passes, and it is not counted as unsafe.
-        let mut disabled = robot_state([0.0; NUM_JOINTS]);
-        disabled.faults = fault::ROBOT_DISABLED;
-        g.observe(&mut disabled);
-        let (passed, why) = g.filter(&both(311, [0.0; 7], [0.0; 7]));
-        assert!(passed.arms.iter().all(Option::is_none));
-        assert!(why.unwrap().to_string().contains("disabled"));
-        assert_eq!(g.refusals(), 1);
     }
 }

@@ -13,10 +13,11 @@
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
 //! commanding and reports the fault. A stall (the clock jumping by more than `max_tick_gap`
 //! between two steps, while the robot held) shifts the motion so it goes on from the last
-//! command; a robot that says it held a moving arm has the motion planned again from its
-//! measured state; after a fault the arm starts from its measured position and velocity. Both
-//! are reported as [`GoalReason::Resumed`]; none of them makes the command jump. The step allocates nothing, takes no lock and makes no
-//! system call (tested with a counting allocator).
+//! command; a robot that says it held a moving arm, or refused a command, has the motion
+//! planned again from its measured state; after a fault the arm starts from its measured
+//! position and velocity. Goals that go on are told [`GoalReason::Resumed`]; none of this makes
+//! the command jump. The step allocates nothing, takes no lock and makes no system call
+//! (tested with a counting allocator).
 
 use core::fmt::Write as _;
 
@@ -534,20 +535,20 @@ impl Interpolator {
         self.initialized = false;
         self.last_robot_tick = Some(tick);
         self.commanded_tick = None;
-        while let Some(goal) = self.pending.pop() {
+        while let Some(goal) = self.pending.pop().or_else(|| self.intake.pop_front()) {
             self.reject(
                 goal.goal_id,
                 GoalReason::RobotNotReady,
                 "the robot restarted (its ticks began again): a goal timed on the old clock is dropped",
             );
         }
-        while let Some(goal) = self.intake.pop_front() {
-            self.reject(
-                goal.goal_id,
-                GoalReason::RobotNotReady,
-                "the robot restarted (its ticks began again): a goal timed on the old clock is dropped",
-            );
-        }
+    }
+
+    /// Whether arm `a`, one of `arms`, is the first of them its goal drives: a goal that
+    /// drives both is reported once.
+    fn first_arm_of_its_goal(&self, a: usize, arms: [bool; 2]) -> bool {
+        let id = |arm: &Arm| arm.goal.map(|g| g.id);
+        a == 0 || !arms[0] || id(&self.arms[0]) != id(&self.arms[1])
     }
 
     /// Puts each moving arm's state at `now`, the tick a goal taken now plans from. One
@@ -653,7 +654,6 @@ impl Interpolator {
     /// command after such a gap as the first of a new run, near the measured position).
     fn carry_on_after_stall(&mut self, stalled: [bool; 2], gap: u64) {
         let now = self.now;
-        let mut said = [0u64; 2];
         for a in 0..2 {
             let arm = &mut self.arms[a];
             let Motion::Moving { start, end } = arm.motion else {
@@ -669,13 +669,12 @@ impl Interpolator {
             };
             arm.sampled_at = now;
             let Some(goal) = arm.goal else { continue };
+            if !self.first_arm_of_its_goal(a, stalled) {
+                continue;
+            }
             let late = goal
                 .target
                 .map_or(0, |(_, arrival)| (end + shift).saturating_sub(arrival));
-            if said.contains(&goal.id) {
-                continue;
-            }
-            said[a] = goal.id;
             let mut text = Text::new();
             let _ = write!(
                 text,
@@ -697,17 +696,15 @@ impl Interpolator {
         }
     }
 
-    /// The arms in `held` were moving, but the robot says it held them (their commands timed
-    /// out on the way): the trajectory ran on without the arm. Each starts again from its
-    /// measured state, and its goal is planned again from there: a target to its requested
-    /// arrival (late if it must be), waypoints from the segment in progress; an arm that was
-    /// stopping stops from how it moves.
+    /// The robot held the arms in `held` (their commands timed out on the way, or it refused
+    /// one), `why` says which: the trajectory ran on without the arm. Each starts again from
+    /// its measured state, and its goal is planned again from there: a target to its requested
+    /// arrival (late if it must be), waypoints from the segment in progress; an arm without a
+    /// goal stops from how it moves.
     fn resume_from_measured(&mut self, s: &JointSample, held: [bool; 2], why: &str) {
-        let stalled = held;
         let now = self.now;
-        let mut said = [0u64; 2];
         for a in 0..2 {
-            if !stalled[a] {
+            if !held[a] {
                 continue;
             }
             self.arms[a].restart_from_measured(s, now);
@@ -761,10 +758,9 @@ impl Interpolator {
             let Some(id) = self.arms[a].goal.map(|g| g.id) else {
                 continue;
             };
-            if said.contains(&id) && id != 0 {
+            if !self.first_arm_of_its_goal(a, held) {
                 continue;
             }
-            said[a] = id;
             let mut text = Text::new();
             let _ = write!(text, "{why}: planned again from where it is");
             let (state, late_ms) = if late_ticks > 0 {
