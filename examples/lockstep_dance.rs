@@ -30,6 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         tracker: Default::default(),
         duration_s: None,
         recording: None,
+        replace_recording: false,
     };
     let music = Music::Lockstep(Box::new(FileSource::open(std::path::Path::new(CLIP))?));
     let outcome = dance(&setup, conductor, music, &mut |m| {

@@ -299,8 +299,10 @@ fn a_learned_task_replays_on_a_running_stack() {
         model["gripper_events"]
     );
     assert!(
-        arm["vs_learned_path_rmse_m"].as_f64().unwrap() < 0.01,
-        "{arm}"
+        arm["vs_learned_path_rmse_m"].as_f64().unwrap() < common::replay_path_bound(&r),
+        "{arm}\ndisturbances: {}\nreplay: {}",
+        r["disturbances"],
+        text(&out)
     );
 }
 
@@ -351,9 +353,160 @@ fn a_replay_whose_interpolator_dies_fails_saying_so() {
     unsafe { kill(pid, 9) };
     let out = replay.wait_with_output().unwrap();
     assert!(!out.status.success(), "the replay reported success");
+    // `tactus up` restarts the interpolator: the replay hears of it (or, if the restart is
+    // slow, sees nobody taking goals) and fails, rather than going on from a lost goal.
     assert!(
-        text(&out).contains("stopped taking goals"),
+        text(&out).contains("restarted mid-replay") || text(&out).contains("stopped taking goals"),
         "{}",
         text(&out)
     );
+}
+
+#[test]
+fn an_interrupted_replay_cancels_its_motion_at_once() {
+    use tactus_ipc::bus::{SampleTopic, StatusTopic};
+    use tactus_ipc::{Bus, GoalReason};
+    let dir = scratch("replay-interrupted");
+    common::short_model(&dir);
+    let prefix = format!("replayint{}", std::process::id());
+    let _stack = common::Stack::start(&["--realtime"], &prefix);
+    let bus = Bus::new(&prefix, "test-replay-int").unwrap();
+    let samples = bus.subscriber::<SampleTopic>().unwrap();
+    let statuses = bus.subscriber::<StatusTopic>().unwrap();
+    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .current_dir(&*dir)
+        .args(["replay", "model", "--stack", &prefix])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Under way: the learned trajectory's waypoints are taken, the arm moves.
+    let started = std::time::Instant::now();
+    let moving = |s: &tactus_ipc::JointSample| s.velocity.iter().any(|v| v.abs() > 0.05);
+    let mut following = false;
+    while !following {
+        while let Some(s) = statuses.next().unwrap() {
+            following |= s.text() == "accepted: waypoints";
+        }
+        assert!(started.elapsed().as_secs() < 30, "the replay never began");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    assert!(
+        samples.latest().unwrap().is_some_and(|s| moving(&s)),
+        "the arm stands mid-replay"
+    );
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: kill(2) on this test's child.
+    unsafe { kill(replay.id() as i32, 2) };
+    let asked = std::time::Instant::now();
+    let out = replay.wait_with_output().unwrap();
+    assert!(!out.status.success(), "{}", text(&out));
+    let mut cancelled = false;
+    while !cancelled && asked.elapsed().as_millis() < 1000 {
+        while let Some(s) = statuses.next().unwrap() {
+            cancelled |= s.reason == GoalReason::Cancelled as u16;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert!(cancelled, "no cancel within 1 s of Ctrl-C:\n{}", text(&out));
+    // The arm comes to rest within its limits, long before the learned motion would end.
+    while samples.latest().unwrap().is_none_or(|s| moving(&s)) {
+        assert!(
+            asked.elapsed().as_millis() < 2500,
+            "the arm still moves 2.5 s after Ctrl-C"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_warning() {
+    let dir = scratch("recordings");
+    common::short_model(&dir);
+    let again = [
+        "capture",
+        "--teacher",
+        "pick-and-place",
+        "--demos",
+        "2",
+        "--demo-seconds",
+        "3",
+        "--out",
+        "demos",
+    ];
+    let out = tactus(&dir, &again);
+    assert!(!out.status.success(), "replaced demonstrations unasked");
+    assert!(
+        text(&out).contains("exists") && text(&out).contains("--force"),
+        "{}",
+        text(&out)
+    );
+    let out = tactus(&dir, &[&again[..], &["--force"]].concat());
+    assert!(out.status.success(), "{}", text(&out));
+    // What a recorder killed mid-way leaves: the first part of a `.partial` file, no summary.
+    let demo = dir.join("demos/demo_02.mcap");
+    let bytes = std::fs::read(&demo).unwrap();
+    std::fs::write(
+        dir.join("demos/demo_02.mcap.partial"),
+        &bytes[..bytes.len() * 3 / 4],
+    )
+    .unwrap();
+    std::fs::remove_file(&demo).unwrap();
+    let out = tactus(&dir, &["learn", "demos", "--out", "model2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("demo_02.mcap.partial") && text(&out).contains("never finished"),
+        "{}",
+        text(&out)
+    );
+    let replay = ["replay", "model", "--record", "replay.mcap"];
+    assert!(tactus(&dir, &replay).status.success());
+    let out = tactus(&dir, &replay);
+    assert!(
+        !out.status.success() && text(&out).contains("--force"),
+        "{}",
+        text(&out)
+    );
+    let out = tactus(&dir, &[&replay[..], &["--force"]].concat());
+    assert!(out.status.success(), "{}", text(&out));
+}
+
+#[test]
+fn a_replay_stopped_by_sigterm_leaves_a_finished_recording() {
+    let dir = scratch("replay-sigterm");
+    common::short_model(&dir);
+    let mut replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .current_dir(&*dir)
+        .args([
+            "replay",
+            "model",
+            "--slowdown",
+            "20",
+            "--record",
+            "cut.mcap",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let partial = dir.join("cut.mcap.partial");
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 200_000 {
+        assert!(started.elapsed().as_secs() < 60, "nothing recorded");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: kill(2) on this test's child.
+    unsafe { kill(replay.id() as i32, 15) };
+    let status = replay.wait().unwrap();
+    assert!(!status.success(), "an interrupted replay is not a success");
+    assert!(!partial.exists(), "left partial");
+    let out = tactus(&dir, &["inspect", "cut.mcap"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!text(&out).contains("damaged"), "{}", text(&out));
 }

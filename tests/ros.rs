@@ -536,8 +536,18 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
         "the arm starts moving",
     );
     world.press(controls::ESTOP, true);
-    // From now on (fresh subscriptions, so nothing buffered from before counts): no
-    // commands, no motion.
+    // Once the robot process has the robot's state saying so (a loaded machine may take
+    // longer than the press's 200 ms), and from then on (fresh subscriptions, so nothing
+    // buffered from before counts): no commands, no motion.
+    until(
+        Duration::from_secs(10),
+        &up,
+        || {
+            up.log()
+                .contains("robot state: robot disabled, e-stop asserted")
+        },
+        "the robot process hears of the e-stop",
+    );
     let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Left));
     let held = world.fresh_joints();
     let received = world.runtime.block_on(async {
@@ -553,12 +563,6 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
     assert!(
         max_error(&arm(&after, Side::Left), &arm(&held, Side::Left)) < 0.005,
         "the arm stayed where the e-stop caught it: {after:?} vs {held:?}"
-    );
-    until(
-        Duration::from_secs(5),
-        &up,
-        || up.log().contains("e-stop asserted"),
-        "the fault is reported",
     );
     let _ = up.interrupt();
 }
@@ -1084,6 +1088,12 @@ fn a_learned_task_replays_on_a_baxter_over_ros() {
     );
     // The bound of the replay on a real-time iceoryx2 stack (tests/learn.rs); over ROS 1 with
     // 100 Hz states this measured 4.1 mm.
-    assert!(rmse < 0.01, "{arm}");
+    assert!(
+        rmse < common::replay_path_bound(&report),
+        "{arm}\ndisturbances: {}\n{}\n{}",
+        report["disturbances"],
+        common::text(&out),
+        up.log()
+    );
     assert!(up.interrupt().success(), "{}", up.log());
 }

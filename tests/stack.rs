@@ -319,7 +319,7 @@ fn a_sender_that_stops_renewing_its_lease_stops_the_arm() {
     let aborted = run
         .statuses
         .iter()
-        .find(|s| s.goal_state() == GoalState::Aborted)
+        .find(|s| s.goal_id == 9 && s.goal_state() == GoalState::Aborted)
         .expect("aborted");
     assert_eq!(
         GoalReason::from_u16(aborted.reason),

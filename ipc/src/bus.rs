@@ -41,6 +41,14 @@ pub enum IpcError {
         /// iceoryx2's error.
         source: Iceoryx2Error,
     },
+    /// The folder of iceoryx2's files cannot be used safely.
+    #[error("iceoryx2's folder {}: {why}", root.display())]
+    Root {
+        /// The folder ([`ipc_root`]).
+        root: std::path::PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
     /// Sending or receiving failed.
     #[error("{op} on {service:?} failed: {source:?}")]
     Transfer {
@@ -93,15 +101,18 @@ impl Topic for RobotStateTopic {
 }
 
 /// Commands to the robot, one per tick from the interpolator. No history: a stale command
-/// must never reach a robot that connects late.
+/// must never reach a robot that connects late. One publisher: while an interpolator
+/// commands the robot, no other process can (a second one fails to open the topic). Buffer
+/// 64: the robot takes the newest each tick; an observer (`tactus chaos`) may fall 64 ms
+/// behind and still see every command.
 pub struct RobotCommandTopic;
 impl Topic for RobotCommandTopic {
     type Msg = JointCommand;
     const LEAF: &'static str = "robot/command";
     const QOS: Qos = Qos {
         history: 0,
-        buffer: 8,
-        publishers: 2,
+        buffer: 64,
+        publishers: 1,
         subscribers: 4,
     };
 }
@@ -173,6 +184,115 @@ impl Topic for ClockTopic {
     };
 }
 
+/// Overrides the folder of iceoryx2's files (for external iceoryx2 tools that must see a
+/// stack, or tests).
+pub const ROOT_ENV: &str = "TACTUS_IPC_ROOT";
+
+/// The folder where this user's stacks keep iceoryx2's files: `$TACTUS_IPC_ROOT`, else
+/// `$XDG_RUNTIME_DIR/tactus-iceoryx2` (the user's private runtime folder), else
+/// `/tmp/tactus-iceoryx2-UID`. (iceoryx2's default, `/tmp/iceoryx2`, is one folder for all
+/// users: whoever creates it first locks the others out.)
+pub fn ipc_root() -> std::path::PathBuf {
+    if let Some(root) = std::env::var_os(ROOT_ENV).filter(|r| !r.is_empty()) {
+        return root.into();
+    }
+    match std::env::var_os("XDG_RUNTIME_DIR").filter(|r| !r.is_empty()) {
+        Some(dir) => std::path::Path::new(&dir).join("tactus-iceoryx2"),
+        // SAFETY: getuid cannot fail.
+        None => format!("/tmp/tactus-iceoryx2-{}", unsafe { libc::getuid() }).into(),
+    }
+}
+
+/// iceoryx2's settings for this user's stacks: files under [`ipc_root`], which must be this
+/// user's alone (created 0700 if missing; refused if another user owns it or others may
+/// write in it), and shared-memory names that carry the user id, so two users' stacks of the
+/// same name never collide in `/dev/shm`.
+pub fn ipc_config() -> Result<Config, IpcError> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let root = ipc_root();
+    let err = |why: String| IpcError::Root {
+        root: root.clone(),
+        why,
+    };
+    match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(err(format!("cannot create it: {e}"))),
+    }
+    let meta = std::fs::symlink_metadata(&root).map_err(|e| err(e.to_string()))?;
+    // SAFETY: getuid cannot fail.
+    let uid = unsafe { libc::getuid() };
+    if !meta.is_dir() {
+        return Err(err(
+            "it is not a folder (a link or a file is refused)".into()
+        ));
+    }
+    if meta.uid() != uid {
+        return Err(err(format!(
+            "it belongs to user {}, not to you ({uid}): another user may have made it to \
+             lock you out; remove it or set {ROOT_ENV}",
+            meta.uid()
+        )));
+    }
+    if meta.mode() & 0o022 != 0 {
+        return Err(err(format!(
+            "others may write in it (mode {:o}): chmod 700 it",
+            meta.mode() & 0o777
+        )));
+    }
+    let mut text = root.to_string_lossy().into_owned();
+    if !text.ends_with('/') {
+        text.push('/');
+    }
+    let path = Path::new(text.as_bytes()).map_err(|e| err(format!("{e:?}")))?;
+    let prefix =
+        FileName::new(format!("iox2_u{uid}_").as_bytes()).map_err(|e| err(format!("{e:?}")))?;
+    let mut config = Config::default();
+    config.global.set_root_path(&path);
+    config.global.prefix = prefix;
+    Ok(config)
+}
+
+/// iceoryx2 makes its node-counter segment (`/dev/shm/…global_mgmt`) writable by every user,
+/// to share it between them; tactus's are per user (the prefix of [`ipc_config`]), so each
+/// is made the user's alone, and one another user made first is refused.
+fn secure_shared_segments(uid: u32) -> Result<(), IpcError> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let shm = std::path::Path::new("/dev/shm");
+    let Ok(entries) = std::fs::read_dir(shm) else {
+        return Ok(());
+    };
+    let ours = format!("iox2_u{uid}_");
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&ours) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.uid() != uid {
+            return Err(IpcError::Root {
+                root: path,
+                why: format!(
+                    "it belongs to user {}, not to you ({uid}): remove it",
+                    meta.uid()
+                ),
+            });
+        }
+        if meta.mode() & 0o077 != 0 {
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(
+                |e| IpcError::Root {
+                    root: path.clone(),
+                    why: format!("cannot make it private: {e}"),
+                },
+            )?;
+        }
+    }
+    Ok(())
+}
+
 /// One process's connection to a stack: an iceoryx2 node and the stack's prefix.
 pub struct Bus {
     node: Node<ipc::Service>,
@@ -191,11 +311,15 @@ impl Bus {
         // unless IOX2_LOG_LEVEL asks for more.
         set_log_level_from_env_or(LogLevel::Error);
         let name = NodeName::new(node_name).map_err(|e| err(e.into()))?;
+        let config = ipc_config()?;
         let node = NodeBuilder::new()
+            .config(&config)
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| err(e.into()))?;
+        // SAFETY: getuid cannot fail.
+        secure_shared_segments(unsafe { libc::getuid() })?;
         Ok(Bus {
             node,
             prefix: prefix.trim_end_matches('/').to_string(),
@@ -301,6 +425,12 @@ pub struct Pub<T: Topic> {
 }
 
 impl<T: Topic> Pub<T> {
+    /// This publisher's id, unique among the processes of the machine: what a subscriber's
+    /// [`Sub::next_with_sender`] reports as the sender of its messages.
+    pub fn id(&self) -> u128 {
+        self.inner.id().value()
+    }
+
     /// Publishes one message. (iceoryx2 0.10's `loan_uninit` makes one small heap allocation
     /// per call; see the RT notes in the README.)
     pub fn send(&self, msg: &T::Msg) -> Result<(), IpcError> {
@@ -360,6 +490,23 @@ impl<T: Topic> Sub<T> {
     pub fn next(&self) -> Result<Option<T::Msg>, IpcError> {
         match self.inner.receive() {
             Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(IpcError::Transfer {
+                op: "receive",
+                service: self.name.clone(),
+                source: e.into(),
+            }),
+        }
+    }
+
+    /// The oldest unread message, if any, with its sender ([`Pub::id`] of the publisher that
+    /// sent it, from iceoryx2's header, not from the message). No system call.
+    pub fn next_with_sender(&self) -> Result<Option<(u128, T::Msg)>, IpcError> {
+        match self.inner.receive() {
+            Ok(Some(sample)) => Ok(Some((
+                sample.header().publisher_id().value(),
+                *sample.payload(),
+            ))),
             Ok(None) => Ok(None),
             Err(e) => Err(IpcError::Transfer {
                 op: "receive",

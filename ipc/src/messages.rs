@@ -6,7 +6,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::vocab::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side};
 
 /// Version of the message layouts below; bumped on any change so a bridge or recorder can tell.
-pub const MESSAGE_VERSION: u16 = 2;
+pub const MESSAGE_VERSION: u16 = 3;
 
 /// Most timed waypoints one [`TrajectoryGoal`] can carry.
 pub const MAX_WAYPOINTS: usize = 64;
@@ -274,8 +274,12 @@ pub struct TrajectoryGoal {
     /// With a lease, the sender must renew it (any message with this goal id) at least this
     /// often [ticks], else the arm decelerates and holds; 0 = no lease.
     pub lease_ticks: u32,
-    /// Chosen by the sender; statuses carry it back.
+    /// Chosen by the sender; statuses carry it back. Ids are the sender's own: another
+    /// sender's goal of the same id is a different goal.
     pub goal_id: u64,
+    /// Who sent it: the receiving interpolator process sets it from the transport (iceoryx2's
+    /// id of the publisher), whatever the sender wrote; 0 for goals of the process itself.
+    pub sender: u128,
     /// When the sender sent it.
     pub stamp: Stamp,
     /// Tick from which the goal takes effect (0 = at once). Lockstep senders set it so that the
@@ -302,6 +306,7 @@ impl TrajectoryGoal {
             arms: 0,
             lease_ticks: 0,
             goal_id,
+            sender: 0,
             stamp: Stamp::default(),
             apply_tick: 0,
             arrival_tick: [0; 2],
@@ -408,6 +413,13 @@ pub enum GoalReason {
     /// The motion stalled (this process or the robot paused while the robot held the arm) and
     /// was planned again from the measured state; the goal goes on, perhaps late.
     Resumed = 12,
+    /// A cancel named no goal of its sender that is moving or waiting (goal ids are per
+    /// sender: one cannot cancel another's goal).
+    NotFound = 13,
+    /// The interpolator (re)started: goals sent before it did are unknown to it. Said to
+    /// every client at once (goal id 0, sender 0), stamped with the monotonic time of the
+    /// start, so a client can tell whether its goal was sent before.
+    Restarted = 14,
 }
 
 impl GoalReason {
@@ -427,6 +439,8 @@ impl GoalReason {
             Planner,
             RobotNotReady,
             Resumed,
+            NotFound,
+            Restarted,
         ]
         .into_iter()
         .find(|r| *r as u16 == v)
@@ -450,6 +464,9 @@ pub struct GoalStatus {
     pub text_len: u16,
     /// The goal this is about.
     pub goal_id: u64,
+    /// The goal's sender ([`TrajectoryGoal::sender`]): a client reads the statuses of its own
+    /// goals only.
+    pub sender: u128,
     /// When the interpolator said it.
     pub stamp: Stamp,
     /// Planned arrival tick (for `Accepted`/`Late`), or the tick it arrived.
@@ -482,6 +499,7 @@ impl GoalStatus {
             reason: reason as u16,
             text_len: len as u16,
             goal_id,
+            sender: 0,
             stamp,
             arrival_tick: 0,
             late_ms: 0.0,
@@ -493,6 +511,13 @@ impl GoalStatus {
     pub fn text(&self) -> &str {
         let len = (self.text_len as usize).min(STATUS_TEXT_LEN);
         std::str::from_utf8(&self.text[..len]).unwrap_or("<invalid utf-8>")
+    }
+
+    /// Whether this is the interpolator's word that it (re)started. Each interpolator says it
+    /// once, before it answers any goal: one heard after a status of the client's own goal
+    /// means a new interpolator, and the client's goals are lost.
+    pub fn is_restart(&self) -> bool {
+        self.reason == GoalReason::Restarted as u16
     }
 
     /// The decoded state (`Aborted` for an unknown byte).

@@ -178,6 +178,9 @@ pub enum BackendError {
     /// The robot cannot take commands now (no fresh state yet, disabled, e-stop, error).
     #[error("robot not ready: {0}")]
     NotReady(String),
+    /// The command message cannot be read (another protocol version).
+    #[error("command refused: {0}")]
+    Malformed(String),
     /// The command would move an arm unsafely (a jump from the measured position, a limit).
     #[error("{side} arm command refused: {detail}")]
     Unsafe {

@@ -18,8 +18,8 @@
 
 use tactus_ipc::robot::{BackendError, RobotCommand, RobotState};
 use tactus_ipc::{
-    ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, MAX_COMMAND_GAP_TICKS, NUM_JOINTS, Side, TICK_S, Tick,
-    fault,
+    ARM_JOINTS, ArmLimits, JOINT_SUFFIXES, JointCommand, MAX_COMMAND_GAP_TICKS, MESSAGE_VERSION,
+    NUM_JOINTS, Side, TICK_S, Tick, fault,
 };
 
 /// How far the first command may be from the measured position [rad]: sensor noise and
@@ -233,6 +233,8 @@ pub struct RobotGuard {
     guard: CommandGuard,
     refused_since_state: bool,
     refusals: u64,
+    /// The sender of the commands so far ([`tactus_ipc::Pub::id`] of the interpolator).
+    commander: Option<u128>,
 }
 
 impl RobotGuard {
@@ -243,7 +245,40 @@ impl RobotGuard {
             guard: CommandGuard::new(limits, max_step_rad, u64::MAX),
             refused_since_state: false,
             refusals: 0,
+            commander: None,
         }
+    }
+
+    /// The command message `cmd` from `sender`, checked as [`RobotGuard::filter`] does, and
+    /// before that: a message of another protocol version is refused whole, and a command
+    /// from a new sender (a restarted interpolator, say) starts a new run, so its first
+    /// command must be at the measured position whatever the one before had commanded.
+    pub fn filter_message(
+        &mut self,
+        cmd: &JointCommand,
+        sender: u128,
+    ) -> (RobotCommand, Option<BackendError>) {
+        if cmd.version != MESSAGE_VERSION {
+            self.refused_since_state = true;
+            self.refusals += 1;
+            let why = format!(
+                "a command of message version {} (this robot speaks {MESSAGE_VERSION})",
+                cmd.version
+            );
+            let mut nothing = RobotCommand::from_message(cmd);
+            nothing.arms = [None, None];
+            nothing.grippers = [None, None];
+            return (nothing, Some(BackendError::Malformed(why)));
+        }
+        if self.commander != Some(sender) {
+            if self.commander.is_some() {
+                for side in Side::BOTH {
+                    self.guard.reset(side);
+                }
+            }
+            self.commander = Some(sender);
+        }
+        self.filter(&RobotCommand::from_message(cmd))
     }
 
     /// The backend's newest state, before it is published: the guard measures against it,
@@ -534,6 +569,54 @@ mod tests {
         assert!(passed.arms.iter().all(Option::is_none));
         assert!(why.unwrap().to_string().contains("disabled"));
         assert_eq!(g.refusals(), 1);
+    }
+
+    /// A command message at tick `t` driving the left arm to `q`, the right one at 0.
+    fn message(t: u64, left: [f64; 7]) -> JointCommand {
+        let mut m = JointCommand {
+            arms: tactus_ipc::arm_bits::BOTH,
+            ..JointCommand::default()
+        };
+        m.stamp.tick = t;
+        m.position[..7].copy_from_slice(&left);
+        m
+    }
+
+    #[test]
+    fn a_command_of_another_version_or_a_new_sender_far_from_the_arm_is_refused() {
+        let mut g = RobotGuard::new([limits(); 2], 0.25);
+        let mut state = robot_state([0.0; NUM_JOINTS]);
+        g.observe(&mut state);
+        // Sender 1 moves the left arm smoothly away (within its limits: the measurement lags
+        // a moving arm, so its run goes on from its own commands).
+        let mut q = [0.0; 7];
+        for t in 1..=100 {
+            q[0] = 0.5 * (t as f64 * TICK_S).powi(2) * 9.0;
+            let (passed, why) = g.filter_message(&message(t, q), 1);
+            assert!(
+                why.is_none() && passed.arms[0].is_some(),
+                "tick {t}: {why:?}"
+            );
+        }
+        assert!(q[0] > FIRST_COMMAND_RAD, "{q:?}");
+        // The same run from another sender (a second commander, or a restarted interpolator
+        // picking up where the old one was) is a new run: it must start at the arm.
+        let (passed, why) = g.filter_message(&message(101, q), 2);
+        assert!(passed.arms[0].is_none(), "{why:?}");
+        assert!(matches!(why, Some(BackendError::Unsafe { .. })), "{why:?}");
+        let (passed, why) = g.filter_message(&message(102, [0.0; 7]), 2);
+        assert!(why.is_none() && passed.arms[0].is_some(), "{why:?}");
+        // Another protocol version: nothing of it passes, not even the grippers.
+        let mut other = message(103, [0.0; 7]);
+        other.version = MESSAGE_VERSION + 1;
+        other.grippers = tactus_ipc::arm_bits::LEFT;
+        let (passed, why) = g.filter_message(&other, 2);
+        assert!(passed.arms.iter().all(Option::is_none));
+        assert!(passed.grippers.iter().all(Option::is_none));
+        assert!(why.unwrap().to_string().contains("version"));
+        assert_eq!(g.refusals(), 2);
+        g.observe(&mut state);
+        assert_eq!(state.faults, fault::COMMAND_REFUSED);
     }
 }
 

@@ -61,8 +61,12 @@ impl InterpConfig {
 
 /// Statuses waiting to be published.
 const STATUS_QUEUE: usize = 64;
-/// Goals waiting for their apply tick.
-const PENDING_GOALS: usize = 8;
+/// Goals of one sender that may wait for their apply tick: a sender flooding far-future
+/// goals fills its own share, never the others'.
+pub const PENDING_PER_SENDER: usize = 4;
+/// Goals waiting for their apply tick: every sender the goal topic admits has its share.
+const PENDING_GOALS: usize =
+    PENDING_PER_SENDER * <tactus_ipc::bus::GoalTopic as tactus_ipc::bus::Topic>::QOS.publishers;
 /// Goals that arrived but were deferred to a later tick by the solve budget.
 pub const GOAL_INTAKE: usize = 16;
 /// Most Ruckig solves one goal can take: a two-arm waypoint goal plans each arm's first
@@ -93,9 +97,28 @@ struct WaypointPlan {
     position: [[f64; ARM_JOINTS]; MAX_WAYPOINTS],
 }
 
+/// A goal's identity: its sender's id with the sender's own goal id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct GoalKey {
+    sender: u128,
+    id: u64,
+}
+
+impl GoalKey {
+    /// No goal (an arm without one).
+    const NONE: GoalKey = GoalKey { sender: 0, id: 0 };
+
+    fn of(goal: &TrajectoryGoal) -> GoalKey {
+        GoalKey {
+            sender: goal.sender,
+            id: goal.goal_id,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct ActiveGoal {
-    id: u64,
+    key: GoalKey,
     lease_ticks: u64,
     renewed: u64,
     started: bool,
@@ -109,7 +132,7 @@ impl ActiveGoal {
     /// A goal accepted at tick `now`, not yet moving, its lease counted from `now`.
     fn new(goal: &TrajectoryGoal, now: u64) -> ActiveGoal {
         ActiveGoal {
-            id: goal.goal_id,
+            key: GoalKey::of(goal),
             lease_ticks: u64::from(goal.lease_ticks),
             renewed: now,
             started: false,
@@ -407,7 +430,7 @@ impl Interpolator {
 
     fn say(
         &mut self,
-        id: u64,
+        key: GoalKey,
         state: GoalState,
         reason: GoalReason,
         text: &str,
@@ -415,7 +438,7 @@ impl Interpolator {
         late_ms: f64,
     ) {
         let mut s = GoalStatus::new(
-            id,
+            key.id,
             state,
             reason,
             Stamp {
@@ -424,6 +447,7 @@ impl Interpolator {
             },
             text,
         );
+        s.sender = key.sender;
         s.arrival_tick = arrival;
         s.late_ms = late_ms;
         self.push_status(s);
@@ -471,11 +495,28 @@ impl Interpolator {
                 Some(self.command())
             }
         } else {
+            self.refuse_goals(goals);
             None
         };
         self.last_tick_solves = self.total_solves().wrapping_sub(solves_before);
         self.max_tick_solves = self.max_tick_solves.max(self.last_tick_solves);
         command
+    }
+
+    /// Goals that arrive while nothing is commanded (no robot sample yet, samples stopped, the
+    /// robot not ready) are rejected, each with a status saying why: a sender never waits for
+    /// an answer that does not come.
+    fn refuse_goals(&mut self, goals: &[TrajectoryGoal]) {
+        let why = if self.robot_faults != 0 {
+            "the robot cannot be commanded now (disabled, e-stop, error or an old state)"
+        } else if self.faulted {
+            "robot samples stopped: the interpolator commands nothing"
+        } else {
+            "no robot sample yet: the interpolator commands nothing"
+        };
+        for goal in goals {
+            self.reject(GoalKey::of(goal), GoalReason::RobotNotReady, why);
+        }
     }
 
     /// The robot tick of the newest sample taken.
@@ -537,7 +578,7 @@ impl Interpolator {
         self.commanded_tick = None;
         while let Some(goal) = self.pending.pop().or_else(|| self.intake.pop_front()) {
             self.reject(
-                goal.goal_id,
+                GoalKey::of(&goal),
                 GoalReason::RobotNotReady,
                 "the robot restarted (its ticks began again): a goal timed on the old clock is dropped",
             );
@@ -547,7 +588,7 @@ impl Interpolator {
     /// Whether arm `a`, one of `arms`, is the first of them its goal drives: a goal that
     /// drives both is reported once.
     fn first_arm_of_its_goal(&self, a: usize, arms: [bool; 2]) -> bool {
-        let id = |arm: &Arm| arm.goal.map(|g| g.id);
+        let id = |arm: &Arm| arm.goal.map(|g| g.key);
         a == 0 || !arms[0] || id(&self.arms[0]) != id(&self.arms[1])
     }
 
@@ -628,7 +669,7 @@ impl Interpolator {
             let free = s.arm_mode(side) == ArmMode::ZeroGravity;
             if free {
                 // Someone moves this arm by hand: follow it, command nothing.
-                let id = self.arms[a].goal.map(|g| g.id);
+                let id = self.arms[a].goal.map(|g| g.key);
                 if let Some(id) = id {
                     self.abort_goal(
                         id,
@@ -686,7 +727,7 @@ impl Interpolator {
                 GoalState::Active
             };
             self.say(
-                goal.id,
+                goal.key,
                 state,
                 GoalReason::Resumed,
                 &text,
@@ -729,7 +770,7 @@ impl Interpolator {
                             late_ticks = end.saturating_sub(arrival);
                         }
                     } else {
-                        let id = goal.map_or(0, |g| g.id);
+                        let id = goal.map_or(GoalKey::NONE, |g| g.key);
                         self.abort_goal(
                             id,
                             GoalReason::Planner,
@@ -755,7 +796,7 @@ impl Interpolator {
                 }
                 _ => self.arms[a].plan_stop(now),
             }
-            let Some(id) = self.arms[a].goal.map(|g| g.id) else {
+            let Some(id) = self.arms[a].goal.map(|g| g.key) else {
                 continue;
             };
             if !self.first_arm_of_its_goal(a, held) {
@@ -801,7 +842,7 @@ impl Interpolator {
             "robot state too old: commanding stopped"
         };
         for a in 0..2 {
-            if let Some(id) = self.arms[a].goal.map(|g| g.id) {
+            if let Some(id) = self.arms[a].goal.map(|g| g.key) {
                 self.abort_goal(id, GoalReason::RobotNotReady, text);
             }
         }
@@ -821,7 +862,7 @@ impl Interpolator {
         if !self.faulted {
             self.faulted = true;
             for a in 0..2 {
-                if let Some(id) = self.arms[a].goal.map(|g| g.id) {
+                if let Some(id) = self.arms[a].goal.map(|g| g.key) {
                     self.abort_goal(
                         id,
                         GoalReason::SamplesStale,
@@ -856,7 +897,7 @@ impl Interpolator {
             } else if self.intake.push_back(*goal).is_err() {
                 let now = self.now;
                 self.say(
-                    goal.goal_id,
+                    GoalKey::of(goal),
                     GoalState::Rejected,
                     GoalReason::Malformed,
                     "too many goals at once: the interpolator's intake is full",
@@ -898,18 +939,19 @@ impl Interpolator {
 
     fn route_goal(&mut self, goal: &TrajectoryGoal) {
         if let Some(text) = self.beyond_horizon("apply tick", goal.apply_tick) {
-            return self.reject(goal.goal_id, GoalReason::OutOfRange, &text);
+            return self.reject(GoalKey::of(goal), GoalReason::OutOfRange, &text);
         }
         if goal.apply_tick > self.now && GoalKind::from_u8(goal.kind) != Some(GoalKind::KeepAlive) {
-            if self.pending.push(*goal).is_err() {
-                let now = self.now;
-                self.say(
-                    goal.goal_id,
-                    GoalState::Rejected,
+            let of_sender = self
+                .pending
+                .iter()
+                .filter(|g| g.sender == goal.sender)
+                .count();
+            if of_sender >= PENDING_PER_SENDER || self.pending.push(*goal).is_err() {
+                self.reject(
+                    GoalKey::of(goal),
                     GoalReason::Malformed,
-                    "too many goals waiting for their apply tick",
-                    now,
-                    0.0,
+                    "too many goals of this sender waiting for their apply tick (at most 4)",
                 );
             }
         } else {
@@ -959,7 +1001,7 @@ impl Interpolator {
                 && !g.started
             {
                 g.started = true;
-                let id = g.id;
+                let id = g.key;
                 self.say(id, GoalState::Active, GoalReason::None, "moving", end, 0.0);
             }
             self.arms[a].sample_at(start, next.min(end));
@@ -990,10 +1032,10 @@ impl Interpolator {
             arm.a = [0.0; ARM_JOINTS];
             let Some(goal) = goal else { continue };
             arm.goal = None;
-            let other_busy = self.arms[1 - a].goal.is_some_and(|g| g.id == goal.id);
+            let other_busy = self.arms[1 - a].goal.is_some_and(|g| g.key == goal.key);
             if !other_busy {
                 self.say(
-                    goal.id,
+                    goal.key,
                     GoalState::Reached,
                     GoalReason::None,
                     "arrived",
@@ -1009,7 +1051,7 @@ impl Interpolator {
             let Some(g) = self.arms[a].goal else { continue };
             if g.lease_ticks > 0 && self.now.saturating_sub(g.renewed) > g.lease_ticks {
                 self.abort_goal(
-                    g.id,
+                    g.key,
                     GoalReason::LeaseExpired,
                     "sender stopped renewing its lease: stopping and holding",
                 );
@@ -1018,10 +1060,10 @@ impl Interpolator {
     }
 
     /// Stops every arm driven by goal `id` (decelerating within limits) and reports it.
-    fn abort_goal(&mut self, id: u64, reason: GoalReason, text: &str) {
+    fn abort_goal(&mut self, id: GoalKey, reason: GoalReason, text: &str) {
         let mut found = false;
         for a in 0..2 {
-            if self.arms[a].goal.is_some_and(|g| g.id == id) {
+            if self.arms[a].goal.is_some_and(|g| g.key == id) {
                 found = true;
                 self.arms[a].goal = None;
                 let now = self.now;
@@ -1034,13 +1076,50 @@ impl Interpolator {
         }
     }
 
-    fn reject(&mut self, id: u64, reason: GoalReason, text: &str) {
+    /// Cancels the sender's goal `id`, moving or still waiting for its apply tick; a sender
+    /// can cancel only its own goals.
+    fn cancel(&mut self, id: GoalKey) {
+        let mut found = self
+            .arms
+            .iter()
+            .any(|a| a.goal.is_some_and(|g| g.key == id));
+        self.abort_goal(id, GoalReason::Cancelled, "cancelled by its sender");
+        let mut i = 0;
+        while i < self.pending.len() {
+            if GoalKey::of(&self.pending[i]) == id {
+                self.pending.remove(i);
+                if !found {
+                    found = true;
+                    let now = self.now;
+                    self.say(
+                        id,
+                        GoalState::Aborted,
+                        GoalReason::Cancelled,
+                        "cancelled by its sender before it began",
+                        now,
+                        0.0,
+                    );
+                }
+            } else {
+                i += 1;
+            }
+        }
+        if !found {
+            self.reject(
+                id,
+                GoalReason::NotFound,
+                "cancel: this sender has no such goal moving or waiting",
+            );
+        }
+    }
+
+    fn reject(&mut self, id: GoalKey, reason: GoalReason, text: &str) {
         let now = self.now;
         self.say(id, GoalState::Rejected, reason, text, now, 0.0);
     }
 
     fn handle_goal(&mut self, goal: &TrajectoryGoal) {
-        let id = goal.goal_id;
+        let id = GoalKey::of(goal);
         let kind = GoalKind::from_u8(goal.kind);
         if goal.version != MESSAGE_VERSION || kind.is_none() || (goal.arms & !arm_bits::BOTH) != 0 {
             return self.reject(
@@ -1053,15 +1132,13 @@ impl Interpolator {
             Some(GoalKind::KeepAlive) => {
                 for arm in &mut self.arms {
                     if let Some(g) = arm.goal.as_mut()
-                        && g.id == id
+                        && g.key == id
                     {
                         g.renewed = self.now;
                     }
                 }
             }
-            Some(GoalKind::Cancel) => {
-                self.abort_goal(id, GoalReason::Cancelled, "cancelled by its sender")
-            }
+            Some(GoalKind::Cancel) => self.cancel(id),
             Some(GoalKind::Target) => self.accept_target(goal),
             Some(GoalKind::Waypoints) => self.accept_waypoints(goal),
             Some(GoalKind::Gripper) => self.accept_gripper(goal),
@@ -1073,7 +1150,7 @@ impl Interpolator {
     /// gripper where it was last sent; sending it for ever would override the gripper
     /// buttons of a person teaching the arm afterwards).
     fn accept_gripper(&mut self, goal: &TrajectoryGoal) {
-        let id = goal.goal_id;
+        let id = GoalKey::of(goal);
         if goal.arms == 0 {
             return self.reject(id, GoalReason::Malformed, "gripper goal names no arm");
         }
@@ -1143,7 +1220,7 @@ impl Interpolator {
     }
 
     fn accept_target(&mut self, goal: &TrajectoryGoal) {
-        let id = goal.goal_id;
+        let id = GoalKey::of(goal);
         if goal.arms == 0 {
             return self.reject(id, GoalReason::Malformed, "goal drives no arm");
         }
@@ -1252,7 +1329,7 @@ impl Interpolator {
     }
 
     fn accept_waypoints(&mut self, goal: &TrajectoryGoal) {
-        let id = goal.goal_id;
+        let id = GoalKey::of(goal);
         let count = goal.waypoint_count as usize;
         if goal.arms == 0 || count == 0 || count > MAX_WAYPOINTS {
             return self.reject(
@@ -1415,7 +1492,7 @@ impl Interpolator {
         if planned.is_ok() {
             arm.start(from);
         } else {
-            let id = arm.goal.map(|g| g.id).unwrap_or(0);
+            let id = arm.goal.map_or(GoalKey::NONE, |g| g.key);
             self.abort_goal(
                 id,
                 GoalReason::Planner,
@@ -1426,7 +1503,7 @@ impl Interpolator {
 
     /// Aborts (as replaced) goals on the arms in `arms`, except goal `new_id`; arms they drove
     /// that the new goal does not drive stop within their limits.
-    fn replace_goals_of(&mut self, arms: u8, new_id: u64) {
+    fn replace_goals_of(&mut self, arms: u8, new_id: GoalKey) {
         for side in Side::BOTH {
             if arms & arm_bits::of(side) == 0 {
                 continue;
@@ -1434,12 +1511,12 @@ impl Interpolator {
             let Some(old) = self.arms[side.index()].goal else {
                 continue;
             };
-            if old.id == new_id {
+            if old.key == new_id {
                 continue;
             }
             for other in Side::BOTH {
                 let arm = &mut self.arms[other.index()];
-                if arm.goal.is_some_and(|g| g.id == old.id) {
+                if arm.goal.is_some_and(|g| g.key == old.key) {
                     arm.goal = None;
                     if arms & arm_bits::of(other) == 0 {
                         let now = self.now;
@@ -1449,7 +1526,7 @@ impl Interpolator {
             }
             let now = self.now;
             self.say(
-                old.id,
+                old.key,
                 GoalState::Aborted,
                 GoalReason::Replaced,
                 "replaced by a newer goal",

@@ -123,6 +123,8 @@ pub fn install_termination_handler() {
         let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
         libc::signal(libc::SIGINT, handler);
         libc::signal(libc::SIGTERM, handler);
+        // A closed terminal: end as cleanly as on Ctrl-C (recordings finished, arms stopped).
+        libc::signal(libc::SIGHUP, handler);
     }
 }
 

@@ -105,3 +105,15 @@ pub fn short_model(dir: &Path) {
         assert!(out.status.success(), "{}", text(&out));
     }
 }
+
+/// The bound on a replay's hand path RMSE from the learned path [m] on a real-time stack:
+/// 10 mm (measured 2–4 mm), or 25 mm when the stack reports it had to take a motion up again
+/// (a VM pause of a loaded CI machine bends the path where it stopped: 10.1 mm once over
+/// ROS). The report's `disturbances` say which.
+#[allow(dead_code)]
+pub fn replay_path_bound(report: &serde_json::Value) -> f64 {
+    let disturbed = report["disturbances"]
+        .as_array()
+        .is_some_and(|d| !d.is_empty());
+    if disturbed { 0.025 } else { 0.01 }
+}

@@ -161,6 +161,7 @@ impl BenchCmd {
 fn raw_node() -> Result<Node<ipc::Service>> {
     set_log_level_from_env_or(LogLevel::Error);
     NodeBuilder::new()
+        .config(&tactus_ipc::bus::ipc_config()?)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))
@@ -245,8 +246,9 @@ impl SubArgs {
 impl IpcArgs {
     fn run(&self) -> Result<()> {
         let exe = std::env::current_exe()?;
-        let dir = std::env::temp_dir().join(format!("tactus-bench-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
+        let scratch = tactus_rt::fsutil::private_temp_dir("tactus-bench-")
+            .context("creating a private folder for the rounds' results")?;
+        let dir = scratch.path();
         let mut rounds: Vec<serde_json::Map<String, serde_json::Value>> = Vec::new();
         if !self.json {
             println!(
@@ -309,7 +311,6 @@ impl IpcArgs {
             }
             rounds.push(results);
         }
-        let _ = std::fs::remove_dir_all(&dir);
         let median = |key: &str, q: &str| {
             let mut v: Vec<f64> = rounds
                 .iter()

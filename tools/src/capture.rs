@@ -59,6 +59,9 @@ pub struct CaptureCmd {
     /// The MCAP file to write (with --teacher: the folder for demo_NN.mcap).
     #[arg(long, value_name = "PATH", default_value = "demo.mcap")]
     pub out: PathBuf,
+    /// Replace recordings that exist already (without it, an existing one is an error).
+    #[arg(long)]
+    pub force: bool,
     /// Which arms the demonstration is about.
     #[arg(long, value_enum, default_value_t = ArmChoice::Both)]
     pub arm: ArmChoice,
@@ -145,9 +148,13 @@ impl CaptureCmd {
             ("source".to_string(), format!("stack {:?}", self.prefix)),
             ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ]);
-        let partial = self.out.with_extension("mcap.partial");
-        let mut recorder = Recorder::create(&partial, tactus_ipc::joint_names().to_vec(), &[])?
-            .with_samples(&info)?;
+        let mut recorder = Recorder::create(
+            &self.out,
+            tactus_ipc::joint_names().to_vec(),
+            &[],
+            self.force,
+        )?
+        .with_samples(&info)?;
         let (tx, rx) = crossbeam_channel::unbounded::<JointSample>();
         let stop = Arc::new(AtomicBool::new(false));
         let reader = {
@@ -224,8 +231,6 @@ impl CaptureCmd {
             .join()
             .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
         recorder.finish()?;
-        std::fs::rename(&partial, &self.out)
-            .with_context(|| format!("renaming to {}", self.out.display()))?;
         read?;
         eprintln!(
             "tactus capture: {} samples (ticks {}–{}), {} lost, {} robot ticks the sampler missed, \
@@ -269,7 +274,6 @@ impl CaptureCmd {
             let demo = demonstrate(model, &robot, task, seed, &teacher)
                 .with_context(|| format!("demonstration {} (seed {seed})", k + 1))?;
             let path = self.out.join(format!("demo_{:02}.mcap", k + 1));
-            let partial = path.with_extension("mcap.partial");
             let info = BTreeMap::from([
                 ("arm".to_string(), self.arm.name().to_string()),
                 (
@@ -279,9 +283,10 @@ impl CaptureCmd {
                 ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
             ]);
             let mut rec = Recorder::create(
-                &partial,
+                &path,
                 tactus_ipc::joint_names().to_vec(),
                 &[("/tactus/gripper_events", GRIPPER_EVENT_SCHEMA)],
+                self.force,
             )?
             .with_samples(&info)?;
             for (n, state) in demo.samples.iter().enumerate() {
@@ -304,8 +309,6 @@ impl CaptureCmd {
                 }
             }
             rec.finish()?;
-            std::fs::rename(&partial, &path)
-                .with_context(|| format!("renaming to {}", path.display()))?;
             eprintln!(
                 "[{}/{}] {}: {} task, seed {seed}, {} samples ({:.3} s), {} gripper events",
                 k + 1,

@@ -338,8 +338,9 @@ impl JitterCmd {
     }
 
     fn run_stack(&self) -> Result<Measured> {
-        let dir = std::env::temp_dir().join(format!("tactus-jitter-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
+        let scratch = tactus_rt::fsutil::private_temp_dir("tactus-jitter-")
+            .context("creating a private folder for the stack's statistics")?;
+        let dir = scratch.path().to_path_buf();
         let prefix = self
             .prefix
             .clone()

@@ -6,6 +6,7 @@ mod beats;
 mod bench;
 mod bench_ros;
 mod capture;
+mod chaos;
 mod dance;
 mod demo;
 mod jitter;
@@ -80,6 +81,9 @@ enum Command {
     Teach(teach::TeachCmd),
     /// Benchmarks that take too long for the test suite.
     Bench(bench::BenchCmd),
+    /// Fault campaign: kill, pause and restart the stack's processes under a moving arm and
+    /// measure that the arm never jumps or leaves its limits.
+    Chaos(chaos::ChaosCmd),
 }
 
 fn main() -> ExitCode {
@@ -109,6 +113,7 @@ fn main() -> ExitCode {
         Command::Replay(cmd) => cmd.run(),
         Command::Teach(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
+        Command::Chaos(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

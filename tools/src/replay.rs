@@ -32,6 +32,9 @@ pub struct ReplayCmd {
     /// Record every sample of the replay (MCAP, as `tactus capture` writes).
     #[arg(long, value_name = "FILE.mcap")]
     pub record: Option<PathBuf>,
+    /// Replace an existing recording at --record (without it, an existing one is an error).
+    #[arg(long, requires = "record")]
+    pub force: bool,
     /// Write the figures as JSON.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
@@ -61,6 +64,9 @@ pub struct ReplayCmd {
 impl ReplayCmd {
     /// Runs the command.
     pub fn run(&self) -> Result<()> {
+        // Ctrl-C / SIGTERM end the replay between ticks: on a running stack its motion is
+        // cancelled at once (the arm stops within its limits) rather than left to its lease.
+        tactus_rt::os::install_termination_handler();
         let report = self.execute()?;
         if let Some(path) = &self.report {
             crate::dance::write_atomically(path, &serde_json::to_string_pretty(&report)?)?;
@@ -87,6 +93,7 @@ impl ReplayCmd {
             stack: self.stack.clone(),
             seed: self.seed,
             record: self.record.clone(),
+            replace_record: self.force,
         }
     }
 
@@ -126,5 +133,14 @@ fn print_report(r: &ReplayReport) {
             );
         }
         println!();
+    }
+    if !r.disturbances.is_empty() {
+        println!(
+            "  the stack took the motion up again {} times (the path may bend there):",
+            r.disturbances.len()
+        );
+        for d in &r.disturbances {
+            println!("    {d}");
+        }
     }
 }

@@ -49,7 +49,15 @@ pub struct Recorded {
     pub damage: Option<String>,
 }
 
-/// The `.mcap` files `paths` name: files as given, folders' `.mcap` files in name order.
+/// Whether `path` is a recording that was never finished (`NAME.mcap.partial`: its recorder
+/// crashed or was killed).
+fn is_partial_recording(path: &Path) -> bool {
+    path.to_string_lossy().ends_with(".mcap.partial")
+}
+
+/// The `.mcap` files `paths` name: files as given, folders' `.mcap` files in name order, and
+/// a folder's `.mcap.partial` files whose finished recording is not there (what a crashed
+/// recorder left: [`load`] reads what they hold and says so).
 pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
     let mut out = Vec::new();
     for p in paths {
@@ -60,7 +68,10 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
                     source,
                 })?
                 .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
+                .filter(|f| {
+                    f.extension().is_some_and(|e| e == "mcap")
+                        || (is_partial_recording(f) && !f.with_extension("").exists())
+                })
                 .collect();
             inside.sort();
             if inside.is_empty() {
@@ -104,7 +115,13 @@ pub fn load(path: &Path) -> Result<Recorded, TaskError> {
         joints: rec.samples.iter().map(|s| s.sample.position).collect(),
         gripper: rec.samples.iter().map(|s| s.sample.gripper).collect(),
         source: rec.info.get("source").cloned(),
-        damage: rec.damage,
+        damage: match (is_partial_recording(path), rec.damage) {
+            (true, damage) => Some(format!(
+                "a recording that was never finished (its recorder stopped before the end{})",
+                damage.map(|d| format!(": {d}")).unwrap_or_default()
+            )),
+            (false, damage) => damage,
+        },
     })
 }
 

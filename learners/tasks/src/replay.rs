@@ -39,6 +39,8 @@ pub struct ReplayOptions {
     pub seed: u64,
     /// Record every sample (MCAP, as `tactus capture` writes).
     pub record: Option<PathBuf>,
+    /// Replace an existing recording at `record` (else it is an error).
+    pub replace_record: bool,
 }
 
 impl Default for ReplayOptions {
@@ -49,6 +51,7 @@ impl Default for ReplayOptions {
             stack: None,
             seed: 1,
             record: None,
+            replace_record: false,
         }
     }
 }
@@ -103,6 +106,10 @@ pub struct ReplayReport {
     pub gripper_commands: usize,
     /// Goals the interpolator rejected or aborted (other than replaced), with the reason.
     pub goals_rejected: Vec<String>,
+    /// Motions the stack had to take up again (a stall of the machine, the robot holding the
+    /// arm, a command the robot refused), as the interpolator reported them: each can bend the
+    /// executed path away from the learned one.
+    pub disturbances: Vec<String>,
     /// Per learned arm.
     pub arms: Vec<ArmReplay>,
 }
@@ -118,6 +125,7 @@ struct Executed {
     learned_index: Vec<usize>,
     slowdown: f64,
     goals_rejected: Vec<String>,
+    disturbances: Vec<String>,
 }
 
 /// Replays the model folder `model_dir` with `robot_model` (and `robot` for the built-in
@@ -186,8 +194,13 @@ pub fn replay(
                 ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
             ]);
             Some(
-                Recorder::create(path, tactus_ipc::joint_names().to_vec(), &[])?
-                    .with_samples(&info)?,
+                Recorder::create(
+                    path,
+                    tactus_ipc::joint_names().to_vec(),
+                    &[],
+                    options.replace_record,
+                )?
+                .with_samples(&info)?,
             )
         }
         None => None,
@@ -217,6 +230,7 @@ pub fn replay(
             learned_index: Vec::new(),
             slowdown,
             goals_rejected: Vec::new(),
+            disturbances: Vec::new(),
         },
     };
     let mut record = |sample: &JointSample| -> Result<(), TaskError> {
@@ -231,6 +245,7 @@ pub fn replay(
         }
         Ok(())
     };
+    let mut interrupted = false;
     match &options.stack {
         None => {
             let sim = SimBaxter::with_pose(
@@ -251,6 +266,10 @@ pub fn replay(
                 while let Some(status) = stack.pop_status() {
                     schedule.status(&status);
                 }
+                if tactus_rt::os::termination_requested() {
+                    interrupted = true;
+                    break;
+                }
             }
         }
         Some(prefix) => {
@@ -260,6 +279,7 @@ pub fn replay(
             let statuses = bus.subscriber::<StatusTopic>()?;
             let mut last_sample = std::time::Instant::now();
             let mut last_listener_check = std::time::Instant::now();
+            let mut lease = Lease::default();
             'run: loop {
                 let mut got = false;
                 while let Some(sample) = samples.next()? {
@@ -267,14 +287,26 @@ pub fn replay(
                     let (goals, done) = schedule.on_sample(&sample)?;
                     record(&sample)?;
                     for g in &goals {
-                        goals_out.send(g)?;
+                        goals_out.send(&lease.sending(g))?;
                     }
                     if done {
                         break 'run;
                     }
                 }
+                if let Some(keep) = lease.renewal() {
+                    goals_out.send(&keep)?;
+                }
                 while let Some(status) = statuses.next()? {
-                    schedule.status(&status);
+                    if status.is_restart() && schedule.start_heard {
+                        return Err(TaskError::Replay(format!(
+                            "the interpolator of stack {prefix:?} restarted mid-replay (see \
+                             `tactus up`'s output): the goals it had were lost and the arm \
+                             stopped; replay again from the start"
+                        )));
+                    }
+                    if status.sender == goals_out.id() {
+                        schedule.status(&status);
+                    }
                 }
                 if got {
                     last_sample = std::time::Instant::now();
@@ -285,7 +317,12 @@ pub fn replay(
                     )));
                 }
                 if tactus_rt::os::termination_requested() {
-                    return Err(TaskError::Interrupted);
+                    // Stop the arm now rather than when the lease runs out.
+                    if let Some(cancel) = lease.cancel() {
+                        goals_out.send(&cancel)?;
+                    }
+                    interrupted = true;
+                    break 'run;
                 }
                 // An interpolator that died leaves the robot holding while samples still
                 // flow: say so instead of reporting a replay that never moved.
@@ -303,8 +340,12 @@ pub fn replay(
             }
         }
     }
+    // Interrupted too: what was recorded until then is a complete recording.
     if let Some(rec) = recorder {
         rec.finish()?;
+    }
+    if interrupted {
+        return Err(TaskError::Interrupted);
     }
     Ok(report_of(
         model_dir,
@@ -399,7 +440,59 @@ fn report_of(model_dir: &Path, waypoint_ms: u64, m: &ModelDir, exec: &Executed) 
         start_tick: exec.start_tick,
         gripper_commands: m.events.len(),
         goals_rejected: exec.goals_rejected.clone(),
+        disturbances: exec.disturbances.clone(),
         arms,
+    }
+}
+
+/// The lease of a replay's motion goals on a running stack [ticks]: if this process dies or
+/// hangs for a second, the interpolator stops the arm within its limits.
+const REPLAY_LEASE_TICKS: u32 = 1000;
+
+/// Keeps the lease of the motion goal in progress on a running stack: every motion goal sent
+/// carries the lease, a keep-alive goes out every 100 ms, and a cancel when interrupted.
+#[derive(Default)]
+struct Lease {
+    /// The newest motion goal sent (it replaced those before it) and its arms.
+    motion: Option<(u64, u8)>,
+    renewed: Option<std::time::Instant>,
+}
+
+impl Lease {
+    /// `goal` as it is sent: a motion goal with the lease (and remembered for renewal).
+    fn sending(&mut self, goal: &TrajectoryGoal) -> TrajectoryGoal {
+        let mut g = *goal;
+        if matches!(
+            GoalKind::from_u8(g.kind),
+            Some(GoalKind::Target | GoalKind::Waypoints)
+        ) {
+            g.lease_ticks = REPLAY_LEASE_TICKS;
+            self.motion = Some((g.goal_id, g.arms));
+            self.renewed = Some(std::time::Instant::now());
+        }
+        g
+    }
+
+    /// The keep-alive due now, if any.
+    fn renewal(&mut self) -> Option<TrajectoryGoal> {
+        let (id, arms) = self.motion?;
+        let due = self
+            .renewed
+            .is_none_or(|t| t.elapsed() >= std::time::Duration::from_millis(100));
+        due.then(|| {
+            self.renewed = Some(std::time::Instant::now());
+            let mut keep = TrajectoryGoal::empty(GoalKind::KeepAlive, id);
+            keep.arms = arms;
+            keep
+        })
+    }
+
+    /// The cancel of the motion in progress, if any.
+    fn cancel(&self) -> Option<TrajectoryGoal> {
+        let (id, arms) = self.motion?;
+        let mut cancel = TrajectoryGoal::empty(GoalKind::Cancel, id);
+        cancel.arms = arms;
+        Some(cancel)
     }
 }
 
@@ -557,7 +650,8 @@ impl Schedule<'_> {
         Ok((goals, elapsed > self.duration_ticks + 1000))
     }
 
-    /// Notes a status of the interpolator (rejections and aborts other than replacement).
+    /// Notes a status of the interpolator (rejections and aborts other than replacement, and
+    /// motions taken up again).
     fn status(&mut self, status: &tactus_ipc::GoalStatus) {
         if status.goal_id == self.start_id {
             self.start_heard = true;
@@ -568,6 +662,10 @@ impl Schedule<'_> {
         {
             self.exec
                 .goals_rejected
+                .push(format!("goal {}: {}", status.goal_id, status.text()));
+        } else if status.reason == tactus_ipc::GoalReason::Resumed as u16 {
+            self.exec
+                .disturbances
                 .push(format!("goal {}: {}", status.goal_id, status.text()));
         }
     }

@@ -20,7 +20,7 @@ use tactus_beat::track::{Keep, track};
 use tactus_beat::{Beat, BeatError, BeatTracker, TrackerConfig, TrackerEvent};
 use tactus_ipc::bus::{BeatTopic, ClockTopic, GoalTopic, SampleTopic, StatusTopic};
 use tactus_ipc::{
-    BeatEvent, Bus, ClockGrant, GoalState, IpcError, JointSample, MAX_BEATS, MESSAGE_VERSION,
+    BeatEvent, Bus, ClockGrant, GoalState, IpcError, JointSample, MAX_BEATS, MESSAGE_VERSION, Pub,
     Stamp, Sub, TrajectoryGoal,
 };
 use tactus_learners::conductor::{BeatGrid, Conductor, MoveRecord};
@@ -92,6 +92,8 @@ pub struct DanceSetup {
     pub duration_s: Option<f64>,
     /// Write an MCAP recording (joint states, beats, moves) here.
     pub recording: Option<PathBuf>,
+    /// Replace an existing recording there (else it is an error).
+    pub replace_recording: bool,
 }
 
 /// A move as it is chosen, for a running commentary.
@@ -137,6 +139,7 @@ pub fn dance(
                 ("/tactus/beats", BEAT_SCHEMA),
                 ("/tactus/moves", MOVE_SCHEMA),
             ],
+            setup.replace_recording,
         )?),
         None => None,
     };
@@ -152,6 +155,13 @@ pub fn dance(
     };
     // Stopping the stack (its Drop) before finishing the file: the robot's part is over.
     drop(stack);
+    // Interrupted (Ctrl-C, SIGTERM, SIGHUP): what was recorded until then is finished as a
+    // complete recording, not left partial.
+    if matches!(result, Err(DanceError::Interrupted))
+        && let Some(rec) = recorder.take()
+    {
+        rec.finish()?;
+    }
     let run = result?;
     let recorded_messages = match recorder {
         Some(rec) => {
@@ -241,6 +251,9 @@ struct Log<'a> {
     on_move: &'a mut dyn FnMut(&MoveEvent<'_>),
     reported_moves: usize,
     arrivals_recorded: usize,
+    /// Whether the interpolator answered a goal of the dance: one that restarts after that
+    /// lost them.
+    answered: bool,
 }
 
 impl Log<'_> {
@@ -324,11 +337,25 @@ fn new_log<'a>(
         on_move,
         reported_moves: 0,
         arrivals_recorded: 0,
+        answered: false,
     }
 }
 
-fn drain_statuses(statuses: &Sub<StatusTopic>, log: &mut Log<'_>) -> Result<(), DanceError> {
+/// Notes the rejections among the statuses of the goals `goals` sent (other clients' goals
+/// are theirs).
+fn drain_statuses(
+    statuses: &Sub<StatusTopic>,
+    goals: &Pub<GoalTopic>,
+    log: &mut Log<'_>,
+) -> Result<(), DanceError> {
     while let Some(s) = statuses.next()? {
+        if s.is_restart() && log.answered {
+            log.run.rejections.push(s.text().to_string());
+        }
+        if s.sender != goals.id() {
+            continue;
+        }
+        log.answered = true;
         if s.goal_state() == GoalState::Rejected {
             log.run.rejections.push(s.text().to_string());
         }
@@ -428,7 +455,7 @@ fn run_lockstep(
         for g in outgoing.drain(..) {
             goals.send(&g)?;
         }
-        drain_statuses(&statuses, &mut log)?;
+        drain_statuses(&statuses, &goals, &mut log)?;
         granted = next;
         if let Some(end) = audio_end {
             // Let the last move land (or give up 8 s after the music).
@@ -528,7 +555,7 @@ fn run_realtime(
             log.sample(&s, time_ns)?;
             log.moves(&conductor, time_ns)?;
         }
-        drain_statuses(&statuses, &mut log)?;
+        drain_statuses(&statuses, &goals, &mut log)?;
         if listener.as_ref().is_some_and(|l| l.is_finished()) {
             let handle = listener.take().expect("checked");
             duration_s = handle

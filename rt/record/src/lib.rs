@@ -48,6 +48,21 @@ pub enum RecordError {
     /// The recording was given the wrong number of joint names.
     #[error("a recording needs {NUM_JOINTS} joint names, got {0}")]
     JointNames(usize),
+    /// The file to record into exists and was not to be replaced.
+    #[error("{} exists: choose another name, or replace it (--force)", path.display())]
+    Exists {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+/// Where a recording of `path` is written until it is complete: `PATH.partial` (for
+/// `demo.mcap`, `demo.mcap.partial`). After a crash it holds every message up to the crash;
+/// [`read_recording`] reads it.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".partial");
+    PathBuf::from(name)
 }
 
 /// Results of this crate.
@@ -227,7 +242,10 @@ pub fn joint_state_cdr(names: &[String], sample: &JointSample, time_ns: u64) -> 
 /// An MCAP file being written.
 pub struct Recorder {
     writer: mcap::Writer<BufWriter<File>>,
+    /// The file being written ([`partial_path`] of `target`).
     path: PathBuf,
+    /// Where the finished recording goes.
+    target: PathBuf,
     names: Vec<String>,
     joints: u16,
     samples: Option<u16>,
@@ -237,16 +255,27 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates `path` with a joint-state channel (`/joint_states`) and one JSON channel per
-    /// `(topic, schema)` in `json_topics`.
+    /// Starts a recording of `target` with a joint-state channel (`/joint_states`) and one
+    /// JSON channel per `(topic, schema)` in `json_topics`. It is written to
+    /// [`partial_path`] and becomes `target` only when [`Recorder::finish`] completed it (on
+    /// disk, then renamed): a crash never leaves a torn `target`, nor destroys one. An
+    /// existing `target` is refused unless `replace`.
     pub fn create(
-        path: &Path,
+        target: &Path,
         joint_names: Vec<String>,
         json_topics: &[(&'static str, &'static str)],
+        replace: bool,
     ) -> Result<Recorder> {
         if joint_names.len() != NUM_JOINTS {
             return Err(RecordError::JointNames(joint_names.len()));
         }
+        if target.exists() && !replace {
+            return Err(RecordError::Exists {
+                path: target.to_path_buf(),
+            });
+        }
+        let path = partial_path(target);
+        let path = path.as_path();
         let mcap_err = |source| RecordError::Mcap {
             path: path.to_path_buf(),
             source,
@@ -282,6 +311,7 @@ impl Recorder {
         Ok(Recorder {
             writer,
             path: path.to_path_buf(),
+            target: target.to_path_buf(),
             names: joint_names,
             joints,
             samples: None,
@@ -367,10 +397,35 @@ impl Recorder {
         self.messages
     }
 
-    /// Writes the summary and closes the file.
-    pub fn finish(mut self) -> Result<()> {
+    /// Writes the summary, puts the file on disk (fsync) and renames it to its target; returns
+    /// the target.
+    pub fn finish(mut self) -> Result<PathBuf> {
         self.writer.finish().map_err(|e| self.mcap_error(e))?;
-        Ok(())
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| RecordError::Io { path, source }
+        };
+        let file = self
+            .writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .map_err(io(&self.path))?;
+        file.sync_all().map_err(io(&self.path))?;
+        drop(file);
+        std::fs::rename(&self.path, &self.target).map_err(io(&self.target))?;
+        // The rename itself on disk too.
+        if let Some(dir) = self.target.parent().filter(|d| !d.as_os_str().is_empty())
+            && let Ok(dir) = File::open(dir)
+        {
+            let _ = dir.sync_all();
+        }
+        Ok(self.target)
+    }
+
+    /// The file being written (until [`Recorder::finish`] renames it).
+    pub fn partial(&self) -> &Path {
+        &self.path
     }
 }
 
@@ -531,7 +586,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("r.mcap");
         let names: Vec<String> = (0..NUM_JOINTS).map(|k| format!("j{k}")).collect();
-        let mut rec = Recorder::create(&path, names, &[("/tactus/beats", "{}")]).unwrap();
+        let mut rec = Recorder::create(&path, names, &[("/tactus/beats", "{}")], false).unwrap();
         for t in 0..100u64 {
             rec.joint_state(&JointSample::default(), t * 1_000_000)
                 .unwrap();
@@ -548,6 +603,54 @@ mod tests {
         }
         assert_eq!(topics["/joint_states"], 100);
         assert_eq!(topics["/tactus/beats"], 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_recording_is_partial_until_finished_and_never_replaces_one_unasked() {
+        let dir = std::env::temp_dir().join(format!("tactus-rec-partial-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("demo.mcap");
+        let names = || tactus_ipc::joint_names().to_vec();
+        let info = BTreeMap::new();
+        let sample = |t: u64| RecordedSample {
+            sample: JointSample {
+                robot: tactus_ipc::Stamp {
+                    tick: t,
+                    monotonic_ns: 0,
+                },
+                ..JointSample::default()
+            },
+            hands: [HandPose::default(); 2],
+        };
+        let mut rec = Recorder::create(&path, names(), &[], false)
+            .unwrap()
+            .with_samples(&info)
+            .unwrap();
+        for t in 0..50 {
+            rec.sample(&sample(t), t).unwrap();
+        }
+        assert_eq!(rec.partial(), dir.join("demo.mcap.partial"));
+        assert!(!path.exists(), "only the partial file until finished");
+        // A crash (no finish): the partial file keeps what was written.
+        drop(rec);
+        let recovered = read_recording(&partial_path(&path)).unwrap();
+        assert_eq!(recovered.samples.len(), 50);
+        // Finished: renamed, nothing partial left.
+        let mut rec = Recorder::create(&path, names(), &[], false)
+            .unwrap()
+            .with_samples(&info)
+            .unwrap();
+        rec.sample(&sample(0), 0).unwrap();
+        assert_eq!(rec.finish().unwrap(), path);
+        assert!(!partial_path(&path).exists());
+        assert_eq!(read_recording(&path).unwrap().samples.len(), 1);
+        // An existing recording is not replaced unless asked.
+        let err = Recorder::create(&path, names(), &[], false).err().unwrap();
+        assert!(err.to_string().contains("--force"), "{err}");
+        let rec = Recorder::create(&path, names(), &[], true).unwrap();
+        rec.finish().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -954,3 +954,150 @@ fn goals_timed_beyond_a_day_and_samples_beyond_2_53_ticks_are_refused_not_overfl
     assert_eq!(s.goal_id, 73);
     assert_eq!(s.goal_state(), GoalState::Accepted, "{}", s.text());
 }
+
+/// `goal` as sender `sender` sent it.
+fn from(sender: u128, mut goal: TrajectoryGoal) -> TrajectoryGoal {
+    goal.sender = sender;
+    goal
+}
+
+fn statuses_of(statuses: &[GoalStatus], sender: u128, id: u64) -> Vec<(GoalState, GoalReason)> {
+    statuses
+        .iter()
+        .filter(|s| s.sender == sender && s.goal_id == id)
+        .map(|s| (s.goal_state(), GoalReason::from_u16(s.reason)))
+        .collect()
+}
+
+#[test]
+fn goal_ids_are_per_sender_and_one_sender_cannot_cancel_anothers_goal() {
+    let (a, b) = (0xa, 0xb);
+    let left = from(
+        a,
+        TrajectoryGoal::target(1, Side::Left, target(Side::Left), 1500),
+    );
+    let right = from(
+        b,
+        TrajectoryGoal::target(1, Side::Right, target(Side::Right), 1500),
+    );
+    let mut cancel = from(b, TrajectoryGoal::empty(GoalKind::Cancel, 1));
+    cancel.arms = arm_bits::LEFT;
+    let mut stray = from(b, TrajectoryGoal::empty(GoalKind::Cancel, 2));
+    stray.arms = arm_bits::BOTH;
+    let (cmds, statuses) = run(
+        1600,
+        &[(10, left), (10, right), (500, cancel), (600, stray)],
+    );
+    // Same id, two senders: two goals, each reached; B's cancel of "goal 1" on the left arm
+    // stops B's own goal 1 (it drives the right arm), never A's.
+    use GoalReason::{Cancelled, None as Fine};
+    assert_eq!(
+        statuses_of(&statuses, a, 1),
+        [
+            (GoalState::Accepted, Fine),
+            (GoalState::Active, Fine),
+            (GoalState::Reached, Fine)
+        ]
+    );
+    assert_eq!(
+        statuses_of(&statuses, b, 1),
+        [
+            (GoalState::Accepted, Fine),
+            (GoalState::Active, Fine),
+            (GoalState::Aborted, Cancelled)
+        ]
+    );
+    assert_eq!(
+        statuses_of(&statuses, b, 2),
+        [(GoalState::Rejected, GoalReason::NotFound)],
+        "a cancel of no goal is answered"
+    );
+    for j in 0..7 {
+        assert!((cmds[1550].position[j] - target(Side::Left)[j]).abs() < 1e-9);
+    }
+    assert_within_limits(&cmds);
+}
+
+#[test]
+fn a_flood_of_far_future_goals_fills_only_its_senders_share_of_the_queue() {
+    let (flooder, other) = (0xf, 0x1);
+    let far = |sender, id| {
+        let mut g = TrajectoryGoal::target(id, Side::Left, target(Side::Left), 3000);
+        g.apply_tick = 2000;
+        from(sender, g)
+    };
+    let mut goals: Vec<(u64, TrajectoryGoal)> = (1..=10).map(|id| (5, far(flooder, id))).collect();
+    goals.push((6, far(other, 1)));
+    let mut soon = far(other, 2);
+    soon.apply_tick = 100;
+    soon.arrival_tick[0] = 1500;
+    goals.push((7, soon));
+    let (_, statuses) = run(2100, &goals);
+    let rejected: Vec<u64> = statuses
+        .iter()
+        .filter(|s| s.sender == flooder && s.goal_state() == GoalState::Rejected)
+        .map(|s| s.goal_id)
+        .collect();
+    assert_eq!(
+        rejected,
+        [5, 6, 7, 8, 9, 10],
+        "beyond its share, each one answered"
+    );
+    assert!(
+        statuses
+            .iter()
+            .any(|s| s.sender == flooder && s.text().contains("too many goals of this sender"))
+    );
+    // The other sender's goals still wait for their tick and are taken.
+    assert_eq!(
+        statuses_of(&statuses, other, 2)[..2],
+        [
+            (GoalState::Accepted, GoalReason::None),
+            (GoalState::Active, GoalReason::None)
+        ]
+    );
+    assert!(
+        statuses_of(&statuses, other, 1).contains(&(GoalState::Accepted, GoalReason::None)),
+        "{:?}",
+        statuses_of(&statuses, other, 1)
+    );
+}
+
+#[test]
+fn a_cancel_stops_a_goal_still_waiting_for_its_apply_tick() {
+    let mut later = TrajectoryGoal::target(4, Side::Left, target(Side::Left), 2500);
+    later.apply_tick = 1000;
+    let mut cancel = TrajectoryGoal::empty(GoalKind::Cancel, 4);
+    cancel.arms = arm_bits::LEFT;
+    let (cmds, statuses) = run(1200, &[(5, later), (50, cancel)]);
+    assert_eq!(
+        statuses_of(&statuses, 0, 4),
+        [(GoalState::Aborted, GoalReason::Cancelled)]
+    );
+    assert_eq!(cmds[1199].position, neutral14(), "it never moved");
+}
+
+#[test]
+fn goals_arriving_while_nothing_is_commanded_are_answered() {
+    let mut interp = Interpolator::new(baxter_config());
+    let goal = TrajectoryGoal::target(1, Side::Left, target(Side::Left), 2000);
+    assert!(interp.step(None, &[goal]).is_none());
+    let s = interp
+        .pop_status()
+        .expect("a status before the first sample");
+    assert_eq!(
+        (s.goal_state(), GoalReason::from_u16(s.reason)),
+        (GoalState::Rejected, GoalReason::RobotNotReady)
+    );
+    assert!(s.text().contains("no robot sample yet"), "{}", s.text());
+    // Disabled robot: the goal is refused, saying so.
+    let mut disabled = sample(0, neutral14());
+    disabled.faults = fault::ROBOT_DISABLED;
+    assert!(interp.step(Some(&disabled), &[from(3, goal)]).is_none());
+    let s = interp
+        .pop_status()
+        .expect("a status while the robot is disabled");
+    assert_eq!(s.sender, 3);
+    assert_eq!(s.goal_state(), GoalState::Rejected);
+    assert!(s.text().contains("cannot be commanded"), "{}", s.text());
+}

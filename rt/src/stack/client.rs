@@ -82,6 +82,7 @@ impl GoalClient {
         mut on_status: impl FnMut(&GoalStatus),
     ) -> Result<GoalOutcome, StackError> {
         let id = goal.goal_id;
+        let mut answered = false;
         self.send(goal)?;
         let mut keep = TrajectoryGoal::empty(GoalKind::KeepAlive, id);
         keep.arms = goal.arms;
@@ -90,9 +91,19 @@ impl GoalClient {
         let deadline_ns = timeout.as_nanos() as u64 + (arrival_s.max(0.0) * 1e9) as u64;
         loop {
             while let Some(s) = self.statuses.next()? {
-                if s.goal_id != id {
+                if s.is_restart() && answered {
+                    return Err(StackError::GoalRefused {
+                        id,
+                        verb: "lost",
+                        reason: "the interpolator restarted (see `tactus up`'s output); the arm \
+                                 stopped where it was"
+                            .into(),
+                    });
+                }
+                if s.goal_id != id || s.sender != self.goals.id() {
                     continue;
                 }
+                answered = true;
                 on_status(&s);
                 match s.goal_state() {
                     GoalState::Reached => {

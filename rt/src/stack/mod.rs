@@ -28,7 +28,7 @@ pub use config::{
 pub use lockstep::LockstepStack;
 pub use roles::{GoalBatch, run_interp, run_robot, run_sampler};
 pub use stats::{LoopStats, ProcessStats};
-pub use supervisor::{ChildOutput, Supervisor};
+pub use supervisor::{ChildOutput, OnExit, Supervisor, on_exit, stop_with_parent};
 
 use crate::driver::WaitError;
 use tactus_ipc::IpcError;

@@ -7,8 +7,11 @@ use std::time::Duration;
 use tactus_ipc::bus::{
     ClockTopic, GoalTopic, RobotCommandTopic, RobotStateTopic, SampleTopic, StatusTopic,
 };
-use tactus_ipc::robot::{BackendError, RobotBackend, RobotClock, RobotCommand, RobotState};
-use tactus_ipc::{ArmLimits, Bus, GoalKind, IpcError, JointCommand, Sub, Tick, TrajectoryGoal};
+use tactus_ipc::robot::{BackendError, RobotBackend, RobotClock, RobotState};
+use tactus_ipc::{
+    ArmLimits, Bus, GoalKind, GoalReason, GoalState, GoalStatus, IpcError, JointCommand, Stamp,
+    Sub, Tick, TrajectoryGoal,
+};
 
 use crate::driver::{WaitError, prepare_thread, run_realtime, wait_for};
 use crate::guard::RobotGuard;
@@ -169,9 +172,9 @@ impl Refusals {
     /// Passes `cmd` to the robot, less any arm the guard refuses; a refusal is counted, and
     /// the first one reported at once (rare: only a broken or stalled interpolator sends what
     /// the robot refuses).
-    fn send(&mut self, backend: &mut dyn RobotBackend, cmd: &JointCommand) {
+    fn send(&mut self, backend: &mut dyn RobotBackend, cmd: &JointCommand, sender: u128) {
         let before = self.count();
-        let (passed, refused) = self.guard.filter(&RobotCommand::from_message(cmd));
+        let (passed, refused) = self.guard.filter_message(cmd, sender);
         if let Some(e) = refused
             && before == 0
             && self.count() > 0
@@ -236,11 +239,15 @@ pub fn run_robot(
         let start = grid_start();
         let stats = run_on_grid(&opts, start, |_, deadline| {
             let now = os::monotonic_ns();
-            if let Some(cmd) = commands.latest()? {
+            let mut newest = None;
+            while let Some(cmd) = commands.next_with_sender()? {
+                newest = Some(cmd);
+            }
+            if let Some((sender, cmd)) = newest {
                 if cmd.sample.monotonic_ns > 0 {
                     latency.record(now.saturating_sub(cmd.sample.monotonic_ns));
                 }
-                refusals.send(backend, &cmd);
+                refusals.send(backend, &cmd, sender);
             }
             // Robot time follows the wall clock: after an overrun, catch up the lost steps.
             let target_tick = (deadline - start) / 1_000_000 + 1;
@@ -297,10 +304,10 @@ pub fn run_robot(
         let grace_until = startup_grace.take();
         let command = wait_for(
             watchdog,
-            || -> Result<Option<Option<JointCommand>>, IpcError> {
-                while let Some(cmd) = commands.next()? {
+            || -> Result<Option<Option<(u128, JointCommand)>>, IpcError> {
+                while let Some((sender, cmd)) = commands.next_with_sender()? {
                     if cmd.stamp.tick == n {
-                        return Ok(Some(Some(cmd)));
+                        return Ok(Some(Some((sender, cmd))));
                     }
                 }
                 states.update_connections()?;
@@ -319,8 +326,8 @@ pub fn run_robot(
             },
         )
         .map_err(StackError::stalled("command"))?;
-        if let Some(cmd) = command {
-            refusals.send(backend, &cmd);
+        if let Some((sender, cmd)) = command {
+            refusals.send(backend, &cmd, sender);
         }
         backend.advance_to(Tick(n + 1))?;
         states.send(&refusals.state(backend)?.to_message(0))?;
@@ -420,14 +427,16 @@ impl GoalBatch {
         }
     }
 
-    /// Takes up to `room` (at most [`GoalBatch::CAPACITY`]) waiting goals from `sub`; the
-    /// rest stay queued in the subscriber for a later tick.
+    /// Takes up to `room` (at most [`GoalBatch::CAPACITY`]) waiting goals from `sub`, each
+    /// marked with its sender as iceoryx2 knows it (what the sender wrote there is replaced);
+    /// the rest stay queued in the subscriber for a later tick.
     pub fn fill(&mut self, sub: &Sub<GoalTopic>, room: usize) -> Result<(), IpcError> {
         self.len = 0;
         let room = room.min(self.goals.len());
         while self.len < room {
-            match sub.next()? {
-                Some(g) => {
+            match sub.next_with_sender()? {
+                Some((sender, mut g)) => {
+                    g.sender = sender;
                     self.goals[self.len] = g;
                     self.len += 1;
                 }
@@ -457,9 +466,32 @@ pub fn run_interp(
     });
     let bus = Bus::new(&config.prefix, "tactus-interp")?;
     let samples = bus.subscriber::<SampleTopic>()?;
-    let goals = bus.subscriber::<GoalTopic>()?;
-    let commands = bus.publisher::<RobotCommandTopic>()?;
+    let commands = bus.publisher::<RobotCommandTopic>().map_err(|e| {
+        // The topic admits one publisher: a live one means another interpolator.
+        if bus.publisher_count::<RobotCommandTopic>().unwrap_or(0) > 0 {
+            StackError::Config(format!(
+                "another process already commands the robot of stack {:?} (one interpolator \
+                 per robot): stop it first ({e})",
+                config.prefix
+            ))
+        } else {
+            e.into()
+        }
+    })?;
     let statuses = bus.publisher::<StatusTopic>()?;
+    // Before listening for goals: every client hears that goals sent until now are unknown
+    // here (this interpolator may be a restarted one).
+    statuses.send(&GoalStatus::new(
+        0,
+        GoalState::Aborted,
+        GoalReason::Restarted,
+        Stamp {
+            tick: 0,
+            monotonic_ns: os::monotonic_ns(),
+        },
+        "the interpolator started: goals sent before are unknown to it",
+    ))?;
+    let goals = bus.subscriber::<GoalTopic>()?;
     let mut batch = Box::new(GoalBatch::new());
     let mut latency = Histogram::new();
     let publish = |interp: &mut Interpolator,

@@ -20,7 +20,7 @@ pub enum ChildOutput {
 
 /// Makes a child process receive SIGTERM when this process dies, however it dies (a stack
 /// process never outlives its supervisor).
-fn stop_with_parent(command: &mut Command) {
+pub fn stop_with_parent(command: &mut Command) {
     use std::os::unix::process::CommandExt;
     // SAFETY: prctl(2) only, between fork and exec.
     unsafe {
@@ -31,10 +31,62 @@ fn stop_with_parent(command: &mut Command) {
     }
 }
 
+/// What the supervisor does when a process of the stack ends without being asked to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnExit {
+    /// Start it again (at most [`MAX_RESTARTS`] times within [`RESTART_WINDOW`], waiting
+    /// longer before each: 0.25 s, 0.5 s, 1 s), then stop the stack.
+    Restart,
+    /// Stop the whole stack (the arm holds by itself after the robot's command timeout).
+    StopStack,
+}
+
+/// The policy per role, and why: the supervisor says it when it applies it.
+pub const fn on_exit(role: Role) -> (OnExit, &'static str) {
+    match role {
+        Role::Robot => (
+            OnExit::StopStack,
+            "the robot process owns the robot's clock and state: a new one would start a new \
+             world (or connection) under the others' goals and samples",
+        ),
+        Role::Sampler => (
+            OnExit::Restart,
+            "it keeps no state: meanwhile the interpolator holds the arms, then goes on from \
+             the measured state",
+        ),
+        Role::Interp => (
+            OnExit::Restart,
+            "a new one starts from the measured state (the robot takes its first command only \
+             at the arm); clients are told their goals were lost",
+        ),
+    }
+}
+
+/// Restarts of one role allowed within [`RESTART_WINDOW`].
+pub const MAX_RESTARTS: usize = 3;
+/// The window in which restarts of a role are counted.
+pub const RESTART_WINDOW: Duration = Duration::from_secs(60);
+/// How long a process may take to stop after SIGTERM before it is killed.
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// One process of the stack, and the restarts of its role.
+struct Process {
+    role: Role,
+    child: Option<Child>,
+    /// When its restarts happened (within the window).
+    restarts: Vec<std::time::Instant>,
+    /// When it is to be started again.
+    restart_at: Option<std::time::Instant>,
+}
+
 /// The three processes of one stack, running.
 pub struct Supervisor {
-    children: Vec<(Role, Child)>,
+    processes: Vec<Process>,
     output: ChildOutput,
+    exe: PathBuf,
+    description: String,
+    /// Whether the robot ends by itself (a tick limit): then its exit 0 is the end of the run.
+    robot_ends: bool,
 }
 
 impl Supervisor {
@@ -67,24 +119,45 @@ impl Supervisor {
             std::fs::create_dir_all(dir).map_err(StackError::io(dir))?;
         }
         let mut supervisor = Supervisor {
-            children: Vec::new(),
+            processes: Vec::new(),
             output,
+            exe: exe.to_path_buf(),
+            description: config.to_toml(),
+            robot_ends: config.robot.ticks.is_some(),
         };
-        let description = config.to_toml();
         for role in Role::START_ORDER {
-            let mut command = Supervisor::command_with(exe, role, &description);
-            if output == ChildOutput::Null {
-                command.stdout(Stdio::null()).stderr(Stdio::null());
-            }
-            stop_with_parent(&mut command);
             // On an error the processes already started are stopped by the supervisor's Drop.
-            let child = command
-                .spawn()
-                .map_err(|source| StackError::Spawn { role, source })?;
-            supervisor.say(&format!("started {role} (pid {})", child.id()));
-            supervisor.children.push((role, child));
+            let child = supervisor.spawn(role)?;
+            supervisor.processes.push(Process {
+                role,
+                child: Some(child),
+                restarts: Vec::new(),
+                restart_at: None,
+            });
         }
         Ok(supervisor)
+    }
+
+    fn spawn(&self, role: Role) -> Result<Child, StackError> {
+        let mut command = Supervisor::command_with(&self.exe, role, &self.description);
+        if self.output == ChildOutput::Null {
+            command.stdout(Stdio::null()).stderr(Stdio::null());
+        }
+        stop_with_parent(&mut command);
+        let child = command
+            .spawn()
+            .map_err(|source| StackError::Spawn { role, source })?;
+        self.say(&format!("started {role} (pid {})", child.id()));
+        Ok(child)
+    }
+
+    /// The pid of `role`'s process, while it runs.
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.processes
+            .iter()
+            .find(|p| p.role == role)
+            .and_then(|p| p.child.as_ref())
+            .map(Child::id)
     }
 
     /// The `tactus` binary this process runs from (children are started from it).
@@ -122,48 +195,67 @@ impl Supervisor {
         }
     }
 
-    /// Waits until the robot process ends (its tick limit), every process has ended, or
-    /// SIGINT/SIGTERM arrives; then stops the rest. A sampler or interpolator that dies is
-    /// reported and the others keep running safely (the robot holds after its command
-    /// timeout); any process that failed makes the whole run an error.
+    /// Waits until the robot process ends its run (its tick limit), the stack must stop, or
+    /// SIGINT/SIGTERM arrives; then stops the rest. A process that ends without being asked
+    /// to — also with exit status 0 — is a failure, handled by its role's policy
+    /// ([`on_exit`]): restarted within bounds, or the stack stopped. A run that had a failure
+    /// is an error, also when restarts saved it.
     pub fn wait(mut self) -> Result<(), StackError> {
         let mut failure: Option<StackError> = None;
-        loop {
-            if os::termination_requested() {
-                break;
-            }
-            let mut robot_done = false;
-            let mut ended = Vec::new();
-            for (k, (role, child)) in self.children.iter_mut().enumerate() {
+        'watch: while !os::termination_requested() {
+            let now = std::time::Instant::now();
+            for k in 0..self.processes.len() {
+                if self.processes[k].restart_at.is_some_and(|at| now >= at) {
+                    let role = self.processes[k].role;
+                    self.processes[k].restart_at = None;
+                    self.processes[k].child = Some(self.spawn(role)?);
+                    continue;
+                }
+                let process = &mut self.processes[k];
+                let Some(child) = process.child.as_mut() else {
+                    continue;
+                };
                 let status = child.try_wait().map_err(|source| StackError::Io {
                     path: PathBuf::from(format!("/proc/{}", child.id())),
                     source,
                 })?;
                 let Some(status) = status else { continue };
-                ended.push(k);
-                if *role == Role::Robot && status.success() {
-                    robot_done = true;
-                    continue;
+                process.child = None;
+                let role = process.role;
+                if role == Role::Robot && status.success() && self.robot_ends {
+                    break 'watch;
                 }
-                if self.output == ChildOutput::Inherit {
-                    eprintln!(
-                        "tactus up: {role} exited ({status}); the others keep running safely \
-                         (the robot holds after its command timeout)"
-                    );
+                failure.get_or_insert(StackError::ChildFailed { role, status });
+                let (policy, why) = on_exit(role);
+                process
+                    .restarts
+                    .retain(|t| now.duration_since(*t) < RESTART_WINDOW);
+                let n = process.restarts.len();
+                if policy == OnExit::StopStack || n >= MAX_RESTARTS {
+                    let why = if policy == OnExit::StopStack {
+                        why.to_string()
+                    } else {
+                        format!(
+                            "it ended {} times within {} s",
+                            n + 1,
+                            RESTART_WINDOW.as_secs()
+                        )
+                    };
+                    self.say(&format!(
+                        "{role} exited ({status}); stopping the stack: {why}"
+                    ));
+                    failure = Some(StackError::ChildFailed { role, status });
+                    break 'watch;
                 }
-                if !status.success() && failure.is_none() {
-                    failure = Some(StackError::ChildFailed {
-                        role: *role,
-                        status,
-                    });
-                }
-            }
-            for k in ended.into_iter().rev() {
-                self.children.remove(k);
-            }
-            let robot_alive = self.children.iter().any(|(r, _)| *r == Role::Robot);
-            if robot_done || !robot_alive {
-                break;
+                process.restarts.push(now);
+                let delay = Duration::from_millis(250 << n);
+                process.restart_at = Some(now + delay);
+                self.say(&format!(
+                    "{role} exited ({status}); restarting it in {:.2} s (restart {} of at most \
+                     {MAX_RESTARTS} a minute): {why}",
+                    delay.as_secs_f64(),
+                    n + 1
+                ));
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -177,21 +269,49 @@ impl Supervisor {
         }
     }
 
-    /// Stops every process still running (SIGTERM, then waits for it).
+    /// Stops every process still running: SIGTERM, then, for one that has not ended within
+    /// [`STOP_TIMEOUT`] (stopped with SIGSTOP, or hung), SIGKILL.
     pub fn stop(&mut self) {
-        for (role, child) in &mut self.children {
-            // SAFETY: plain kill(2) on our own child's pid.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-            match child.wait() {
-                Ok(status) if status.success() => {}
-                Ok(status) if self.output == ChildOutput::Inherit => {
-                    eprintln!("tactus up: {role} ended with {status}")
+        for p in &mut self.processes {
+            p.restart_at = None;
+            if let Some(child) = &p.child {
+                // SAFETY: plain kill(2) on our own child's pid.
+                unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            }
+        }
+        let deadline = std::time::Instant::now() + STOP_TIMEOUT;
+        let inherit = self.output == ChildOutput::Inherit;
+        for p in &mut self.processes {
+            let Some(mut child) = p.child.take() else {
+                continue;
+            };
+            let role = p.role;
+            let status = loop {
+                match child.try_wait() {
+                    Ok(Some(status)) => break Ok(status),
+                    Ok(None) if std::time::Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10))
+                    }
+                    Ok(None) => {
+                        if inherit {
+                            eprintln!(
+                                "tactus up: {role} did not stop within {} s of SIGTERM: killing it",
+                                STOP_TIMEOUT.as_secs()
+                            );
+                        }
+                        let _ = child.kill();
+                        break child.wait();
+                    }
+                    Err(e) => break Err(e),
                 }
+            };
+            match status {
+                Ok(status) if status.success() => {}
+                Ok(status) if inherit => eprintln!("tactus up: {role} ended with {status}"),
                 Ok(_) => {}
                 Err(e) => eprintln!("tactus up: waiting for {role}: {e}"),
             }
         }
-        self.children.clear();
     }
 }
 

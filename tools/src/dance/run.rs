@@ -71,11 +71,16 @@ pub struct DanceCmd {
     /// Write the landing report (JSON: moves, median_ms, p95_ms, max_ms, within_50ms, …).
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
-    /// Write an MCAP recording (joint states, beats, moves) here.
-    #[arg(long, value_name = "FILE", default_value = "dance.mcap")]
-    pub record: PathBuf,
+    /// Write an MCAP recording (joint states, beats, moves) here; default `dance.mcap`, or
+    /// the first free `dance-N.mcap` when it exists (a named one that exists is an error
+    /// without --force).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// Replace the recording named by --record if it exists.
+    #[arg(long, requires = "record")]
+    pub force: bool,
     /// Write no MCAP recording.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "record")]
     pub no_record: bool,
     /// Draw the timeline (beats, joint angles, pose arrivals) into this PNG.
     #[arg(long, value_name = "PNG", default_value = "dance.png")]
@@ -148,6 +153,10 @@ impl DanceCmd {
         }
         let mut robot_settings = tactus_rt::stack::RobotSettings::default();
         self.robot.apply(&mut robot_settings);
+        let record = match &self.record {
+            Some(path) => path.clone(),
+            None => free_recording_name(),
+        };
         let setup = DanceSetup {
             exe: Supervisor::current_exe()?,
             prefix,
@@ -155,7 +164,8 @@ impl DanceCmd {
             robot: robot_settings,
             tracker: self.tracker.config()?,
             duration_s: self.duration,
-            recording: (!self.no_record).then(|| self.record.clone()),
+            recording: (!self.no_record).then(|| record.clone()),
+            replace_recording: self.force,
         };
         let music = if self.lockstep {
             Music::Lockstep(open_music(
@@ -178,7 +188,7 @@ impl DanceCmd {
         if let Some(messages) = outcome.recorded_messages {
             eprintln!(
                 "tactus dance: recorded {messages} messages to {}",
-                self.record.display()
+                record.display()
             );
         }
         let run = outcome.run;
@@ -276,4 +286,13 @@ fn print_summary(r: &LandingReport) {
         "landing vs the predicted beat aimed at: median {:.1} ms, p95 {:.1} ms, max {:.1} ms",
         r.vs_aimed_beat.median_ms, r.vs_aimed_beat.p95_ms, r.vs_aimed_beat.max_ms
     );
+}
+
+/// `dance.mcap`, or the first `dance-N.mcap` that does not exist (with no `.partial` of a
+/// crashed dance either): a dance never replaces an earlier one unasked.
+fn free_recording_name() -> PathBuf {
+    std::iter::once(PathBuf::from("dance.mcap"))
+        .chain((2..).map(|n| PathBuf::from(format!("dance-{n}.mcap"))))
+        .find(|p| !p.exists() && !tactus_record::partial_path(p).exists())
+        .expect("a free name")
 }

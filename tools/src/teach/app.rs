@@ -39,7 +39,6 @@ pub(crate) struct Preview {
 /// An ongoing recording.
 pub(crate) struct Recording {
     pub(crate) recorder: Recorder,
-    pub(crate) partial: PathBuf,
     pub(crate) path: PathBuf,
     pub(crate) samples: u64,
     pub(crate) first_tick: Option<u64>,
@@ -121,7 +120,7 @@ pub(crate) fn list_demos(dir: &Path) -> Vec<PathBuf> {
 pub(crate) fn next_demo_path(dir: &Path) -> PathBuf {
     (1..)
         .map(|n| dir.join(format!("demo_{n:02}.mcap")))
-        .find(|p| !p.exists() && !p.with_extension("mcap.partial").exists())
+        .find(|p| !p.exists() && !tactus_record::partial_path(p).exists())
         .expect("a free name")
 }
 
@@ -148,7 +147,6 @@ impl App {
 
     pub(crate) fn start_recording(&mut self, record_tx: &Sender<u64>) {
         let path = next_demo_path(&self.dir);
-        let partial = path.with_extension("mcap.partial");
         let source = match self.teacher {
             Some(t) => format!("simulated teacher, {}, seed {}", t.name(), self.next_seed),
             None => "stack (tactus teach)".to_string(),
@@ -158,13 +156,12 @@ impl App {
             ("source".to_string(), source),
             ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ]);
-        let recorder = Recorder::create(&partial, tactus_ipc::joint_names().to_vec(), &[])
+        let recorder = Recorder::create(&path, tactus_ipc::joint_names().to_vec(), &[], false)
             .and_then(|r| r.with_samples(&info));
         match recorder {
             Ok(recorder) => {
                 self.recording = Some(Recording {
                     recorder,
-                    partial,
                     path: path.clone(),
                     samples: 0,
                     first_tick: None,
@@ -192,18 +189,14 @@ impl App {
             return;
         };
         let samples = rec.samples;
-        let done = rec
-            .recorder
-            .finish()
-            .map_err(anyhow::Error::from)
-            .and_then(|()| std::fs::rename(&rec.partial, &rec.path).map_err(Into::into));
+        let done = rec.recorder.finish().map_err(anyhow::Error::from);
         self.status = match done {
-            Ok(()) if samples > 0 => format!(
+            Ok(_) if samples > 0 => format!(
                 "recorded {}: {samples} samples ({:.1} s)",
                 rec.path.display(),
                 samples as f64 / 1000.0
             ),
-            Ok(()) => {
+            Ok(_) => {
                 let _ = std::fs::remove_file(&rec.path);
                 "nothing recorded: no samples arrived".into()
             }
