@@ -180,30 +180,15 @@ fn real_time_dance_runs_to_a_file_played_at_real_speed() {
 fn a_dance_stopped_by_sigterm_finishes_its_recording_and_the_next_takes_a_new_name() {
     let dir = scratch("sigterm");
     // The bundled clip at real speed: long enough to be stopped half-way.
-    let mut dance = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+    let dance = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
         .current_dir(&*dir)
         .args(["dance", "--no-plot", "-q"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let partial = dir.join("dance.mcap.partial");
-    let started = std::time::Instant::now();
-    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 300_000 {
-        assert!(started.elapsed().as_secs() < 60, "nothing recorded");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    unsafe extern "C" {
-        fn kill(pid: i32, sig: i32) -> i32;
-    }
-    // SAFETY: kill(2) on this test's child.
-    unsafe { kill(dance.id() as i32, 15) };
-    // Stopping a dance is a way to end it (it reports what it danced).
-    dance.wait().unwrap();
-    assert!(!partial.exists(), "left partial");
-    let out = tactus(&dir, &["inspect", "dance.mcap"]);
-    assert!(out.status.success(), "{}", text(&out));
-    assert!(!text(&out).contains("damaged"), "{}", text(&out));
+    // Stopping a dance is a way to end it (it reports what it danced): any exit status.
+    common::stop_while_recording(dance, &dir, "dance.mcap.partial", "dance.mcap", 300_000);
     // A second dance keeps the first recording: it writes dance-2.mcap.
     let o = tactus(
         &dir,

@@ -20,6 +20,27 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// A short model in a scratch folder `name`, and a real-time stack of its own to replay it on
+/// (its prefix).
+fn model_and_stack(name: &str) -> (common::Scratch, String, common::Stack) {
+    let dir = scratch(name);
+    common::short_model(&dir);
+    let prefix = format!("{name}{}", std::process::id());
+    let stack = common::Stack::start(&["--realtime"], &prefix);
+    (dir, prefix, stack)
+}
+
+/// `tactus replay model --stack PREFIX` started in `dir`, its output piped.
+fn replay_on(dir: &Path, prefix: &str) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .current_dir(dir)
+        .args(["replay", "model", "--stack", prefix])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 fn teacher_demos(dir: &Path, task: &str, n: &str) {
     let out = tactus(
         dir,
@@ -271,10 +292,7 @@ fn a_truncated_demonstration_still_teaches_what_it_holds() {
 
 #[test]
 fn a_learned_task_replays_on_a_running_stack() {
-    let dir = scratch("stack");
-    common::short_model(&dir);
-    let prefix = format!("replay{}", std::process::id());
-    let _stack = common::Stack::start(&["--realtime"], &prefix);
+    let (dir, prefix, _stack) = model_and_stack("replay");
     let out = tactus(
         &dir,
         &[
@@ -325,17 +343,8 @@ fn interpolator_pid(prefix: &str) -> Option<i32> {
 
 #[test]
 fn a_replay_whose_interpolator_dies_fails_saying_so() {
-    let dir = scratch("dead-interp");
-    common::short_model(&dir);
-    let prefix = format!("deadinterp{}", std::process::id());
-    let _stack = common::Stack::start(&["--realtime"], &prefix);
-    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
-        .current_dir(&*dir)
-        .args(["replay", "model", "--stack", &prefix])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (dir, prefix, _stack) = model_and_stack("deadinterp");
+    let replay = replay_on(&dir, &prefix);
     // Kill the interpolator once the replay is under way (the interpolator is up by then).
     let started = std::time::Instant::now();
     let pid = loop {
@@ -366,20 +375,11 @@ fn a_replay_whose_interpolator_dies_fails_saying_so() {
 fn an_interrupted_replay_cancels_its_motion_at_once() {
     use tactus_ipc::bus::{SampleTopic, StatusTopic};
     use tactus_ipc::{Bus, GoalReason};
-    let dir = scratch("replay-interrupted");
-    common::short_model(&dir);
-    let prefix = format!("replayint{}", std::process::id());
-    let _stack = common::Stack::start(&["--realtime"], &prefix);
+    let (dir, prefix, _stack) = model_and_stack("replayint");
     let bus = Bus::new(&prefix, "test-replay-int").unwrap();
     let samples = bus.subscriber::<SampleTopic>().unwrap();
     let statuses = bus.subscriber::<StatusTopic>().unwrap();
-    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
-        .current_dir(&*dir)
-        .args(["replay", "model", "--stack", &prefix])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let replay = replay_on(&dir, &prefix);
     // Under way: the learned trajectory's waypoints are taken, the arm moves.
     let started = std::time::Instant::now();
     let moving = |s: &tactus_ipc::JointSample| s.velocity.iter().any(|v| v.abs() > 0.05);
@@ -426,17 +426,7 @@ fn an_interrupted_replay_cancels_its_motion_at_once() {
 fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_warning() {
     let dir = scratch("recordings");
     common::short_model(&dir);
-    let again = [
-        "capture",
-        "--teacher",
-        "pick-and-place",
-        "--demos",
-        "2",
-        "--demo-seconds",
-        "3",
-        "--out",
-        "demos",
-    ];
+    let again = common::SHORT_DEMOS;
     let out = tactus(&dir, &again);
     assert!(!out.status.success(), "replaced demonstrations unasked");
     assert!(
@@ -478,7 +468,7 @@ fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_war
 fn a_replay_stopped_by_sigterm_leaves_a_finished_recording() {
     let dir = scratch("replay-sigterm");
     common::short_model(&dir);
-    let mut replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
+    let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))
         .current_dir(&*dir)
         .args([
             "replay",
@@ -492,21 +482,7 @@ fn a_replay_stopped_by_sigterm_leaves_a_finished_recording() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let partial = dir.join("cut.mcap.partial");
-    let started = std::time::Instant::now();
-    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 200_000 {
-        assert!(started.elapsed().as_secs() < 60, "nothing recorded");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    unsafe extern "C" {
-        fn kill(pid: i32, sig: i32) -> i32;
-    }
-    // SAFETY: kill(2) on this test's child.
-    unsafe { kill(replay.id() as i32, 15) };
-    let status = replay.wait().unwrap();
+    let status =
+        common::stop_while_recording(replay, &dir, "cut.mcap.partial", "cut.mcap", 200_000);
     assert!(!status.success(), "an interrupted replay is not a success");
-    assert!(!partial.exists(), "left partial");
-    let out = tactus(&dir, &["inspect", "cut.mcap"]);
-    assert!(out.status.success(), "{}", text(&out));
-    assert!(!text(&out).contains("damaged"), "{}", text(&out));
 }

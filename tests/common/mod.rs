@@ -86,21 +86,24 @@ impl Drop for Stack {
     }
 }
 
+/// The `tactus` arguments that record two 3 s pick-and-place demonstrations of the simulated
+/// teacher into `demos/`.
+pub const SHORT_DEMOS: [&str; 9] = [
+    "capture",
+    "--teacher",
+    "pick-and-place",
+    "--demos",
+    "2",
+    "--demo-seconds",
+    "3",
+    "--out",
+    "demos",
+];
+
 /// Two 3 s pick-and-place demonstrations of the simulated teacher in `dir/demos`, learned
 /// into `dir/model`.
 pub fn short_model(dir: &Path) {
-    let demos = [
-        "capture",
-        "--teacher",
-        "pick-and-place",
-        "--demos",
-        "2",
-        "--demo-seconds",
-        "3",
-        "--out",
-        "demos",
-    ];
-    for args in [&demos[..], &["learn", "demos", "--out", "model"]] {
+    for args in [&SHORT_DEMOS[..], &["learn", "demos", "--out", "model"]] {
         let out = tactus_in(dir, args);
         assert!(out.status.success(), "{}", text(&out));
     }
@@ -116,4 +119,34 @@ pub fn replay_path_bound(report: &serde_json::Value) -> f64 {
         .as_array()
         .is_some_and(|d| !d.is_empty());
     if disturbed { 0.025 } else { 0.01 }
+}
+
+/// Waits until `child` has written `min_bytes` into `partial` (a recording under way), then
+/// stops it with SIGTERM and waits for it; the recording must then be finished: no partial
+/// file left, and `tactus inspect` of `finished` finds no damage.
+#[allow(dead_code)]
+pub fn stop_while_recording(
+    mut child: std::process::Child,
+    dir: &Path,
+    partial: &str,
+    finished: &str,
+    min_bytes: u64,
+) -> std::process::ExitStatus {
+    let partial = dir.join(partial);
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < min_bytes {
+        assert!(started.elapsed().as_secs() < 60, "nothing recorded");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    unsafe extern "C" {
+        fn kill(pid: i32, sig: i32) -> i32;
+    }
+    // SAFETY: kill(2) on the test's own child.
+    unsafe { kill(child.id() as i32, 15) };
+    let status = child.wait().unwrap();
+    assert!(!partial.exists(), "left partial");
+    let out = tactus_in(dir, &["inspect", finished]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!text(&out).contains("damaged"), "{}", text(&out));
+    status
 }

@@ -402,10 +402,14 @@ impl ChaosCmd {
             bar.set_message(fault.describe(role));
             let from_ns = os::monotonic_ns();
             let span = match fault {
-                Fault::Kill { restart_after_ms } => {
-                    processes.signal(role, libc::SIGKILL);
+                Fault::Kill { .. } | Fault::Terminate => {
+                    let (sig, after_ms) = match fault {
+                        Fault::Kill { restart_after_ms } => (libc::SIGKILL, restart_after_ms),
+                        _ => (libc::SIGTERM, 0),
+                    };
+                    processes.signal(role, sig);
                     processes.reap(role);
-                    std::thread::sleep(Duration::from_millis(restart_after_ms));
+                    std::thread::sleep(Duration::from_millis(after_ms));
                     let t = os::monotonic_ns();
                     processes.spawn(role)?;
                     FaultSpan {
@@ -423,18 +427,6 @@ impl ChaosCmd {
                         from_ns,
                         until_ns: os::monotonic_ns(),
                         restarted_ns: None,
-                        robot: role == Role::Robot,
-                    }
-                }
-                Fault::Terminate => {
-                    processes.signal(role, libc::SIGTERM);
-                    processes.reap(role);
-                    let t = os::monotonic_ns();
-                    processes.spawn(role)?;
-                    FaultSpan {
-                        from_ns,
-                        until_ns: t,
-                        restarted_ns: Some(t),
                         robot: role == Role::Robot,
                     }
                 }
