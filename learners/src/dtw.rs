@@ -28,7 +28,24 @@ pub enum DtwError {
         /// What is wrong.
         problem: &'static str,
     },
+    /// The cost matrix would be too large to hold (one byte per cell for the path).
+    #[error(
+        "DTW of {n} × {m} elements needs {n}·{m} cells, more than the {max} it may use \
+         (about {max_mib} MiB): align shorter sequences (resample them)",
+        max = MAX_DTW_CELLS,
+        max_mib = MAX_DTW_CELLS >> 20
+    )]
+    TooLarge {
+        /// Length of `a`.
+        n: usize,
+        /// Length of `b`.
+        m: usize,
+    },
 }
+
+/// The most cells (n·m) one alignment may use: the path takes one byte per cell, so this
+/// bounds it to 1 GiB (two 30 s recordings at 1 kHz).
+pub const MAX_DTW_CELLS: usize = 1 << 30;
 
 /// An optimal alignment.
 #[derive(Debug, Clone, PartialEq)]
@@ -240,6 +257,9 @@ pub fn dtw(a: &[Vec<f64>], b: &[Vec<f64>], cost: DtwCost) -> Result<Alignment, D
     if n == 0 || m == 0 {
         return Err(DtwError::Empty);
     }
+    if n.checked_mul(m).is_none_or(|cells| cells > MAX_DTW_CELLS) {
+        return Err(DtwError::TooLarge { n, m });
+    }
     let d = a[0].len();
     check('a', a, d)?;
     check('b', b, d)?;
@@ -353,6 +373,18 @@ mod tests {
             dtw(&[], &seq(&[1.0]), DtwCost::Euclidean).unwrap_err(),
             DtwError::Empty
         );
+        // Beyond the cell bound: refused before anything is allocated.
+        let long = vec![vec![0.0]; 1 << 16];
+        let longer = vec![vec![0.0]; (1 << 14) + 1];
+        let err = dtw(&long, &longer, DtwCost::Euclidean).unwrap_err();
+        assert_eq!(
+            err,
+            DtwError::TooLarge {
+                n: 1 << 16,
+                m: (1 << 14) + 1
+            }
+        );
+        assert!(err.to_string().contains("resample"), "{err}");
         let err = dtw(&seq(&[1.0]), &[vec![1.0, 2.0]], DtwCost::Euclidean).unwrap_err();
         assert!(err.to_string().contains("sequence b"));
     }

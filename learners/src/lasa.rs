@@ -33,7 +33,11 @@ pub struct LasaDemo {
     pub xy: Vec<Vec<f64>>,
 }
 
-/// Reads a shape's CSV (header with at least `demo`, `t`, `x`, `y`; demos contiguous).
+/// The longest LASA demonstration [s] (the data set's last about 5 s).
+pub const MAX_LASA_SPAN_S: f64 = 600.0;
+
+/// Reads a shape's CSV (header with at least `demo`, `t`, `x`, `y`; demos contiguous; times
+/// increasing within a demonstration, spanning at most [`MAX_LASA_SPAN_S`]).
 pub fn parse_csv(text: &str) -> Result<Vec<LasaDemo>, LasaError> {
     let mut lines = text.lines().enumerate();
     let (_, header) = lines.next().ok_or(LasaError::Format {
@@ -84,7 +88,24 @@ pub fn parse_csv(text: &str) -> Result<Vec<LasaDemo>, LasaError> {
             current = Some(demo);
         }
         let d = demos.last_mut().expect("pushed");
-        d.t.push(get(ct, "t")?);
+        let t = get(ct, "t")?;
+        // The learned trajectory is sampled at 1 kHz over the demonstrations' time: times
+        // must increase, within a bounded span.
+        if let Some(&prev) = d.t.last()
+            && t <= prev
+        {
+            return Err(LasaError::Format {
+                line: i + 1,
+                problem: format!("`t` {t} does not come after {prev} (times must increase)"),
+            });
+        }
+        if d.t.first().is_some_and(|&t0| t - t0 > MAX_LASA_SPAN_S) {
+            return Err(LasaError::Format {
+                line: i + 1,
+                problem: format!("a demonstration longer than {MAX_LASA_SPAN_S} s (`t` {t})"),
+            });
+        }
+        d.t.push(t);
         d.xy.push(vec![get(cx, "x")?, get(cy, "y")?]);
     }
     if demos.is_empty() {
@@ -184,4 +205,29 @@ pub fn learn_shape(
         mean_demo,
         reproduction,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_that_go_back_or_span_too_long_are_named_with_their_line() {
+        let ok = parse_csv("demo,t,x,y\n0,0,1,2\n0,0.5,1,2\n1,0,3,4\n1,0.5,3,4\n").unwrap();
+        assert_eq!(ok.len(), 2);
+        let err = parse_csv("demo,t,x,y\n0,0,1,2\n0,0.5,1,2\n0,0.5,1,2\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("line 4") && err.contains("must increase"),
+            "{err}"
+        );
+        let err = parse_csv("demo,t,x,y\n0,0,1,2\n0,1e12,1,2\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("line 3") && err.contains("longer than 600 s"),
+            "{err}"
+        );
+    }
 }

@@ -34,6 +34,7 @@ pub enum ArmChoice {
 }
 
 /// One demonstration file as read.
+#[derive(Debug, Clone)]
 pub struct Recorded {
     /// The file.
     pub path: PathBuf,
@@ -93,7 +94,14 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
     Ok(out)
 }
 
-/// Reads one demonstration (at least 3 samples of `/tactus/samples`).
+/// The longest gap between two samples of a demonstration [ticks]: a recorder that lost a
+/// second of samples did not record one demonstration.
+pub const MAX_SAMPLE_GAP_TICKS: u64 = 1000;
+/// The longest demonstration [ticks]: 30 minutes.
+pub const MAX_DEMO_TICKS: u64 = 30 * 60 * 1000;
+
+/// Reads one demonstration (at least 3 samples of `/tactus/samples`, robot ticks increasing
+/// with gaps of at most [`MAX_SAMPLE_GAP_TICKS`], at most [`MAX_DEMO_TICKS`] long).
 pub fn load(path: &Path) -> Result<Recorded, TaskError> {
     let rec = read_recording(path)?;
     if rec.samples.len() < 3 {
@@ -104,7 +112,40 @@ pub fn load(path: &Path) -> Result<Recorded, TaskError> {
             rec.samples.len()
         )));
     }
+    // Times come from the robot's ticks: they must increase, without gaps a demonstration
+    // cannot have, within a bounded length (what is resampled later is sized by them).
+    for (k, w) in rec.samples.windows(2).enumerate() {
+        let (a, b) = (w[0].sample.robot.tick, w[1].sample.robot.tick);
+        let problem = if b <= a {
+            Some(format!(
+                "its robot tick goes from {a} to {b} (ticks must increase)"
+            ))
+        } else if b - a > MAX_SAMPLE_GAP_TICKS {
+            Some(format!(
+                "{} ms pass between two samples (ticks {a} and {b}; at most {MAX_SAMPLE_GAP_TICKS} ms)",
+                b - a
+            ))
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(TaskError::Demos(format!(
+                "{}, sample {}: {problem}; is it one demonstration of one robot?",
+                path.display(),
+                k + 1
+            )));
+        }
+    }
     let first = rec.samples[0].sample.robot.tick;
+    let span = rec.samples[rec.samples.len() - 1].sample.robot.tick - first;
+    if span > MAX_DEMO_TICKS {
+        return Err(TaskError::Demos(format!(
+            "{} lasts {:.0} s; a demonstration may last at most {} s",
+            path.display(),
+            span as f64 * tactus_ipc::TICK_S,
+            MAX_DEMO_TICKS / 1000
+        )));
+    }
     Ok(Recorded {
         path: path.to_path_buf(),
         times: rec
@@ -445,4 +486,62 @@ pub fn learn_from_recordings(
         sides,
         warnings,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tactus_record::{HandPose, RecordedSample, Recorder};
+
+    /// A recording of samples at `ticks`, in a fresh folder.
+    fn recording(name: &str, ticks: &[u64]) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("tactus-load-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("demo.mcap");
+        let mut rec = Recorder::create(&path, tactus_ipc::joint_names().to_vec(), &[], false)
+            .unwrap()
+            .with_samples(&Default::default())
+            .unwrap();
+        for &tick in ticks {
+            let mut sample = tactus_ipc::JointSample::default();
+            sample.robot.tick = tick;
+            let r = RecordedSample {
+                sample,
+                hands: [HandPose::default(); 2],
+            };
+            rec.sample(&r, tick).unwrap();
+        }
+        rec.finish().unwrap()
+    }
+
+    #[test]
+    fn ticks_that_go_back_jump_or_run_too_long_are_named() {
+        let ok = recording("ok", &[10, 11, 12, 14]);
+        assert_eq!(load(&ok).unwrap().times, [0.0, 0.001, 0.002, 0.004]);
+        let cases = [
+            ("back", vec![10, 11, 5, 6], "goes from 11 to 5"),
+            ("same", vec![10, 11, 11, 12], "goes from 11 to 11"),
+            (
+                "gap",
+                vec![10, 11, 1u64 << 50, (1 << 50) + 1],
+                "ms pass between two samples",
+            ),
+        ];
+        for (name, ticks, expected) in cases {
+            let err = load(&recording(name, &ticks)).unwrap_err().to_string();
+            assert!(
+                err.contains(expected) && err.contains("sample 2"),
+                "{name}: {err}"
+            );
+        }
+        let long: Vec<u64> = (0..=MAX_DEMO_TICKS / 1000 + 1).map(|k| k * 1000).collect();
+        let err = load(&recording("long", &long)).unwrap_err().to_string();
+        assert!(err.contains("at most 1800 s"), "{err}");
+        for name in ["ok", "back", "same", "gap", "long"] {
+            let _ = std::fs::remove_dir_all(
+                std::env::temp_dir().join(format!("tactus-load-{}-{name}", std::process::id())),
+            );
+        }
+    }
 }

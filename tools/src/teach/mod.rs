@@ -200,7 +200,13 @@ impl TeachCmd {
                     && (app.teacher.is_none() || s.demo)
                 {
                     let first = *rec.first_tick.get_or_insert(s.sample.robot.tick);
-                    let time_ns = (s.sample.robot.tick - first) * 1_000_000;
+                    // A robot restarted mid-recording counts from 1 again: no underflow.
+                    let time_ns = s
+                        .sample
+                        .robot
+                        .tick
+                        .saturating_sub(first)
+                        .saturating_mul(1_000_000);
                     rec.recorder.sample(
                         &RecordedSample {
                             sample: s.sample,
