@@ -441,7 +441,7 @@ fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_war
     let bytes = std::fs::read(&demo).unwrap();
     std::fs::write(
         dir.join("demos/demo_02.mcap.partial"),
-        &bytes[..bytes.len() * 3 / 4],
+        &bytes[..bytes.len() * 9 / 10],
     )
     .unwrap();
     std::fs::remove_file(&demo).unwrap();

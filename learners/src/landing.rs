@@ -325,4 +325,22 @@ mod tests {
         let no_truth = serde_json::to_value(landing_report(&run, None, "clip")).unwrap();
         assert!(no_truth.get("median_ms").is_none());
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        /// Any text as a beats file: increasing finite times or a named error, never a panic.
+        #[test]
+        fn any_text_is_beat_times_or_an_error(
+            lines in proptest::collection::vec(
+                proptest::prop_oneof!["-?[0-9]{1,3}(\\.[0-9]{0,3})?( [0-9]+)?", "#.*", "nan|inf|1e400|", "[ -~]{0,8}"],
+                0..40,
+            ),
+        ) {
+            if let Ok(beats) = parse_beat_times(&lines.join("\n"), "random") {
+                proptest::prop_assert!(!beats.is_empty());
+                proptest::prop_assert!(beats.iter().all(|t| t.is_finite() && *t >= 0.0));
+                proptest::prop_assert!(beats.windows(2).all(|w| w[1] > w[0]));
+            }
+        }
+    }
 }

@@ -230,4 +230,29 @@ mod tests {
             "{err}"
         );
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        /// Any text, and any CSV-like lines of numbers, words and blanks: demonstrations or a
+        /// named error, never a panic.
+        #[test]
+        fn any_text_is_demonstrations_or_an_error(
+            lines in proptest::collection::vec(
+                proptest::collection::vec(
+                    proptest::prop_oneof!["-?[0-9]{1,4}(\\.[0-9]{0,3})?", "nan|inf|-inf|1e308|x|", "[ -~]{0,6}"],
+                    0..6,
+                ),
+                0..30,
+            ),
+            header in proptest::prop_oneof![proptest::strategy::Just("demo,t,x,y".to_string()), "[a-z,]{0,20}"],
+        ) {
+            let body: Vec<String> = lines.iter().map(|l| l.join(",")).collect();
+            let text = format!("{header}\n{}", body.join("\n"));
+            if let Ok(demos) = parse_csv(&text) {
+                for d in demos {
+                    proptest::prop_assert!(d.t.windows(2).all(|w| w[1] > w[0]));
+                }
+            }
+        }
+    }
 }

@@ -429,6 +429,108 @@ impl Recorder {
     }
 }
 
+/// The most a chunk of a recording may hold uncompressed (tactus writes chunks of about
+/// 1 MiB): a claim beyond it is damage, not a buffer to allocate.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// Checks a chunk record's body: its uncompressed size at most [`MAX_CHUNK_BYTES`], its
+/// records (decompressed here, within that size) each fitting the chunk. The MCAP reader
+/// would size buffers by what a corrupt chunk claims.
+fn check_chunk(body: &[u8]) -> Result<(), String> {
+    let u64_at = |at: usize| {
+        body.get(at..at + 8)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+    };
+    let size = u64_at(16).ok_or("is cut short")?;
+    if size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "claims {size} bytes uncompressed (at most {MAX_CHUNK_BYTES})"
+        ));
+    }
+    // After the times, the size and the CRC: the compression's name, then the records.
+    let name_len = body
+        .get(28..32)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+        .ok_or("is cut short")?;
+    let name_end = 32usize.checked_add(name_len).ok_or("is malformed")?;
+    let compression = body.get(32..name_end).ok_or("is cut short")?;
+    let records_len = u64_at(name_end).ok_or("is cut short")?;
+    let records = usize::try_from(records_len)
+        .ok()
+        .and_then(|n| body.get(name_end + 8..(name_end + 8).checked_add(n)?))
+        .ok_or("claims more records than it holds")?;
+    let plain: std::borrow::Cow<[u8]> = match compression {
+        b"" => records.into(),
+        b"zstd" => zstd::bulk::decompress(records, size as usize)
+            .map_err(|e| format!("does not decompress (zstd: {e})"))?
+            .into(),
+        b"lz4" => {
+            use std::io::Read;
+            let mut out = Vec::new();
+            lz4::Decoder::new(records)
+                .map_err(|e| format!("does not decompress (lz4: {e})"))?
+                .take(size)
+                .read_to_end(&mut out)
+                .map_err(|e| format!("does not decompress (lz4: {e})"))?;
+            out.into()
+        }
+        other => {
+            return Err(format!(
+                "uses an unknown compression {:?}",
+                String::from_utf8_lossy(other)
+            ));
+        }
+    };
+    let mut at = 0usize;
+    while at < plain.len() {
+        let len = plain
+            .get(at + 1..at + 9)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+            .ok_or("holds a record cut short")?;
+        at = usize::try_from(len)
+            .ok()
+            .and_then(|n| (at + 9).checked_add(n))
+            .filter(|&e| e <= plain.len())
+            .ok_or_else(|| format!("holds a record of {len} bytes beyond the chunk's end"))?;
+    }
+    Ok(())
+}
+
+/// How many bytes of an MCAP file are top-level records that fit the file (and chunks that
+/// claim at most [`MAX_CHUNK_BYTES`]), and what is wrong after them, if anything.
+fn sound_prefix(bytes: &[u8]) -> (usize, Option<String>) {
+    const CHUNK: u8 = 0x06;
+    const FOOTER: u8 = 0x02;
+    let mut at = 8;
+    while at < bytes.len() {
+        let Some(header) = bytes.get(at..at + 9) else {
+            return (at, Some(format!("a record cut short at byte {at}")));
+        };
+        let opcode = header[0];
+        let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes"));
+        let end = (at as u64 + 9).checked_add(len);
+        let Some(end) = end.filter(|&e| e <= bytes.len() as u64) else {
+            return (
+                at,
+                Some(format!(
+                    "the record at byte {at} claims {len} bytes, beyond the file's end"
+                )),
+            );
+        };
+        if opcode == CHUNK
+            && let Err(why) = check_chunk(&bytes[at + 9..end as usize])
+        {
+            return (at, Some(format!("the chunk at byte {at} {why}")));
+        }
+        at = end as usize;
+        if opcode == FOOTER {
+            // What follows is the closing magic, which the reader checks.
+            return (bytes.len(), None);
+        }
+    }
+    (at.min(bytes.len()), None)
+}
+
 /// What a recording holds, read back.
 pub struct Recording {
     /// Every complete sample, in file order.
@@ -461,20 +563,30 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
         json: BTreeMap::new(),
         damage: None,
     };
-    let stream = mcap::MessageStream::new(&bytes).map_err(|source| RecordError::Mcap {
+    // The MCAP reader sizes a chunk's buffer by the size the chunk claims: read only the
+    // records before the first implausible one.
+    let (sound, damaged_at) = sound_prefix(&bytes);
+    let stream = mcap::MessageStream::new_with_options(
+        &bytes[..sound],
+        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
+    )
+    .map_err(|source| RecordError::Mcap {
         path: path.to_path_buf(),
         source,
     })?;
+    let mut read = 0;
     for (k, message) in stream.enumerate() {
         let m = match message {
             Ok(m) => m,
-            Err(e) => {
+            Err(e) if damaged_at.is_none() => {
                 out.damage = Some(format!(
                     "{shown} is damaged after {k} messages ({e}); the messages before it were read"
                 ));
                 break;
             }
+            Err(_) => break,
         };
+        read = k + 1;
         let schema = m.channel.schema.as_ref().map(|s| s.name.as_str());
         if schema == Some(SAMPLE_SCHEMA_NAME) {
             match sample_from_cdr(&m.data) {
@@ -494,7 +606,13 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
                 .push(value);
         }
     }
-    if let Ok(summary) = mcap::Summary::read(&bytes)
+    if let Some(why) = &damaged_at {
+        out.damage.get_or_insert(format!(
+            "{shown} is damaged after {read} messages ({why}); the messages before it were read"
+        ));
+    }
+    if damaged_at.is_none()
+        && let Ok(summary) = mcap::Summary::read(&bytes)
         && let Some(summary) = summary
     {
         for index in &summary.metadata_indexes {
@@ -652,5 +770,73 @@ mod tests {
         let rec = Recorder::create(&path, names(), &[], true).unwrap();
         rec.finish().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A valid recording of a few samples and JSON messages, as bytes.
+    fn valid_recording_bytes() -> Vec<u8> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut rec = Recorder::create(
+            &path,
+            tactus_ipc::joint_names().to_vec(),
+            &[("/tactus/beats", "{}")],
+            false,
+        )
+        .unwrap()
+        .with_samples(&BTreeMap::from([("arm".into(), "left".into())]))
+        .unwrap();
+        for t in 0..20u64 {
+            let mut sample = JointSample::default();
+            sample.robot.tick = t;
+            rec.sample(
+                &RecordedSample {
+                    sample,
+                    hands: [HandPose::default(); 2],
+                },
+                t,
+            )
+            .unwrap();
+            rec.json("/tactus/beats", t, &serde_json::json!({"beat_s": t}))
+                .unwrap();
+        }
+        rec.finish().unwrap();
+        std::fs::read(&path).unwrap()
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
+        /// A recording damaged anywhere — bytes flipped, cut short, garbage inserted — is read
+        /// up to the damage or refused with an error, never a panic.
+        #[test]
+        fn a_mutated_recording_never_panics_the_reader(
+            flips in proptest::collection::vec((0usize..1 << 20, proptest::prelude::any::<u8>()), 0..8),
+            cut in proptest::option::of(0usize..1 << 20),
+            insert in proptest::option::of((0usize..1 << 20, proptest::collection::vec(proptest::prelude::any::<u8>(), 1..64))),
+        ) {
+            let mut bytes = valid_recording_bytes();
+            for (at, b) in flips {
+                let n = bytes.len();
+                bytes[at % n] ^= b;
+            }
+            if let Some((at, garbage)) = insert {
+                let at = at % bytes.len();
+                bytes.splice(at..at, garbage);
+            }
+            if let Some(cut) = cut {
+                bytes.truncate(cut % (bytes.len() + 1));
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("m.mcap");
+            std::fs::write(&path, &bytes).unwrap();
+            if let Ok(rec) = read_recording(&path) {
+                proptest::prop_assert!(rec.samples.len() <= 20);
+            }
+        }
+
+        /// Any bytes as a CDR sample: a sample or `None`, never a panic.
+        #[test]
+        fn random_bytes_are_never_a_panic_as_a_sample(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..2 * SAMPLE_CDR_LEN)) {
+            let _ = sample_from_cdr(&bytes);
+        }
     }
 }

@@ -1101,3 +1101,67 @@ fn goals_arriving_while_nothing_is_commanded_are_answered() {
     assert_eq!(s.goal_state(), GoalState::Rejected);
     assert!(s.text().contains("cannot be commanded"), "{}", s.text());
 }
+
+/// Any bit pattern of a message type: what another process may put in shared memory.
+fn from_bytes<T: Copy>(bytes: &[u8]) -> T {
+    assert!(bytes.len() >= std::mem::size_of::<T>());
+    // SAFETY: the message types are plain `repr(C)` data of integers and floats, for which
+    // every bit pattern is a value; `read_unaligned` copies exactly `size_of::<T>()` bytes.
+    unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+    /// Random samples and goals — random bytes, and valid messages with fields mutated to
+    /// random values — never panic the interpolator, and whatever it commands is finite and
+    /// within the position limits.
+    #[test]
+    fn random_messages_never_panic_nor_make_an_unsafe_command(
+        seed_bytes in prop::collection::vec(any::<u8>(), 2 * std::mem::size_of::<TrajectoryGoal>()),
+        ticks in prop::collection::vec(0u64..5000, 1..40),
+        values in prop::collection::vec(prop_oneof![
+            Just(f64::NAN), Just(f64::INFINITY), Just(-1e300), Just(0.3), any::<f64>()
+        ], 40),
+        bits in prop::collection::vec(any::<u32>(), 40),
+    ) {
+        let limits = baxter_config().limits;
+        let mut interp = Interpolator::new(baxter_config());
+        let raw_goal: TrajectoryGoal = from_bytes(&seed_bytes);
+        let raw_sample: JointSample = from_bytes(&seed_bytes);
+        for (k, &tick) in ticks.iter().enumerate() {
+            let mut s = sample(tick, neutral14());
+            let v = values[k % values.len()];
+            match k % 5 {
+                0 => s = raw_sample,
+                1 => s.position[k % NUM_JOINTS] = v,
+                2 => s.faults = bits[k % bits.len()],
+                3 => s.velocity[k % NUM_JOINTS] = v,
+                _ => {}
+            }
+            let mut goal = TrajectoryGoal::target(k as u64, Side::Left, target(Side::Left), tick + 500);
+            match k % 4 {
+                0 => goal = raw_goal,
+                1 => goal.target[0][k % 7] = v,
+                2 => goal.arrival_tick[0] = bits[k % bits.len()] as u64 * 1_000_003,
+                _ => {
+                    goal.kind = (bits[k % bits.len()] % 6) as u8;
+                    goal.waypoint_count = bits[(k + 1) % bits.len()];
+                }
+            }
+            if let Some(cmd) = interp.step(Some(&s), &[goal, raw_goal]) {
+                for side in Side::BOTH {
+                    if cmd.arms & arm_bits::of(side) == 0 {
+                        continue;
+                    }
+                    let l = &limits[side.index()];
+                    for j in 0..7 {
+                        let p = cmd.position[side.joint_offset() + j];
+                        prop_assert!(p.is_finite() && p >= l.lower[j] - 1e-9 && p <= l.upper[j] + 1e-9,
+                            "tick {tick}: joint {j} commanded {p}");
+                    }
+                }
+            }
+            while interp.pop_status().is_some() {}
+        }
+    }
+}
