@@ -95,6 +95,15 @@ impl Fault {
         }
     }
 
+    /// The signal that starts it.
+    fn signal_name(self) -> &'static str {
+        match self {
+            Fault::Kill { .. } => "SIGKILL",
+            Fault::Pause { .. } => "SIGSTOP",
+            Fault::Terminate => "SIGTERM",
+        }
+    }
+
     fn describe(self, role: Role) -> String {
         match self {
             Fault::Kill { restart_after_ms } => {
@@ -417,6 +426,7 @@ impl ChaosCmd {
                         until_ns: t,
                         restarted_ns: Some(t),
                         robot: role == Role::Robot,
+                        what: (fault.signal_name(), role.subcommand()),
                     }
                 }
                 Fault::Pause { ms } => {
@@ -428,6 +438,7 @@ impl ChaosCmd {
                         until_ns: os::monotonic_ns(),
                         restarted_ns: None,
                         robot: role == Role::Robot,
+                        what: (fault.signal_name(), role.subcommand()),
                     }
                 }
             };

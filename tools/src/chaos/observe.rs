@@ -65,6 +65,9 @@ pub struct FaultSpan {
     pub restarted_ns: Option<u64>,
     /// Whether the robot process was the one faulted (its own timing stopped with it).
     pub robot: bool,
+    /// What the fault was ("SIGKILL", "SIGSTOP", "SIGTERM") and to which process, for the
+    /// violations that follow it.
+    pub what: (&'static str, &'static str),
 }
 
 /// The observer's state between messages.
@@ -131,9 +134,21 @@ impl Observer {
             .any(|f| f.robot && from_ns <= f.until_ns + RECOVERY_NS && until_ns >= f.from_ns)
     }
 
-    fn violation(&mut self, what: String) {
+    /// Keeps the first violations, each with the fault before it (its kind, its process, and
+    /// how long before the command it ended), to tell which fault leads to which violation.
+    fn violation(&mut self, what: String, seen_ns: u64) {
         if self.figures.violations.len() < KEPT {
-            self.figures.violations.push(what);
+            let after = match self.faults.last() {
+                Some(f) => format!(
+                    " [{} faults so far; the last: {} {}, ended {:.0} ms before]",
+                    self.faults.len(),
+                    f.what.0,
+                    f.what.1,
+                    seen_ns.saturating_sub(f.until_ns) as f64 / 1e6
+                ),
+                None => " [before any fault]".to_string(),
+            };
+            self.figures.violations.push(what + &after);
         }
     }
 
@@ -181,7 +196,7 @@ impl Observer {
                 true
             }
         });
-        self.check_limits(c);
+        self.check_limits(c, seen_ns);
         let previous = self.last_command.filter(|(s, p)| {
             *s == sender
                 && c.stamp.tick > p.stamp.tick
@@ -215,26 +230,29 @@ impl Observer {
                 self.figures.max_step_rad = self.figures.max_step_rad.max(step);
                 if step > bound[j] + 1e-9 {
                     self.figures.steps_beyond_bound += 1;
-                    self.violation(format!(
-                        "tick {}: {}_{} command steps {step:.4} rad (bound {:.4})",
-                        c.stamp.tick,
-                        side.name(),
-                        tactus_ipc::JOINT_SUFFIXES[j],
-                        bound[j]
-                    ));
+                    self.violation(
+                        format!(
+                            "tick {}: {}_{} command steps {step:.4} rad (bound {:.4})",
+                            c.stamp.tick,
+                            side.name(),
+                            tactus_ipc::JOINT_SUFFIXES[j],
+                            bound[j]
+                        ),
+                        seen_ns,
+                    );
                 }
             }
         }
         if let Some((_, p)) = previous
             && c.stamp.tick == p.stamp.tick + 1
         {
-            self.check_acceleration(&p, c);
+            self.check_acceleration(&p, c, seen_ns);
         }
         self.last_command = Some((sender, *c));
         self.last_command_ns = Some(seen_ns);
     }
 
-    fn check_limits(&mut self, c: &JointCommand) {
+    fn check_limits(&mut self, c: &JointCommand, seen_ns: u64) {
         for side in Side::BOTH {
             if c.arms & arm_bits::of(side) == 0 {
                 continue;
@@ -262,19 +280,22 @@ impl Observer {
                 };
                 if let Some(why) = why {
                     self.figures.limit_violations += 1;
-                    self.violation(format!(
-                        "tick {}: {}_{} {why}",
-                        c.stamp.tick,
-                        side.name(),
-                        tactus_ipc::JOINT_SUFFIXES[j]
-                    ));
+                    self.violation(
+                        format!(
+                            "tick {}: {}_{} {why}",
+                            c.stamp.tick,
+                            side.name(),
+                            tactus_ipc::JOINT_SUFFIXES[j]
+                        ),
+                        seen_ns,
+                    );
                 }
             }
         }
     }
 
     /// The commanded velocity's change over one tick against the acceleration limit.
-    fn check_acceleration(&mut self, p: &JointCommand, c: &JointCommand) {
+    fn check_acceleration(&mut self, p: &JointCommand, c: &JointCommand, seen_ns: u64) {
         for side in Side::BOTH {
             let bit = arm_bits::of(side);
             if c.arms & bit == 0 || p.arms & bit == 0 {
@@ -286,12 +307,15 @@ impl Observer {
                 let limit = self.limits[side.index()].acceleration[j];
                 if a.abs() > limit * LIMIT_SLACK + 1e-6 {
                     self.figures.limit_violations += 1;
-                    self.violation(format!(
-                        "tick {}: {}_{} velocity jumps at {a:.1} rad/s² (limit {limit:.1})",
-                        c.stamp.tick,
-                        side.name(),
-                        tactus_ipc::JOINT_SUFFIXES[j]
-                    ));
+                    self.violation(
+                        format!(
+                            "tick {}: {}_{} velocity jumps at {a:.1} rad/s² (limit {limit:.1})",
+                            c.stamp.tick,
+                            side.name(),
+                            tactus_ipc::JOINT_SUFFIXES[j]
+                        ),
+                        seen_ns,
+                    );
                 }
             }
         }
@@ -387,7 +411,20 @@ mod tests {
         );
         o.command(3, &command(5, 2.5, 3.0), 0);
         assert!(o.figures().limit_violations >= 2, "{:?}", o.figures());
-        assert!(!o.figures().violations.is_empty());
+        assert!(o.figures().violations[0].ends_with("[before any fault]"));
+        o.fault(FaultSpan {
+            from_ns: 0,
+            until_ns: 1_000_000,
+            restarted_ns: None,
+            robot: false,
+            what: ("SIGSTOP", "interp"),
+        });
+        o.command(3, &command(6, 2.5, 3.0), 4_000_000);
+        let last = o.figures().violations.last().unwrap();
+        assert!(
+            last.contains("the last: SIGSTOP interp, ended 3 ms before"),
+            "{last}"
+        );
     }
 
     #[test]
@@ -401,6 +438,7 @@ mod tests {
             until_ns: 20_000_000,
             restarted_ns: Some(20_000_000),
             robot: false,
+            what: ("SIGKILL", "sampler"),
         });
         o.sample(&sample(30, 0.0, 0));
         assert_eq!(o.figures().lost_samples_in_faults, 24);
