@@ -486,47 +486,36 @@ pub struct Sub<T: Topic> {
 }
 
 impl<T: Topic> Sub<T> {
-    /// The oldest unread message, if any. No system call.
-    pub fn next(&self) -> Result<Option<T::Msg>, IpcError> {
+    /// Receives the oldest unread sample and reads it through `read`, naming the service on
+    /// failure.
+    fn receive_through<R>(
+        &self,
+        read: impl FnOnce(&iceoryx2::sample::Sample<ipc::Service, T::Msg, ()>) -> R,
+    ) -> Result<Option<R>, IpcError> {
         match self.inner.receive() {
-            Ok(Some(sample)) => Ok(Some(*sample.payload())),
-            Ok(None) => Ok(None),
+            Ok(sample) => Ok(sample.as_ref().map(read)),
             Err(e) => Err(IpcError::Transfer {
                 op: "receive",
                 service: self.name.clone(),
                 source: e.into(),
             }),
         }
+    }
+
+    /// The oldest unread message, if any. No system call.
+    pub fn next(&self) -> Result<Option<T::Msg>, IpcError> {
+        self.receive_through(|sample| *sample.payload())
     }
 
     /// The oldest unread message, if any, with its sender ([`Pub::id`] of the publisher that
     /// sent it, from iceoryx2's header, not from the message). No system call.
     pub fn next_with_sender(&self) -> Result<Option<(u128, T::Msg)>, IpcError> {
-        match self.inner.receive() {
-            Ok(Some(sample)) => Ok(Some((
-                sample.header().publisher_id().value(),
-                *sample.payload(),
-            ))),
-            Ok(None) => Ok(None),
-            Err(e) => Err(IpcError::Transfer {
-                op: "receive",
-                service: self.name.clone(),
-                source: e.into(),
-            }),
-        }
+        self.receive_through(|sample| (sample.header().publisher_id().value(), *sample.payload()))
     }
 
     /// Reads the oldest unread message in place (no copy out of shared memory) through `read`.
     pub fn receive_with<R>(&self, read: impl FnOnce(&T::Msg) -> R) -> Result<Option<R>, IpcError> {
-        match self.inner.receive() {
-            Ok(Some(sample)) => Ok(Some(read(sample.payload()))),
-            Ok(None) => Ok(None),
-            Err(e) => Err(IpcError::Transfer {
-                op: "receive",
-                service: self.name.clone(),
-                source: e.into(),
-            }),
-        }
+        self.receive_through(|sample| read(sample.payload()))
     }
 
     /// Publishers connected to this topic now (read from shared memory, no system call).
@@ -542,8 +531,13 @@ impl<T: Topic> Sub<T> {
 
     /// Drains the buffer and returns the newest message, if any arrived.
     pub fn latest(&self) -> Result<Option<T::Msg>, IpcError> {
+        Ok(self.latest_with_sender()?.map(|(_, m)| m))
+    }
+
+    /// Drains the buffer and returns the newest message with its sender, if any arrived.
+    pub fn latest_with_sender(&self) -> Result<Option<(u128, T::Msg)>, IpcError> {
         let mut newest = None;
-        while let Some(m) = self.next()? {
+        while let Some(m) = self.next_with_sender()? {
             newest = Some(m);
         }
         Ok(newest)

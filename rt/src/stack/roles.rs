@@ -239,11 +239,7 @@ pub fn run_robot(
         let start = grid_start();
         let stats = run_on_grid(&opts, start, |_, deadline| {
             let now = os::monotonic_ns();
-            let mut newest = None;
-            while let Some(cmd) = commands.next_with_sender()? {
-                newest = Some(cmd);
-            }
-            if let Some((sender, cmd)) = newest {
+            if let Some((sender, cmd)) = commands.latest_with_sender()? {
                 if cmd.sample.monotonic_ns > 0 {
                     latency.record(now.saturating_sub(cmd.sample.monotonic_ns));
                 }
