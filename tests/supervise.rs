@@ -264,14 +264,19 @@ fn a_child_that_does_not_stop_on_sigterm_is_killed() {
 /// figures scripts read are there, and no command broke a limit or jumped.
 #[test]
 fn a_short_fault_campaign_finds_no_jump_and_no_limit_broken() {
+    let dir = tactus_rt::fsutil::private_temp_dir("tactus-chaos-test-").unwrap();
+    let trace = dir.path().join("trace.txt");
     let out = Command::new(env!("CARGO_BIN_EXE_tactus"))
-        .args(["chaos", "--faults", "6", "--seed", "3", "--json"])
+        .args(["chaos", "--faults", "6", "--seed", "3", "--json", "--trace"])
+        .arg(&trace)
         .output()
         .unwrap();
+    // On a failure, what the stack did before each violation.
     let text = format!(
-        "{}{}",
+        "{}{}\n{}",
         String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+        String::from_utf8_lossy(&out.stderr),
+        std::fs::read_to_string(&trace).unwrap_or_default()
     );
     assert!(out.status.success(), "{text}");
     let figures: serde_json::Value = serde_json::from_slice(&out.stdout).expect(&text);

@@ -11,11 +11,11 @@
 //! outside its range, an arrival in the past or non-increasing waypoint times is rejected with the reason and the arm keeps its
 //! motion; a goal whose sender stops renewing its lease is stopped (decelerate within limits,
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
-//! commanding and reports the fault. A stall (the clock jumping by more than `max_tick_gap`
-//! between two steps, while the robot held) shifts the motion so it goes on from the last
-//! command; a robot that says it held a moving arm, or refused a command, has the motion
-//! planned again from its measured state; after a fault the arm starts from its measured
-//! position and velocity. Goals that go on are told [`GoalReason::Resumed`]; none of this makes
+//! commanding and reports the fault. A stall (no sample for more than `max_tick_gap` ticks:
+//! the clock jumping between two steps, or ticks counted without one) stops the commands
+//! until samples are back, and a robot that says it held a moving arm, or refused a command,
+//! has the motion planned again from its measured state and velocity; after a fault the arm
+//! starts from its measured position and velocity. Goals that go on are told [`GoalReason::Resumed`]; none of this makes
 //! the command jump. The step allocates nothing, takes no lock and makes no system call
 //! (tested with a counting allocator).
 
@@ -37,12 +37,14 @@ pub struct InterpConfig {
     pub limits: [ArmLimits; 2],
     /// Ticks without a new robot sample after which commanding stops.
     pub sample_timeout_ticks: u64,
-    /// The most ticks the clock may advance between two steps while the motion carries on
-    /// along its trajectory. Beyond it this process (or the robot's) was stalled, and the
-    /// robot held the arm meanwhile: sampling the trajectory at the new tick would command
-    /// the progress of the whole stall at once, so each moving arm's motion is shifted by
-    /// the stall and goes on from the state last commanded ([`GoalReason::Resumed`]). The
-    /// robot's guard uses the same bound ([`tactus_ipc::MAX_COMMAND_GAP_TICKS`]).
+    /// The most ticks without a sample (the clock advancing between two steps, or ticks
+    /// counted without one) while the motion carries on along its trajectory. Beyond it this
+    /// process, the sampler or the robot stalled, and the robot tracked its last command and
+    /// slowed down meanwhile: sampling the trajectory on would command the progress of the
+    /// whole stall at once, so commands stop until samples are back, and each moving arm is
+    /// then planned again from its measured position and velocity ([`GoalReason::Resumed`]).
+    /// The robot's guard uses the same bound ([`tactus_ipc::MAX_COMMAND_GAP_TICKS`]): the
+    /// first command after such a gap starts a new run at the measured position.
     pub max_tick_gap: u64,
 }
 
@@ -332,6 +334,8 @@ pub struct Interpolator {
     last_robot_tick: Option<u64>,
     /// Samples not used because they were malformed, and why the newest was.
     bad_samples: (u64, Option<&'static str>),
+    /// Samples in a row whose tick was well behind the clock (states from before a stall).
+    stale_run: u64,
     pending: FixedVec<TrajectoryGoal, PENDING_GOALS>,
     /// Gripper openings [%] a gripper goal set, and the tick until which they are sent.
     gripper: [Option<(f64, u64)>; 2],
@@ -362,6 +366,7 @@ impl Interpolator {
             last_sample: Stamp::default(),
             last_robot_tick: None,
             bad_samples: (0, None),
+            stale_run: 0,
             pending: FixedVec::new(),
             gripper: [None, None],
             statuses: Deque::new(),
@@ -489,6 +494,13 @@ impl Interpolator {
                 // tick's command is out already, and a second, different one for the same
                 // tick is what a robot's guard refuses. The next tick goes on from `now`.
                 None
+            } else if self.ticks_without_sample > self.config.max_tick_gap {
+                // Samples late for longer than the robot's gap: the robot (or the sampler)
+                // stalled. Commanding on along the trajectory, without knowing where the arm
+                // is, would only take it further from what the robot does: command nothing
+                // (the robot tracks the last command, then holds) and plan again from the
+                // measured state when samples are back.
+                None
             } else {
                 self.advance();
                 self.commanded_tick = Some(self.now);
@@ -557,6 +569,26 @@ impl Interpolator {
         };
         if s.robot.tick >= last {
             self.last_robot_tick = Some(s.robot.tick);
+            // A state from well before the clock: a robot stopped between measuring and
+            // publishing sends it when it continues, a stall late (its next state catches
+            // up). Taken as where the arm is, it would restart the motion from where the arm
+            // was then. A robot whose clock really runs behind is followed after
+            // `sample_timeout_ticks` such samples in a row.
+            let behind = self.initialized
+                && s.robot.tick.saturating_add(self.config.max_tick_gap) < self.now;
+            if behind && self.stale_run < self.config.sample_timeout_ticks {
+                self.stale_run += 1;
+                self.bad_samples = (
+                    self.bad_samples.0 + 1,
+                    Some("a state from before a stall (its tick well behind the clock)"),
+                );
+                return false;
+            }
+            if behind && self.initialized {
+                // Followed: the clock starts again at the robot's.
+                self.new_robot(s.robot.tick);
+            }
+            self.stale_run = 0;
             return true;
         }
         if !self.faulted {
@@ -626,12 +658,16 @@ impl Interpolator {
     /// Intake: the robot's state, the mode of each arm.
     fn take_sample(&mut self, s: &JointSample) {
         let running = self.initialized && !self.faulted;
-        let gap = if running {
-            s.robot.tick.saturating_sub(self.now)
-        } else {
-            0
-        };
         self.clock_from(s);
+        // How long since the last command went out: the clock jumped (this process stalled)
+        // or commands stopped while samples were late (the sampler or the robot stalled).
+        // Beyond the guard's gap the next command starts a new run at the measured arm;
+        // within it the run goes on along the trajectory (the arm tracked its commands, and
+        // planning from the measurement would step the command by the tracking error).
+        let quiet = match self.commanded_tick {
+            Some(c) if running => self.now.saturating_sub(c),
+            _ => 0,
+        };
         if !running {
             // The first sample, or the first after a fault: start from where the arm is and
             // how it moves (a coasting arm is stopped within the limits, not at once).
@@ -649,7 +685,7 @@ impl Interpolator {
             let holding = s.faults & fault::holding(arm.side) != 0;
             let moving = running && matches!(arm.motion, Motion::Moving { .. });
             held[a] = moving && holding && !arm.holding;
-            stalled[a] = moving && !held[a] && gap > self.config.max_tick_gap;
+            stalled[a] = moving && !held[a] && quiet > self.config.max_tick_gap;
             arm.holding = holding;
         }
         if running && s.faults & fault::COMMAND_REFUSED != 0 {
@@ -658,11 +694,22 @@ impl Interpolator {
             // planned again from there.
             let commanded = [self.arms[0].commanded, self.arms[1].commanded];
             self.resume_from_measured(s, commanded, "the robot refused a command and held");
-        } else if held.contains(&true) {
-            self.resume_from_measured(s, held, "the robot held the arm (its commands timed out)");
-        }
-        if stalled.contains(&true) {
-            self.carry_on_after_stall(stalled, gap);
+        } else {
+            if held.contains(&true) {
+                self.resume_from_measured(
+                    s,
+                    held,
+                    "the robot held the arm (its commands timed out)",
+                );
+            }
+            if stalled.contains(&true) {
+                // No command reached the robot for longer than its guard's gap: it tracked
+                // the last one and slowed down meanwhile, so the trajectory (which ran on)
+                // is no longer where the arm is.
+                let mut why = Text::new();
+                let _ = write!(why, "no command for {quiet} ms (a stall)");
+                self.resume_from_measured(s, stalled, &why);
+            }
         }
         for a in 0..2 {
             let side = self.arms[a].side;
@@ -684,56 +731,6 @@ impl Interpolator {
                 arm.motion = Motion::Hold;
             }
             self.arms[a].commanded = !free;
-        }
-    }
-
-    /// The clock jumped by `gap` ticks while the arms in `stalled` were moving: this process
-    /// (or the robot's loop) stalled, so no command reached the robot meanwhile and it held
-    /// the last one. Sampling the trajectory at the new tick would command all the progress
-    /// of the stall at once; instead each such arm's motion is shifted by the stall and goes
-    /// on from exactly the state last commanded, that much later (the robot's guard takes the
-    /// command after such a gap as the first of a new run, near the measured position).
-    fn carry_on_after_stall(&mut self, stalled: [bool; 2], gap: u64) {
-        let now = self.now;
-        for a in 0..2 {
-            let arm = &mut self.arms[a];
-            let Motion::Moving { start, end } = arm.motion else {
-                continue;
-            };
-            if !stalled[a] || arm.sampled_at >= now {
-                continue;
-            }
-            let shift = now - arm.sampled_at;
-            arm.motion = Motion::Moving {
-                start: start + shift,
-                end: end + shift,
-            };
-            arm.sampled_at = now;
-            let Some(goal) = arm.goal else { continue };
-            if !self.first_arm_of_its_goal(a, stalled) {
-                continue;
-            }
-            let late = goal
-                .target
-                .map_or(0, |(_, arrival)| (end + shift).saturating_sub(arrival));
-            let mut text = Text::new();
-            let _ = write!(
-                text,
-                "stalled {gap} ms: the motion goes on from where it stopped, {shift} ms later"
-            );
-            let state = if late > 0 {
-                GoalState::Late
-            } else {
-                GoalState::Active
-            };
-            self.say(
-                goal.key,
-                state,
-                GoalReason::Resumed,
-                &text,
-                end + shift,
-                late as f64,
-            );
         }
     }
 

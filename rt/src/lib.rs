@@ -1,6 +1,6 @@
 //! Real-time side of tactus: the real-time and lockstep drivers of the 1 kHz loops, their
 //! latency histograms, the step functions of the sampler and the trajectory interpolator, the
-//! move planner, and [`stack`] — the stack as a library (process roles, lockstep protocol,
+//! move planner, the fault campaign's judge of commands ([`observe`]), and [`stack`] — the stack as a library (process roles, lockstep protocol,
 //! supervisor, goal client, in-process lockstep stack).
 //!
 //! Step functions are pure: no I/O, no allocation, no locks, no system calls; the roles in
@@ -17,6 +17,7 @@ pub mod fsutil;
 pub mod guard;
 pub mod histogram;
 pub mod interp;
+pub mod observe;
 pub mod os;
 pub mod plan;
 pub mod sampler;

@@ -15,7 +15,7 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
-use tactus_ipc::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side, TICK_S, Tick};
+use tactus_ipc::{ARM_JOINTS, ArmMode, MAX_COMMAND_GAP_TICKS, NUM_JOINTS, Side, TICK_S, Tick};
 
 use crate::config::RobotConfig;
 use crate::dynamics::{GRAVITY, LinkTransforms, mass_matrix, rnea};
@@ -236,6 +236,15 @@ impl SimBaxter {
                 if stale {
                     state.command = ArmCommand::hold(state.truth.q);
                     state.holding = true;
+                } else if state
+                    .last_command
+                    .is_some_and(|t| (self.tick.0 + 1).saturating_sub(t.0) > MAX_COMMAND_GAP_TICKS)
+                {
+                    // A command's velocity is that of its own tick: a robot that got no new
+                    // one for longer than the guard's gap tracks the last position standing
+                    // (Baxter's position mode takes no velocity at all). Pushing on at the
+                    // old velocity would carry the arm past the command by kd·v/kp.
+                    state.command.velocity = [0.0; ARM_JOINTS];
                 }
             }
             step_arm(model, &self.config, state);
@@ -485,6 +494,39 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_command_not_renewed_is_tracked_standing_not_pushed_past_at_its_velocity() {
+        let mut s = sim(4);
+        let mut target = NEUTRAL;
+        target[3] += 0.05;
+        let mut velocity = [0.0; ARM_JOINTS];
+        velocity[3] = 1.0;
+        s.command(&RobotCommand {
+            tick: s.tick(),
+            arms: [
+                Some(ArmCommand {
+                    position: target,
+                    velocity,
+                }),
+                None,
+            ],
+            grippers: [None, None],
+        })
+        .unwrap();
+        // Well inside the 200 ms timeout: the arm settles at the command.
+        for _ in 0..150 {
+            s.step();
+        }
+        assert!(!s.sensed().holding[0]);
+        let e1 = s.truth(Side::Left).q[3];
+        // Pushed on at 1 rad/s it would settle kd/kp · 1 rad/s (0.067 rad) beyond.
+        assert!(
+            (e1 - target[3]).abs() < 0.01,
+            "e1 at {e1}, commanded {}",
+            target[3]
+        );
     }
 
     #[test]

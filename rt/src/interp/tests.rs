@@ -411,11 +411,16 @@ fn stopped_samples_stop_the_commands_and_report_a_fault() {
     for t in 1..100 {
         interp.step(Some(&sample(t, neutral14())), &[]).unwrap();
     }
-    for _ in 0..20 {
-        assert!(
-            interp.step(None, &[]).is_some(),
-            "rides through a short gap"
+    for k in 0..20 {
+        // Along the trajectory for as long as the robot's guard takes a gap; beyond, the
+        // robot (or the sampler) stalled: nothing is commanded, but no fault yet.
+        let cmd = interp.step(None, &[]);
+        assert_eq!(
+            cmd.is_some(),
+            k < MAX_COMMAND_GAP_TICKS,
+            "tick {k} without a sample: rides through a short gap only"
         );
+        assert!(!interp.faulted());
     }
     assert!(interp.step(None, &[]).is_none());
     assert!(interp.faulted());
@@ -1164,4 +1169,48 @@ proptest! {
             while interp.pop_status().is_some() {}
         }
     }
+}
+
+#[test]
+fn a_state_from_before_a_stall_is_not_taken_as_where_the_arm_is() {
+    let mut interp = Interpolator::new(baxter_config());
+    let mut robot = Follower::new();
+    let mut statuses = Vec::new();
+    let goal = TrajectoryGoal::target(60, Side::Left, target(Side::Left), 2000);
+    robot.step(&mut interp, 0, &[goal], &mut statuses);
+    for t in 1..600 {
+        robot.step(&mut interp, t, &[], &mut statuses);
+    }
+    let before = robot.sample(600);
+    assert!(
+        before.velocity[0].abs() > 0.1,
+        "moving when the robot stops"
+    );
+    // The robot stops for 300 ms; the interpolator counts the ticks and faults.
+    for _ in 0..300 {
+        let _ = interp.step(None, &[]);
+    }
+    assert!(interp.faulted());
+    // It continues: first the state it had measured before it stopped, then its own.
+    assert!(
+        interp.step(Some(&before), &[]).is_none(),
+        "a state 300 ms old is not where the arm is"
+    );
+    assert!(interp.bad_samples().1.unwrap().contains("before a stall"));
+    let mut now = neutral14();
+    now[0] = robot.position[0] + 0.01;
+    let cmd = interp.step(Some(&sample(900, now)), &[]).unwrap();
+    assert_eq!(cmd.position, now, "it starts from the arm's state now");
+    // A robot whose clock really runs behind is followed after a while.
+    let mut late = Interpolator::new(baxter_config());
+    late.step(Some(&sample(0, neutral14())), &[]).unwrap();
+    for _ in 0..100 {
+        let _ = late.step(None, &[]);
+    }
+    let followed = (1..=40).find(|k| late.step(Some(&sample(*k, neutral14())), &[]).is_some());
+    assert_eq!(
+        followed,
+        Some(21),
+        "followed after 20 states behind the clock"
+    );
 }

@@ -4,8 +4,6 @@
 //! SIGSTOP for 5–500 ms then SIGCONT, SIGTERM and a restart — and measures, from the
 //! commands the robot gets and every sample, whether the arm ever jumped or left its limits.
 
-mod observe;
-
 use std::fs::File;
 use std::path::PathBuf;
 use std::process::{Child, Stdio};
@@ -25,7 +23,7 @@ use tactus_rt::stack::{Role, StackClock, StackConfig, Supervisor, stop_with_pare
 use tactus_sim::poses::named_pose;
 
 use crate::args::ModelArgs;
-pub use observe::{FaultSpan, Figures, Observer};
+pub use tactus_rt::observe::{FaultSpan, Figures, Observer};
 
 /// Run a fault campaign against a real-time stack and measure that the arm never jumps.
 ///
@@ -67,9 +65,16 @@ pub struct ChaosCmd {
     /// temporary folder, named on failure).
     #[arg(long, value_name = "FILE")]
     pub log: Option<PathBuf>,
+    /// Write, for the first violations, the samples and commands just before each (the
+    /// violating joint), to this file.
+    #[arg(long, value_name = "FILE")]
+    pub trace: Option<PathBuf>,
     #[command(flatten)]
     pub model: ModelArgs,
 }
+
+/// Messages before a violation that `--trace` writes.
+const TRACE_MESSAGES: usize = 80;
 
 /// One kind of fault.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -317,11 +322,15 @@ impl ChaosCmd {
         let seen = Arc::new(Seen::default());
         let (fault_tx, fault_rx): (Sender<FaultSpan>, Receiver<FaultSpan>) =
             crossbeam_channel::unbounded();
+        let mut judge = Observer::new(limits);
+        if self.trace.is_some() {
+            judge.keep_traces(TRACE_MESSAGES);
+        }
         let observer = {
             let (prefix, seen) = (prefix.clone(), seen.clone());
             std::thread::Builder::new()
                 .name("observe".into())
-                .spawn(move || observe(prefix, Observer::new(limits), fault_rx, seen))?
+                .spawn(move || observe(prefix, judge, fault_rx, seen))?
         };
         for role in Role::START_ORDER {
             processes.spawn(role)?;
@@ -346,6 +355,14 @@ impl ChaosCmd {
             .map_err(|_| anyhow::anyhow!("the observer panicked"))??;
         outcome?;
         moved.context("keeping the arms moving")?;
+        if let Some(path) = &self.trace {
+            let mut text = figures.traces.join("\n\n");
+            text.push('\n');
+            std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        }
+        let mut figures = figures;
+        // The traces went to their file; the JSON and the summary stay short.
+        figures.traces.clear();
         if self.json {
             println!("{}", serde_json::to_string(&figures)?);
         } else {

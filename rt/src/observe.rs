@@ -1,13 +1,16 @@
-//! What the fault campaign measures, from the stack's own messages: every sample (as
-//! `tactus capture` reads them) and every command to the robot, with the intervals in which
-//! faults were in force. Pure: fed messages and times, it only counts.
+//! What the fault campaign (`tactus chaos`) measures, from the stack's own messages: every
+//! sample (as `tactus capture` reads them) and every command to the robot, with the intervals
+//! in which faults were in force. Pure: fed messages and times, it only counts, so the
+//! campaign's processes and the in-process fault model of the tests are judged alike.
 
+use std::collections::VecDeque;
+
+use crate::guard::FIRST_COMMAND_RAD;
 use serde::Serialize;
 use tactus_ipc::{
     ARM_JOINTS, ArmLimits, JointCommand, JointSample, MAX_COMMAND_GAP_TICKS, Side, TICK_S,
     arm_bits, fault,
 };
-use tactus_rt::guard::FIRST_COMMAND_RAD;
 
 /// Slack on the limits for rounding (the interpolator's own tests use the same order).
 const LIMIT_SLACK: f64 = 1.02;
@@ -19,6 +22,8 @@ pub const RECOVERY_NS: u64 = 2_000_000_000;
 const OBSERVER_LAG_NS: u64 = 40_000_000;
 /// How many violations are kept with their details.
 const KEPT: usize = 20;
+/// How many violations get a trace (with [`Observer::keep_traces`]), at least 100 ms apart.
+const TRACED: usize = 4;
 
 /// The campaign's figures (names as scripts read them).
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
@@ -51,6 +56,17 @@ pub struct Figures {
     pub unobserved_steps: u64,
     /// The first violations, with what and when.
     pub violations: Vec<String>,
+    /// With [`Observer::keep_traces`]: for the first violations, the messages before each
+    /// (samples and commands, the violating joint's position and velocity), one per line.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub traces: Vec<String>,
+}
+
+/// A message the observer saw, for a trace.
+#[derive(Debug, Clone, Copy)]
+enum Seen {
+    Sample(JointSample),
+    Command(u128, JointCommand, u64),
 }
 
 /// A fault's interval on the monotonic clock [ns], and, for a restart, when the new process
@@ -83,6 +99,11 @@ pub struct Observer {
     held: [bool; 2],
     /// Restarts whose recovery (commands again) is still to be seen.
     recovering: Vec<u64>,
+    /// The newest messages, for traces (capacity 0: none kept), and when the last trace was
+    /// taken.
+    recent: VecDeque<Seen>,
+    recent_len: usize,
+    last_trace_ns: Option<u64>,
 }
 
 impl Observer {
@@ -97,7 +118,65 @@ impl Observer {
             last_command_ns: None,
             held: [false; 2],
             recovering: Vec::new(),
+            recent: VecDeque::new(),
+            recent_len: 0,
+            last_trace_ns: None,
         }
+    }
+
+    /// Keeps the last `messages` samples and commands, and with each of the first violations
+    /// a trace of them ([`Figures::traces`]): what the stack did just before.
+    pub fn keep_traces(&mut self, messages: usize) {
+        self.recent_len = messages;
+    }
+
+    fn remember(&mut self, seen: Seen) {
+        if self.recent_len == 0 {
+            return;
+        }
+        if self.recent.len() == self.recent_len {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(seen);
+    }
+
+    /// The trace of joint `joint` (0..14) for a violation seen at `seen_ns`.
+    fn trace(&mut self, what: &str, joint: usize, seen_ns: u64) {
+        if self.recent_len == 0
+            || self.figures.traces.len() >= TRACED
+            || self
+                .last_trace_ns
+                .is_some_and(|t| seen_ns < t + 100_000_000)
+        {
+            return;
+        }
+        self.last_trace_ns = Some(seen_ns);
+        let mut text = format!("{what}; {}:", tactus_ipc::joint_names()[joint]);
+        if let Some(f) = self.faults.last() {
+            text += &format!(
+                "\n  after {} {} for {} ms",
+                f.what.0,
+                f.what.1,
+                (f.until_ns - f.from_ns) / 1_000_000
+            );
+        }
+        for seen in &self.recent {
+            text += &match seen {
+                Seen::Sample(s) => format!(
+                    "\n  sample  tick {:>8} faults {:#06x} position {:+.5} velocity {:+.4}",
+                    s.robot.tick, s.faults, s.position[joint], s.velocity[joint]
+                ),
+                Seen::Command(sender, c, ns) => format!(
+                    "\n  command tick {:>8} from {:>4} position {:+.5} velocity {:+.4} seen {:.1} ms before",
+                    c.stamp.tick,
+                    sender % 10_000,
+                    c.position[joint],
+                    c.velocity[joint],
+                    seen_ns.saturating_sub(*ns) as f64 / 1e6
+                ),
+            };
+        }
+        self.figures.traces.push(text);
     }
 
     /// Notes a fault (counted) with its interval.
@@ -136,7 +215,8 @@ impl Observer {
 
     /// Keeps the first violations, each with the fault before it (its kind, its process, and
     /// how long before the command it ended), to tell which fault leads to which violation.
-    fn violation(&mut self, what: String, seen_ns: u64) {
+    fn violation(&mut self, what: String, joint: usize, seen_ns: u64) {
+        self.trace(&what, joint, seen_ns);
         if self.figures.violations.len() < KEPT {
             let after = match self.faults.last() {
                 Some(f) => format!(
@@ -154,6 +234,7 @@ impl Observer {
 
     /// Takes one sample (in the order the sampler published them).
     pub fn sample(&mut self, s: &JointSample) {
+        self.remember(Seen::Sample(*s));
         self.figures.samples += 1;
         if let Some(prev) = self.last_sample {
             if s.robot.tick < prev.robot.tick {
@@ -186,6 +267,7 @@ impl Observer {
 
     /// Takes one command to the robot from `sender`, seen at `seen_ns`.
     pub fn command(&mut self, sender: u128, c: &JointCommand, seen_ns: u64) {
+        self.remember(Seen::Command(sender, *c, seen_ns));
         self.figures.commands += 1;
         self.recovering.retain(|&t| {
             if seen_ns > t && c.stamp.monotonic_ns >= t {
@@ -238,6 +320,7 @@ impl Observer {
                             tactus_ipc::JOINT_SUFFIXES[j],
                             bound[j]
                         ),
+                        o + j,
                         seen_ns,
                     );
                 }
@@ -287,6 +370,7 @@ impl Observer {
                             side.name(),
                             tactus_ipc::JOINT_SUFFIXES[j]
                         ),
+                        o + j,
                         seen_ns,
                     );
                 }
@@ -314,6 +398,7 @@ impl Observer {
                             side.name(),
                             tactus_ipc::JOINT_SUFFIXES[j]
                         ),
+                        o + j,
                         seen_ns,
                     );
                 }
@@ -390,6 +475,25 @@ mod tests {
         o.command(7, &command(109, 0.152, 0.5), 0);
         assert_eq!(o.figures().steps_beyond_bound, 1);
         assert!((o.figures().max_step_rad - 0.1).abs() < 1e-9);
+        assert!(o.figures().traces.is_empty(), "no traces unless asked");
+    }
+
+    #[test]
+    fn a_violation_comes_with_the_messages_before_it_when_asked() {
+        let mut o = Observer::new(limits());
+        o.keep_traces(3);
+        o.sample(&sample(1, 0.0, 0));
+        for t in 1..=10 {
+            o.command(7, &command(t, 0.0005 * t as f64, 0.5), t * 1_000_000);
+        }
+        o.command(7, &command(11, 0.2, 0.5), 11_000_000);
+        let traces = &o.figures().traces;
+        assert_eq!(traces.len(), 1, "{traces:?}");
+        let lines: Vec<&str> = traces[0].lines().collect();
+        assert!(lines[0].contains("left_s0 command steps"), "{}", traces[0]);
+        assert_eq!(lines.len(), 4, "the violation and the 3 messages up to it");
+        assert!(lines[3].contains("command tick       11") && lines[3].contains("+0.20000"));
+        assert!(lines[1].contains("tick        9"), "{}", traces[0]);
     }
 
     #[test]
