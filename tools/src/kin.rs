@@ -45,89 +45,101 @@ impl FkCmd {
                     .with_context(|| format!("opening {}", self.csv.display()))?,
             )
         };
-        let mut reader = csv::ReaderBuilder::new()
-            .trim(csv::Trim::All)
-            .from_reader(input);
-        let headers = reader
-            .headers()
-            .with_context(|| format!("reading the header of {}", self.csv.display()))?
-            .clone();
-        let names = joint_names();
-        let mut columns = [0usize; 14];
-        let missing: Vec<&str> = names
-            .iter()
-            .enumerate()
-            .filter_map(|(i, name)| match headers.iter().position(|h| h == name) {
-                Some(c) => {
-                    columns[i] = c;
-                    None
-                }
-                None => Some(name.as_str()),
-            })
-            .collect();
-        if !missing.is_empty() {
-            bail!(
-                "{}: header lacks joint columns {}",
-                self.csv.display(),
-                missing.join(", ")
-            );
-        }
-        let id_column = headers.iter().position(|h| h == "id");
         let stdout = std::io::stdout();
-        let mut out = csv::Writer::from_writer(stdout.lock());
-        let mut header: Vec<String> = Vec::new();
-        if id_column.is_some() {
-            header.push("id".into());
+        fk_table(
+            input,
+            stdout.lock(),
+            &model,
+            &self.csv.display().to_string(),
+        )
+    }
+}
+
+/// Forward kinematics of every row of the CSV `input` (called `name` in messages), written
+/// as CSV to `output`: see [`FkCmd`]. A row with a missing or non-finite joint is an error
+/// naming its line and column.
+pub fn fk_table(
+    input: impl std::io::Read,
+    output: impl Write,
+    model: &tactus_sim::BaxterModel,
+    name: &str,
+) -> Result<()> {
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(input);
+    let headers = reader
+        .headers()
+        .with_context(|| format!("reading the header of {name}"))?
+        .clone();
+    let names = joint_names();
+    let mut columns = [0usize; 14];
+    let missing: Vec<&str> = names
+        .iter()
+        .enumerate()
+        .filter_map(|(i, joint)| match headers.iter().position(|h| h == joint) {
+            Some(c) => {
+                columns[i] = c;
+                None
+            }
+            None => Some(joint.as_str()),
+        })
+        .collect();
+    if !missing.is_empty() {
+        bail!("{name}: header lacks joint columns {}", missing.join(", "));
+    }
+    let id_column = headers.iter().position(|h| h == "id");
+    let mut out = csv::Writer::from_writer(output);
+    let mut header: Vec<String> = Vec::new();
+    if id_column.is_some() {
+        header.push("id".into());
+    }
+    for (side, frame) in FRAMES {
+        for c in ["x", "y", "z", "qw", "qx", "qy", "qz"] {
+            header.push(format!("{side}_{frame}_{c}"));
+        }
+    }
+    out.write_record(&header)?;
+    for (row, record) in reader.records().enumerate() {
+        let line = row + 2;
+        let record = record.with_context(|| format!("{name} line {line}"))?;
+        let mut q = [0.0; 14];
+        for (i, &c) in columns.iter().enumerate() {
+            let text = record.get(c).unwrap_or("");
+            q[i] = text
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .with_context(|| {
+                    format!(
+                        "{name} line {line}: {} = {text:?} is not a finite number",
+                        names[i]
+                    )
+                })?;
+        }
+        let mut fields: Vec<String> = Vec::with_capacity(29);
+        if let Some(c) = id_column {
+            fields.push(record.get(c).unwrap_or("").to_string());
         }
         for (side, frame) in FRAMES {
-            for c in ["x", "y", "z", "qw", "qx", "qy", "qz"] {
-                header.push(format!("{side}_{frame}_{c}"));
+            let arm = model.arm(side);
+            let qa: [f64; ARM_JOINTS] = std::array::from_fn(|j| q[side.joint_offset() + j]);
+            let tool = if frame == "hand" {
+                Tool::Hand
+            } else {
+                Tool::Gripper
+            };
+            let pose = arm.fk(&qa, tool);
+            let quat = pose.quaternion();
+            for v in [
+                pose.pos.x, pose.pos.y, pose.pos.z, quat.w, quat.i, quat.j, quat.k,
+            ] {
+                fields.push(format!("{v:?}"));
             }
         }
-        out.write_record(&header)?;
-        for (row, record) in reader.records().enumerate() {
-            let line = row + 2;
-            let record = record.with_context(|| format!("{} line {line}", self.csv.display()))?;
-            let mut q = [0.0; 14];
-            for (i, &c) in columns.iter().enumerate() {
-                let text = record.get(c).unwrap_or("");
-                q[i] = text
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .with_context(|| {
-                        format!(
-                            "{} line {line}: {} = {text:?} is not a finite number",
-                            self.csv.display(),
-                            names[i]
-                        )
-                    })?;
-            }
-            let mut fields: Vec<String> = Vec::with_capacity(29);
-            if let Some(c) = id_column {
-                fields.push(record.get(c).unwrap_or("").to_string());
-            }
-            for (side, frame) in FRAMES {
-                let arm = model.arm(side);
-                let qa: [f64; ARM_JOINTS] = std::array::from_fn(|j| q[side.joint_offset() + j]);
-                let tool = if frame == "hand" {
-                    Tool::Hand
-                } else {
-                    Tool::Gripper
-                };
-                let pose = arm.fk(&qa, tool);
-                let quat = pose.quaternion();
-                for v in [
-                    pose.pos.x, pose.pos.y, pose.pos.z, quat.w, quat.i, quat.j, quat.k,
-                ] {
-                    fields.push(format!("{v:?}"));
-                }
-            }
-            out.write_record(&fields)?;
-        }
-        out.flush()?;
-        Ok(())
+        out.write_record(&fields)?;
     }
+    out.flush()?;
+    Ok(())
 }
 
 /// Inverse kinematics for one arm: joint angles, inside the limits, that place the hand (or
@@ -230,5 +242,81 @@ impl IkCmd {
             )?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use tactus_sim::BaxterModel;
+
+    /// A valid input: an id and the 14 joints, three rows.
+    fn table() -> String {
+        let names = joint_names();
+        let mut text = format!("id,{}\n", names.join(","));
+        for row in 0..3 {
+            let q: Vec<String> = (0..14)
+                .map(|i| format!("{}", NEUTRAL[i % 7] + 0.1 * row as f64))
+                .collect();
+            text += &format!("r{row},{}\n", q.join(","));
+        }
+        text
+    }
+
+    fn run(text: &str) -> Result<String> {
+        let mut out = Vec::new();
+        fk_table(
+            text.as_bytes(),
+            &mut out,
+            &BaxterModel::builtin(),
+            "test.csv",
+        )?;
+        Ok(String::from_utf8(out).unwrap())
+    }
+
+    #[test]
+    fn every_row_gives_four_poses_and_a_bad_cell_names_its_line_and_joint() {
+        let out = run(&table()).unwrap();
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines.len(), 4);
+        assert!(lines[1].starts_with("r0,"));
+        assert_eq!(lines[1].split(',').count(), 29);
+        let bad = table().replacen("r1,", "r1,nan", 1);
+        let err = format!("{:#}", run(&bad).unwrap_err());
+        assert!(err.contains("line 3") && err.contains("left_s0"), "{err}");
+        let err = format!("{:#}", run("id,left_s0\n1,0\n").unwrap_err());
+        assert!(err.contains("header lacks joint columns"), "{err}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
+
+        /// Bytes overwritten anywhere and the table cut anywhere: poses of finite numbers
+        /// for what it reads, or an error, never a panic.
+        #[test]
+        fn a_mutated_table_is_finite_poses_or_an_error(
+            edits in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..8),
+            cut in any::<prop::sample::Index>(),
+        ) {
+            let mut bytes = table().into_bytes();
+            for (at, b) in &edits {
+                let i = at.index(bytes.len());
+                bytes[i] = *b;
+            }
+            bytes.truncate(cut.index(bytes.len()) + 1);
+            let mut out = Vec::new();
+            if fk_table(bytes.as_slice(), &mut out, &BaxterModel::builtin(), "m.csv").is_ok() {
+                let text = String::from_utf8(out).unwrap();
+                for line in text.lines().skip(1) {
+                    let fields: Vec<&str> = line.split(',').collect();
+                    let numbers = &fields[fields.len() - 28..];
+                    for v in numbers {
+                        let v: f64 = v.parse().unwrap();
+                        prop_assert!(v.is_finite(), "{line}");
+                    }
+                }
+            }
+        }
     }
 }

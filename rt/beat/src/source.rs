@@ -101,9 +101,12 @@ impl FileSource {
         Self::from_stream(shown.clone(), Box::new(file), extension)
     }
 
-    /// Decodes audio held in memory (e.g. a clip built into the binary); `name` is what
-    /// messages call it.
-    pub fn from_bytes(name: &str, bytes: &'static [u8]) -> Result<Self> {
+    /// Decodes audio held in memory (a clip built into the binary, a buffer received);
+    /// `name` is what messages call it, its extension the format hint.
+    pub fn from_bytes<B>(name: &str, bytes: B) -> Result<Self>
+    where
+        B: AsRef<[u8]> + Send + Sync + 'static,
+    {
         let extension = Path::new(name).extension().and_then(|e| e.to_str());
         Self::from_stream(
             name.to_string(),
@@ -154,6 +157,11 @@ impl FileSource {
             .map_err(|e| AudioError::Format(format!("{shown}: cannot decode its audio: {e}")))?;
         if rate == 0 {
             return Err(AudioError::Format(format!("{shown}: sample rate 0")));
+        }
+        if channels > MAX_CHANNELS {
+            return Err(AudioError::Format(format!(
+                "{shown}: {channels} channels: at most {MAX_CHANNELS} are supported"
+            )));
         }
         Ok(Self {
             path: shown,
@@ -406,6 +414,140 @@ impl<R: Read> AudioSource for RawSource<R> {
             vec!["stdin ended in the middle of a frame; the partial frame was dropped".into()]
         } else {
             Vec::new()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A 16-bit PCM WAV of `frames` frames of a ramp.
+    fn wav(rate: u32, channels: u16, frames: usize) -> Vec<u8> {
+        let data = frames * usize::from(channels) * 2;
+        let mut out = Vec::with_capacity(44 + data);
+        out.extend_from_slice(b"RIFF");
+        out.extend_from_slice(&(36 + data as u32).to_le_bytes());
+        out.extend_from_slice(b"WAVEfmt ");
+        out.extend_from_slice(&16u32.to_le_bytes());
+        out.extend_from_slice(&1u16.to_le_bytes());
+        out.extend_from_slice(&channels.to_le_bytes());
+        out.extend_from_slice(&rate.to_le_bytes());
+        out.extend_from_slice(&(rate * u32::from(channels) * 2).to_le_bytes());
+        out.extend_from_slice(&(channels * 2).to_le_bytes());
+        out.extend_from_slice(&16u16.to_le_bytes());
+        out.extend_from_slice(b"data");
+        out.extend_from_slice(&(data as u32).to_le_bytes());
+        for i in 0..frames * usize::from(channels) {
+            out.extend_from_slice(&((i % 2000) as i16 * 10).to_le_bytes());
+        }
+        out
+    }
+
+    /// Reads `name` from `bytes` to its end (or 2000 blocks): an error or audio, never a
+    /// panic, every block within its size.
+    fn read_all(name: &str, bytes: Vec<u8>) {
+        let Ok(mut source) = FileSource::from_bytes(name, bytes) else {
+            return;
+        };
+        let spec = source.spec();
+        assert!(spec.rate > 0 && (1..=MAX_CHANNELS).contains(&spec.channels));
+        let mut block = Vec::new();
+        for _ in 0..2000 {
+            match source.next_block(&mut block) {
+                Ok(true) => assert!(block.len() <= BLOCK_FRAMES * spec.channels),
+                Ok(false) | Err(_) => break,
+            }
+        }
+        let _ = source.warnings();
+    }
+
+    #[test]
+    fn a_wav_is_read_whole_and_a_wav_of_too_many_channels_is_refused() {
+        let mut source = FileSource::from_bytes("ramp.wav", wav(8000, 2, 3000)).unwrap();
+        assert_eq!(
+            source.spec(),
+            StreamSpec {
+                rate: 8000,
+                channels: 2
+            }
+        );
+        let (mut block, mut frames) = (Vec::new(), 0);
+        while source.next_block(&mut block).unwrap() {
+            frames += block.len() / 2;
+        }
+        assert_eq!(frames, 3000);
+        let err = FileSource::from_bytes("many.wav", wav(8000, 300, 10))
+            .err()
+            .expect("300 channels refused");
+        // symphonia's WAV reader refuses it before tactus's own bound (64) is asked.
+        assert!(err.to_string().contains("channel"), "{err}");
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+
+        /// A WAV with bytes overwritten anywhere (header included) and cut anywhere.
+        #[test]
+        fn a_mutated_wav_is_an_error_or_audio_never_a_panic(
+            edits in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..12),
+            cut in any::<prop::sample::Index>(),
+            channels in 1u16..4,
+        ) {
+            let mut bytes = wav(22_050, channels, 1500);
+            for (at, byte) in &edits {
+                let i = at.index(bytes.len());
+                bytes[i] = *byte;
+            }
+            bytes.truncate(cut.index(bytes.len()) + 1);
+            read_all("mutated.wav", bytes);
+        }
+
+        /// Random bytes behind the magic of each format tactus names (FLAC, MP3 with and
+        /// without ID3, OGG, WAV), so each format's own reader takes them.
+        #[test]
+        fn random_bytes_behind_a_format_magic_are_an_error_or_audio_never_a_panic(
+            format in 0usize..5,
+            body in prop::collection::vec(any::<u8>(), 0..4096),
+        ) {
+            let (name, magic): (&str, &[u8]) = [
+                ("x.flac", b"fLaC\x00\x00\x00\x22".as_slice()),
+                ("x.mp3", b"\xff\xfb\x90\x64".as_slice()),
+                ("x.mp3", b"ID3\x04\x00\x00\x00\x00\x00\x00".as_slice()),
+                ("x.ogg", b"OggS\x00\x02".as_slice()),
+                ("x.wav", b"RIFF\x24\x00\x00\x00WAVEfmt ".as_slice()),
+            ][format];
+            let mut bytes = magic.to_vec();
+            bytes.extend_from_slice(&body);
+            read_all(name, bytes);
+        }
+
+        /// Raw PCM: any bytes, any encoding, rate and channel count (zero and huge ones
+        /// refused), read in blocks of whole frames.
+        #[test]
+        fn raw_pcm_of_any_bytes_and_any_shape_is_read_in_whole_frames(
+            body in prop::collection::vec(any::<u8>(), 0..20_000),
+            f32le in any::<bool>(),
+            rate in prop_oneof![Just(0u32), 1u32..200_000, Just(u32::MAX)],
+            channels in prop_oneof![Just(0usize), 1usize..80, Just(usize::MAX), Just(1usize << 63)],
+        ) {
+            let format = if f32le { RawFormat::F32le } else { RawFormat::S16le };
+            let source = RawSource::new(std::io::Cursor::new(body.clone()), format, rate, channels);
+            let Ok(mut source) = source else {
+                prop_assert!(rate == 0 || channels == 0 || channels > MAX_CHANNELS);
+                return Ok(());
+            };
+            let width = if f32le { 4 } else { 2 };
+            let (mut block, mut samples) = (Vec::new(), 0usize);
+            while source.next_block(&mut block).unwrap() {
+                prop_assert_eq!(block.len() % channels, 0);
+                prop_assert!(block.len() <= BLOCK_FRAMES * channels);
+                samples += block.len();
+            }
+            let frame = width * channels;
+            prop_assert_eq!(samples, body.len() / frame * channels);
+            prop_assert_eq!(source.warnings().is_empty(), body.len() % frame == 0);
         }
     }
 }
