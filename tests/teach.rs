@@ -73,6 +73,23 @@ impl Tmux {
         }
     }
 
+    /// A tmux format of the pane (`#{pane_pid}`, `#{pane_dead}`, `#{alternate_on}`).
+    fn pane(&self, format: &str) -> String {
+        let out = Command::new("tmux")
+            .args([
+                "-L",
+                &self.socket,
+                "display-message",
+                "-p",
+                "-t",
+                "blink",
+                format,
+            ])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    }
+
     fn alive(&self) -> bool {
         Command::new("tmux")
             .args(["-L", &self.socket, "has-session", "-t", "blink"])
@@ -151,6 +168,89 @@ fn blink_records_lists_deletes_learns_previews_and_replays() {
         "{}",
         common::text(&out)
     );
+}
+
+/// SIGTERM, or SIGHUP (the terminal closed), mid-recording: BLInK finishes the recording
+/// (a complete MCAP under its own name, no `.partial` left) and gives the terminal back (the
+/// alternate screen left).
+#[test]
+fn a_signal_mid_recording_finishes_the_recording_and_restores_the_terminal() {
+    for signal in ["TERM", "HUP"] {
+        let dir = common::scratch("teach", &format!("signal-{signal}"));
+        let command = format!(
+            "exec {} teach --teacher pick-and-place --speed 1 --dir demos",
+            env!("CARGO_BIN_EXE_tactus")
+        );
+        let tmux = Tmux::start(&dir, &format!("sig{signal}"), &command);
+        let status = Command::new("tmux")
+            .args([
+                "-L",
+                &tmux.socket,
+                "set-option",
+                "-t",
+                "blink",
+                "remain-on-exit",
+                "on",
+            ])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        tmux.wait_for("samples/s");
+        assert_eq!(
+            tmux.pane("#{alternate_on}"),
+            "1",
+            "the UI is on the alternate screen"
+        );
+        tmux.keys(&["r"]);
+        tmux.wait_for("recording demos/demo_01.mcap");
+        // Samples are being written (the teacher has begun its demonstration).
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !tmux
+            .screen()
+            .split("REC ")
+            .nth(1)
+            .is_some_and(|rest| rest.starts_with(|c: char| ('1'..='9').contains(&c)))
+        {
+            assert!(Instant::now() < deadline, "{}", tmux.screen());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let pid = tmux.pane("#{pane_pid}");
+        let killed = Command::new("kill")
+            .args([&format!("-{signal}"), &pid])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while tmux.pane("#{pane_dead}") != "1" {
+            assert!(
+                Instant::now() < deadline,
+                "SIG{signal}: tactus teach did not end:\n{}",
+                tmux.screen()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert_eq!(
+            tmux.pane("#{alternate_on}"),
+            "0",
+            "SIG{signal}: the terminal is given back"
+        );
+        // (Killed by the signal, it would have left the partial file and the screen.)
+        assert_eq!(
+            tmux.pane("#{pane_dead_signal}"),
+            "",
+            "SIG{signal}: it ended by itself, not by the signal"
+        );
+        assert!(
+            !dir.join("demos/demo_01.mcap.partial").exists(),
+            "SIG{signal}: no partial file left"
+        );
+        let out = common::tactus_in(&dir, &["inspect", "demos/demo_01.mcap"]);
+        assert!(
+            out.status.success() && common::text(&out).contains("0 lost"),
+            "SIG{signal}: {}",
+            common::text(&out)
+        );
+    }
 }
 
 #[test]

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crossbeam_channel::Sender;
 use ratatui::widgets::ListState;
 use tactus_ipc::{JointSample, NUM_JOINTS};
-use tactus_record::Recorder;
+use tactus_record::{RecordedSample, Recorder};
 use tactus_sim::teacher::Task;
 
 /// A sample from the source; `demo` marks samples of a simulated demonstration (the idle
@@ -184,6 +184,39 @@ impl App {
         }
     }
 
+    /// Writes one sample to the recording in progress. A write error (a full disk, say)
+    /// stops the recording and says what was kept and what is lost; the UI goes on.
+    pub(crate) fn record(&mut self, sample: &RecordedSample) {
+        let Some(rec) = self.recording.as_mut() else {
+            return;
+        };
+        let first = *rec.first_tick.get_or_insert(sample.sample.robot.tick);
+        // A robot restarted mid-recording counts from 1 again: no underflow.
+        let time_ns = sample
+            .sample
+            .robot
+            .tick
+            .saturating_sub(first)
+            .saturating_mul(1_000_000);
+        match rec.recorder.sample(sample, time_ns) {
+            Ok(()) => rec.samples += 1,
+            Err(e) => {
+                let rec = self.recording.take().expect("recording");
+                let partial = tactus_record::partial_path(&rec.path);
+                drop(rec.recorder);
+                self.status = format!(
+                    "recording stopped, writing failed after {} samples ({:.1} s): {e}. What \
+                     reached the disk is in {} (tactus learn reads it, with a warning); the \
+                     samples since are lost",
+                    rec.samples,
+                    rec.samples as f64 / 1000.0,
+                    partial.display()
+                );
+                self.demos = list_demos(&self.dir);
+            }
+        }
+    }
+
     pub(crate) fn stop_recording(&mut self) {
         let Some(rec) = self.recording.take() else {
             return;
@@ -225,5 +258,89 @@ impl App {
         } else {
             Some(i.min(self.demos.len() - 1))
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tactus_record::HandPose;
+
+    fn app(dir: &Path) -> App {
+        App {
+            dir: dir.to_path_buf(),
+            teacher: None,
+            next_seed: 1,
+            demos: Vec::new(),
+            selected: ListState::default(),
+            live: None,
+            rate: RateWindow::default(),
+            recording: None,
+            confirm_delete: false,
+            busy: None,
+            status: String::new(),
+            preview: None,
+            show_preview: false,
+            quit: false,
+            lower: [-3.0; NUM_JOINTS],
+            upper: [3.0; NUM_JOINTS],
+        }
+    }
+
+    fn sample(tick: u64) -> RecordedSample {
+        let mut sample = JointSample::default();
+        sample.robot.tick = tick;
+        RecordedSample {
+            sample,
+            hands: [HandPose::default(); 2],
+        }
+    }
+
+    /// A full disk mid-recording: the recording stops, the UI says how much reached the disk
+    /// and that the rest is lost, and it goes on (the next recording may be tried).
+    #[test]
+    fn a_write_error_stops_the_recording_says_what_was_lost_and_keeps_the_ui() {
+        let dir = tactus_rt::fsutil::private_temp_dir("tactus-teach-full-").unwrap();
+        let mut app = app(dir.path());
+        let partial = tactus_record::partial_path(&next_demo_path(dir.path()));
+        let (tx, _rx) = crossbeam_channel::unbounded();
+        app.start_recording(&tx);
+        assert!(app.recording.is_some(), "{}", app.status);
+        for tick in 0..100 {
+            app.record(&sample(tick));
+        }
+        // The disk fills up: the recording's open file becomes the device that is always
+        // full (the descriptor that names the partial file now writes to /dev/full).
+        let fd = std::fs::read_dir("/proc/self/fd")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .find(|e| std::fs::read_link(e.path()).is_ok_and(|l| l == partial))
+            .and_then(|e| e.file_name().to_str()?.parse::<i32>().ok())
+            .expect("the recording's descriptor");
+        let full = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/full")
+            .unwrap();
+        // SAFETY: both descriptors are open; dup2 replaces the recording's atomically.
+        assert!(unsafe { libc::dup2(std::os::fd::AsRawFd::as_raw_fd(&full), fd) } >= 0);
+        let mut tick = 100;
+        while app.recording.is_some() && tick < 200_000 {
+            app.record(&sample(tick));
+            tick += 1;
+        }
+        assert!(app.recording.is_none(), "a full disk stops the recording");
+        assert!(!app.quit);
+        assert!(
+            app.status.contains("writing failed after")
+                && app.status.contains("are lost")
+                && app.status.contains(&partial.display().to_string()),
+            "{}",
+            app.status
+        );
+        // The UI goes on: recording again is tried (and fails the same way, saying so).
+        app.start_recording(&tx);
+        app.record(&sample(0));
+        app.stop_recording();
+        assert!(!app.status.is_empty());
     }
 }

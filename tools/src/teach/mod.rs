@@ -159,6 +159,9 @@ impl TeachCmd {
         if !app.demos.is_empty() {
             app.selected.select(Some(0));
         }
+        // SIGTERM or SIGHUP (the terminal closed) ends the loop like `q`: the recording is
+        // finished and the terminal restored.
+        os::install_termination_handler();
         let mut terminal = ratatui::init();
         let result = self.event_loop(
             &mut terminal,
@@ -187,7 +190,7 @@ impl TeachCmd {
         msg_tx: &Sender<Msg>,
         record_tx: &Sender<u64>,
     ) -> Result<()> {
-        while !app.quit {
+        while !app.quit && !os::termination_requested() {
             // Everything that arrived since the last frame: the recording gets every sample.
             while let Ok(s) = samples.try_recv() {
                 let stamp = if s.sample.sampled.monotonic_ns > 0 {
@@ -196,25 +199,12 @@ impl TeachCmd {
                     os::monotonic_ns()
                 };
                 app.rate.push(stamp);
-                if let Some(rec) = app.recording.as_mut()
-                    && (app.teacher.is_none() || s.demo)
-                {
-                    let first = *rec.first_tick.get_or_insert(s.sample.robot.tick);
-                    // A robot restarted mid-recording counts from 1 again: no underflow.
-                    let time_ns = s
-                        .sample
-                        .robot
-                        .tick
-                        .saturating_sub(first)
-                        .saturating_mul(1_000_000);
-                    rec.recorder.sample(
-                        &RecordedSample {
-                            sample: s.sample,
-                            hands: tactus_tasks::hand_poses(model, &s.sample),
-                        },
-                        time_ns,
-                    )?;
-                    rec.samples += 1;
+                if app.recording.is_some() && (app.teacher.is_none() || s.demo) {
+                    let hands = tactus_tasks::hand_poses(model, &s.sample);
+                    app.record(&RecordedSample {
+                        sample: s.sample,
+                        hands,
+                    });
                 }
                 app.live = Some(s.sample);
             }
