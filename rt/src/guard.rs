@@ -789,4 +789,95 @@ mod with_the_interpolator {
             .fold(0.0, f64::max);
         assert!(d < 0.05, "the arm follows the path: {d} rad off at the end");
     }
+
+    /// Random command messages — any version, arms and grippers, positions near the arm or
+    /// anywhere (NaN and infinities included), any velocities, from three senders — to the
+    /// robot process's guard and then the simulator, as the robot role passes them: nothing
+    /// panics, and the simulated arm stays finite, inside its limits, and moves no faster
+    /// than its velocity limit.
+    mod random_commands {
+        use super::*;
+        use proptest::prelude::*;
+        use tactus_ipc::robot::RobotBackend;
+        use tactus_sim::SimBaxter;
+
+        fn value() -> impl Strategy<Value = f64> {
+            prop_oneof![
+                4 => -0.02f64..0.02,
+                1 => any::<f64>(),
+                1 => prop::sample::select(vec![f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300]),
+            ]
+        }
+
+        fn message() -> impl Strategy<Value = (u128, JointCommand)> {
+            (
+                0u128..3,
+                prop_oneof![4 => Just(MESSAGE_VERSION), 1 => any::<u16>()],
+                any::<u8>(),
+                any::<u8>(),
+                0u64..4,
+                prop::collection::vec(value(), 14),
+                prop::collection::vec(value(), 14),
+                prop::array::uniform2(prop_oneof![0.0f64..100.0, any::<f64>()]),
+            )
+                .prop_map(|(sender, version, arms, grippers, dt, dq, v, gripper)| {
+                    let mut c = JointCommand {
+                        version,
+                        arms,
+                        grippers,
+                        gripper,
+                        ..JointCommand::default()
+                    };
+                    c.stamp.tick = dt; // an offset from the robot's tick, set when sent
+                    for i in 0..NUM_JOINTS {
+                        c.position[i] = tactus_sim::NEUTRAL[i % 7] + dq[i];
+                        c.velocity[i] = v[i];
+                    }
+                    (sender, c)
+                })
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+            #[test]
+            fn random_commands_never_make_the_simulated_arm_jump(
+                messages in prop::collection::vec(message(), 1..80),
+            ) {
+                let model = tactus_sim::BaxterModel::builtin();
+                let limits = model.arm_limits(&tactus_sim::RobotConfig::default());
+                let mut sim = SimBaxter::new(model.clone(), tactus_sim::RobotConfig::default(), 1);
+                let mut guard = RobotGuard::new(limits, 0.25);
+                let mut state = sim.read_state().unwrap();
+                guard.observe(&mut state);
+                for (sender, mut cmd) in messages {
+                    cmd.stamp.tick += sim.tick().0;
+                    let (passed, _) = guard.filter_message(&cmd, sender);
+                    let _ = sim.send_command(&passed);
+                    let before = sim.read_state().unwrap();
+                    sim.advance_to(Tick(sim.tick().0 + 1)).unwrap();
+                    let mut after = sim.read_state().unwrap();
+                    guard.observe(&mut after);
+                    for side in Side::BOTH {
+                        let l = &limits[side.index()];
+                        let o = side.joint_offset();
+                        for j in 0..ARM_JOINTS {
+                            let (q, q0) = (after.position[o + j], before.position[o + j]);
+                            prop_assert!(q.is_finite() && after.velocity[o + j].is_finite());
+                            // The sensed angle carries noise and quantisation: a little slack.
+                            prop_assert!(q >= l.lower[j] - 0.01 && q <= l.upper[j] + 0.01);
+                            prop_assert!(
+                                (q - q0).abs() <= l.velocity[j] * TICK_S + 0.01,
+                                "{}_{} moved {} rad in a tick",
+                                side.name(),
+                                JOINT_SUFFIXES[j],
+                                q - q0
+                            );
+                        }
+                    }
+                    prop_assert!(after.gripper.iter().all(|g| g.is_finite()));
+                }
+            }
+        }
+    }
 }

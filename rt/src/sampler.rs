@@ -40,9 +40,11 @@ impl Sampler {
     /// monotonic time of this tick (0 in lockstep). Returns the sample to publish.
     #[inline]
     pub fn step(&mut self, robot: Option<&JointSample>, now_ns: u64) -> Option<JointSample> {
-        let Some(state) = robot else {
-            self.idle_ticks += 1;
-            self.quiet_ticks += 1;
+        // A tick beyond 2^53 is a corrupt state, not a robot's (a million years of ticks):
+        // taken, it would make every real state look old.
+        let Some(state) = robot.filter(|s| s.robot.tick <= tactus_ipc::MAX_TICK) else {
+            self.idle_ticks = self.idle_ticks.saturating_add(1);
+            self.quiet_ticks = self.quiet_ticks.saturating_add(1);
             return None;
         };
         let tick = state.robot.tick;
@@ -52,11 +54,11 @@ impl Sampler {
                 self.restarts += 1;
             } else if tick <= last {
                 // An old or repeated state: nothing new to sample.
-                self.idle_ticks += 1;
-                self.quiet_ticks += 1;
+                self.idle_ticks = self.idle_ticks.saturating_add(1);
+                self.quiet_ticks = self.quiet_ticks.saturating_add(1);
                 return None;
             } else {
-                self.skipped += tick - last - 1;
+                self.skipped = self.skipped.saturating_add(tick - last - 1);
             }
         }
         self.quiet_ticks = 0;
@@ -124,5 +126,44 @@ mod tests {
         s.step(Some(&state(2)), 0).unwrap();
         assert!(s.step(Some(&state(2)), 0).is_none());
         assert_eq!(s.skipped, 0);
+    }
+}
+
+#[cfg(test)]
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any sequence of robot states — ticks anywhere in u64, repeated, backwards, huge
+        /// jumps, silences — is sampled without a panic, and what comes out is in order
+        /// (ticks only go back for a robot that started again after a silence).
+        #[test]
+        fn any_state_sequence_is_sampled_in_order(
+            steps in proptest::collection::vec(
+                prop_oneof![
+                    Just(None),
+                    any::<u64>().prop_map(Some),
+                    (0u64..5000).prop_map(Some),
+                ],
+                1..300,
+            ),
+        ) {
+            let mut sampler = Sampler::new();
+            let mut last: Option<u64> = None;
+            for (k, tick) in steps.iter().enumerate() {
+                let state = tick.map(|t| JointSample {
+                    robot: Stamp { tick: t, monotonic_ns: k as u64 },
+                    ..JointSample::default()
+                });
+                let restarts = sampler.restarts;
+                if let Some(s) = sampler.step(state.as_ref(), k as u64) {
+                    if let Some(l) = last {
+                        prop_assert!(s.robot.tick > l || sampler.restarts > restarts);
+                    }
+                    last = Some(s.robot.tick);
+                }
+            }
+        }
     }
 }
