@@ -13,8 +13,9 @@
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
 //! commanding and reports the fault. A stall (no sample for more than `max_tick_gap` ticks:
 //! the clock jumping between two steps, or ticks counted without one) stops the commands
-//! until samples are back, and a robot that says it held a moving arm, or refused a command,
-//! has the motion planned again from its measured state and velocity; after a fault the arm
+//! until samples are back; then a short stall goes on from the last command, later by the
+//! stall, and a long one, or a robot that says it held a moving arm or refused a command, has
+//! the motion planned again from its measured state and velocity; after a fault the arm
 //! starts from its measured position and velocity. Goals that go on are told [`GoalReason::Resumed`]; none of this makes
 //! the command jump. The step allocates nothing, takes no lock and makes no system call
 //! (tested with a counting allocator).
@@ -86,6 +87,15 @@ pub const MAX_SOLVES_PER_TICK: u32 = GOAL_SOLVE_BUDGET + 2 + 2 * (5 + 2);
 /// arm (the simulator's is 0.002 rad/s): restarting from the measured state holds such an
 /// arm rather than "stopping" it from noise (a stop from 0.02 rad/s moves it 0.1 mrad).
 const STILL_RAD_S: f64 = 0.02;
+/// A stall (no command sent) longer than this [ticks] plans the motion again from the measured
+/// state; a shorter one (beyond the guard's gap) goes on from the last command, which the
+/// robot tracked meanwhile. (Planning from the measurement after each of the many short
+/// stalls of a loaded machine, the arm a state old and slowed a little, cost a replay seconds.)
+const RESUME_FROM_MEASURED_TICKS: u64 = 50;
+/// After a stall, a waypoint less than this far ahead [ticks] is passed by: the arm, slowed
+/// meanwhile, reaches it only with a burst or a stop (found: ~60 ms lost at every stall of a
+/// replay on a loaded machine); the plan aims at the next point.
+const RESUME_LEAD_TICKS: u64 = 100;
 /// Ticks a gripper goal's opening is repeated in the commands (a lost command is not fatal).
 const GRIPPER_COMMAND_TICKS: u64 = 50;
 
@@ -172,6 +182,9 @@ struct Arm {
     holding: bool,
     /// Ruckig solves made (all time; the interpolator takes differences per tick).
     solves: u32,
+    /// The state in the last command sent (position, velocity, acceleration): where a short
+    /// stall goes on from.
+    sent: ([f64; ARM_JOINTS], [f64; ARM_JOINTS], [f64; ARM_JOINTS]),
 }
 
 impl Arm {
@@ -193,6 +206,7 @@ impl Arm {
             commanded: true,
             holding: false,
             solves: 0,
+            sent: ([0.0; ARM_JOINTS], [0.0; ARM_JOINTS], [0.0; ARM_JOINTS]),
         }
     }
 
@@ -266,6 +280,14 @@ impl Arm {
             start: now,
             end: now.saturating_add(ticks),
         };
+    }
+
+    /// Starts over from the state of the last command sent, at `now` (after a short stall:
+    /// the robot tracked that command meanwhile, so the commands go on from it, continuous).
+    fn restart_from_sent(&mut self, now: u64) {
+        (self.p, self.v, self.a) = self.sent;
+        self.sampled_at = now;
+        self.motion = Motion::Hold;
     }
 
     /// Starts over from the robot's measured state: its position and velocity (within the
@@ -504,6 +526,9 @@ impl Interpolator {
             } else {
                 self.advance();
                 self.commanded_tick = Some(self.now);
+                for arm in &mut self.arms {
+                    arm.sent = (arm.p, arm.v, arm.a);
+                }
                 Some(self.command())
             }
         } else {
@@ -693,22 +718,33 @@ impl Interpolator {
             // and held the arm: every commanded arm starts again from where it is, its goal
             // planned again from there.
             let commanded = [self.arms[0].commanded, self.arms[1].commanded];
-            self.resume_from_measured(s, commanded, "the robot refused a command and held");
+            self.resume(
+                s,
+                commanded,
+                "the robot refused a command and held",
+                0,
+                true,
+            );
         } else {
             if held.contains(&true) {
-                self.resume_from_measured(
+                self.resume(
                     s,
                     held,
                     "the robot held the arm (its commands timed out)",
+                    0,
+                    true,
                 );
             }
             if stalled.contains(&true) {
                 // No command reached the robot for longer than its guard's gap: it tracked
-                // the last one and slowed down meanwhile, so the trajectory (which ran on)
-                // is no longer where the arm is.
+                // the last one meanwhile, so the trajectory (which ran on) is no longer where
+                // the arm is. After a short stall the arm is still at that command, moving
+                // much as it did: the motion goes on from it, that much later. After a long
+                // one it has slowed or stopped: planned again from where it is measured.
                 let mut why = Text::new();
                 let _ = write!(why, "no command for {quiet} ms (a stall)");
-                self.resume_from_measured(s, stalled, &why);
+                let measured = quiet > RESUME_FROM_MEASURED_TICKS;
+                self.resume(s, stalled, &why, quiet, measured);
             }
         }
         for a in 0..2 {
@@ -735,24 +771,35 @@ impl Interpolator {
     }
 
     /// The robot held the arms in `held` (their commands timed out on the way, or it refused
-    /// one), `why` says which: the trajectory ran on without the arm. Each starts again from
-    /// its measured state, and its goal is planned again from there: a target to its requested
-    /// arrival (late if it must be), waypoints from the segment in progress; an arm without a
-    /// goal stops from how it moves.
-    fn resume_from_measured(&mut self, s: &JointSample, held: [bool; 2], why: &str) {
+    /// one, or commands stopped for a stall), `why` says which: the trajectory ran on without
+    /// the arm. Each starts again from its measured state (or, with `measured` false, from the
+    /// last command sent), and its goal is planned again from there, its times `shift` ticks
+    /// later (a stall's length): a target to its arrival (late
+    /// if it must be), waypoints from the segment in progress; an arm without a goal stops
+    /// from how it moves.
+    fn resume(&mut self, s: &JointSample, held: [bool; 2], why: &str, shift: u64, measured: bool) {
         let now = self.now;
         for a in 0..2 {
             if !held[a] {
                 continue;
             }
-            self.arms[a].restart_from_measured(s, now);
+            if measured {
+                self.arms[a].restart_from_measured(s, now);
+            } else {
+                self.arms[a].restart_from_sent(now);
+            }
             let goal = self.arms[a].goal;
             let mut late_ticks = 0;
             match goal {
                 Some(ActiveGoal {
-                    target: Some((target, arrival)),
+                    target: Some((target, requested_arrival)),
                     ..
                 }) => {
+                    // A stall costs its own length, not a rush to catch up.
+                    let arrival = requested_arrival.saturating_add(shift);
+                    if let Some(g) = self.arms[a].goal.as_mut() {
+                        g.target = Some((target, arrival));
+                    }
                     let arm = &mut self.arms[a];
                     let zero = [0.0; ARM_JOINTS];
                     let requested = arrival.saturating_sub(now) as f64 * TICK_S;
@@ -764,7 +811,7 @@ impl Interpolator {
                     if planned.is_ok() {
                         arm.start(now);
                         if let Motion::Moving { end, .. } = arm.motion {
-                            late_ticks = end.saturating_sub(arrival);
+                            late_ticks = end.saturating_sub(requested_arrival);
                         }
                     } else {
                         let id = goal.map_or(GoalKey::NONE, |g| g.key);
@@ -780,9 +827,22 @@ impl Interpolator {
                     waypoints: Some(mut plan),
                     ..
                 }) => {
-                    // The segment in progress, again, from here.
+                    // The segment in progress, again, from here, the points still to come
+                    // that much later: a stall costs its own length, not a stop at the next
+                    // point to make up for it.
                     plan.next = plan.next.saturating_sub(1);
-                    let late = plan.ticks[plan.next];
+                    for t in &mut plan.ticks[..plan.count] {
+                        *t = t.saturating_add(shift);
+                    }
+                    // A point too near to reach smoothly from how the arm now moves (it
+                    // slowed meanwhile) is passed by: the plan aims at the next one.
+                    while plan.next + 1 < plan.count
+                        && plan.ticks[plan.next] < now.saturating_add(RESUME_LEAD_TICKS)
+                    {
+                        plan.next += 1;
+                    }
+                    // Late against the time the point was asked for.
+                    let late = plan.ticks[plan.next].saturating_sub(shift);
                     self.start_waypoint_segment(a, &mut plan, now);
                     if let Some(g) = self.arms[a].goal.as_mut() {
                         g.waypoints = Some(plan);
@@ -800,7 +860,14 @@ impl Interpolator {
                 continue;
             }
             let mut text = Text::new();
-            let _ = write!(text, "{why}: planned again from where it is");
+            if measured {
+                let _ = write!(text, "{why}: planned again from where it is");
+            } else {
+                let _ = write!(
+                    text,
+                    "{why}: goes on from the last command, {shift} ms later"
+                );
+            }
             let (state, late_ms) = if late_ticks > 0 {
                 let _ = write!(text, ", {late_ticks} ms late");
                 (GoalState::Late, late_ticks as f64)

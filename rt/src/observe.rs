@@ -33,7 +33,8 @@ pub struct Figures {
     /// Commands beyond a position, velocity or acceleration limit.
     pub limit_violations: u64,
     /// The largest change of a commanded joint from one command to the next the robot got
-    /// (for a new run of commands: from the measured position) [rad].
+    /// (for a new run of commands: from the measured position, or from the command the robot
+    /// held after a gap, as the robot's guard takes it) [rad].
     pub max_step_rad: f64,
     /// Command changes beyond their bound: the joint's velocity limit over the ticks between
     /// the commands, or [`FIRST_COMMAND_RAD`] from the arm for the first of a run.
@@ -284,12 +285,24 @@ impl Observer {
                 && c.stamp.tick > p.stamp.tick
                 && c.stamp.tick - p.stamp.tick <= MAX_COMMAND_GAP_TICKS
         });
+        // After a gap, the robot (its guard's rule) takes a first command near where it is
+        // measured or near the command it held, the sender's last.
+        let held = self
+            .last_command
+            .filter(|(s, p)| previous.is_none() && *s == sender && c.stamp.tick > p.stamp.tick)
+            .map(|(_, p)| p);
         for side in Side::BOTH {
             if c.arms & arm_bits::of(side) == 0 {
                 continue;
             }
             let o = side.joint_offset();
             let l = &self.limits[side.index()];
+            let near_held = |j: usize| {
+                held.filter(|h| h.arms & arm_bits::of(side) != 0)
+                    .map_or(f64::INFINITY, |h| {
+                        (c.position[o + j] - h.position[o + j]).abs()
+                    })
+            };
             let (from, bound): ([f64; ARM_JOINTS], [f64; ARM_JOINTS]) = match previous {
                 Some((_, p)) if p.arms & arm_bits::of(side) != 0 => {
                     let ticks = (c.stamp.tick - p.stamp.tick) as f64;
@@ -308,7 +321,7 @@ impl Observer {
                 },
             };
             for j in 0..ARM_JOINTS {
-                let step = (c.position[o + j] - from[j]).abs();
+                let step = (c.position[o + j] - from[j]).abs().min(near_held(j));
                 self.figures.max_step_rad = self.figures.max_step_rad.max(step);
                 if step > bound[j] + 1e-9 {
                     self.figures.steps_beyond_bound += 1;

@@ -433,10 +433,10 @@ impl Recorder {
 /// 1 MiB): a claim beyond it is damage, not a buffer to allocate.
 pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
-/// Checks a chunk record's body: its uncompressed size at most [`MAX_CHUNK_BYTES`], its
-/// records (decompressed here, within that size) each fitting the chunk. The MCAP reader
-/// would size buffers by what a corrupt chunk claims.
-fn check_chunk(body: &[u8]) -> Result<(), String> {
+/// The records of a chunk record's body, decompressed: its uncompressed size at most
+/// [`MAX_CHUNK_BYTES`], each record fitting the chunk (checked here: the MCAP reader would
+/// size buffers by what a corrupt chunk claims).
+fn chunk_records(body: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>, String> {
     let u64_at = |at: usize| {
         body.get(at..at + 8)
             .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
@@ -493,45 +493,11 @@ fn check_chunk(body: &[u8]) -> Result<(), String> {
             .filter(|&e| e <= plain.len())
             .ok_or_else(|| format!("holds a record of {len} bytes beyond the chunk's end"))?;
     }
-    Ok(())
-}
-
-/// How many bytes of an MCAP file are top-level records that fit the file (and chunks that
-/// claim at most [`MAX_CHUNK_BYTES`]), and what is wrong after them, if anything.
-fn sound_prefix(bytes: &[u8]) -> (usize, Option<String>) {
-    const CHUNK: u8 = 0x06;
-    const FOOTER: u8 = 0x02;
-    let mut at = 8;
-    while at < bytes.len() {
-        let Some(header) = bytes.get(at..at + 9) else {
-            return (at, Some(format!("a record cut short at byte {at}")));
-        };
-        let opcode = header[0];
-        let len = u64::from_le_bytes(header[1..9].try_into().expect("8 bytes"));
-        let end = (at as u64 + 9).checked_add(len);
-        let Some(end) = end.filter(|&e| e <= bytes.len() as u64) else {
-            return (
-                at,
-                Some(format!(
-                    "the record at byte {at} claims {len} bytes, beyond the file's end"
-                )),
-            );
-        };
-        if opcode == CHUNK
-            && let Err(why) = check_chunk(&bytes[at + 9..end as usize])
-        {
-            return (at, Some(format!("the chunk at byte {at} {why}")));
-        }
-        at = end as usize;
-        if opcode == FOOTER {
-            // What follows is the closing magic, which the reader checks.
-            return (bytes.len(), None);
-        }
-    }
-    (at.min(bytes.len()), None)
+    Ok(plain)
 }
 
 /// What a recording holds, read back.
+#[derive(Default)]
 pub struct Recording {
     /// Every complete sample, in file order.
     pub samples: Vec<RecordedSample>,
@@ -543,85 +509,144 @@ pub struct Recording {
     pub damage: Option<String>,
 }
 
+/// The most a record outside a chunk may claim (schemas, channels, metadata, a chunk's
+/// compressed body): a claim beyond it is damage, not a buffer to allocate.
+pub const MAX_RECORD_BYTES: u64 = MAX_CHUNK_BYTES;
+
+/// What the reader knows of a recording's channels as it walks it.
+#[derive(Default)]
+struct Walk {
+    out: Recording,
+    schemas: std::collections::HashMap<u16, String>,
+    /// Per channel id: topic, message encoding, schema id.
+    channels: std::collections::HashMap<u16, (String, String, u16)>,
+    messages: u64,
+}
+
+impl Walk {
+    /// Takes one record (top-level or from a chunk); an error says why it cannot be used.
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<(), String> {
+        match mcap::parse_record(opcode, body).map_err(|e| e.to_string())? {
+            mcap::records::Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            mcap::records::Record::Channel(c) => {
+                self.channels
+                    .insert(c.id, (c.topic, c.message_encoding, c.schema_id));
+            }
+            mcap::records::Record::Message { header, data } => {
+                let (topic, encoding, schema) =
+                    self.channels.get(&header.channel_id).ok_or_else(|| {
+                        format!(
+                            "a message on channel {} that was never defined",
+                            header.channel_id
+                        )
+                    })?;
+                if self.schemas.get(schema).map(String::as_str) == Some(SAMPLE_SCHEMA_NAME) {
+                    let sample = sample_from_cdr(&data).ok_or_else(|| {
+                        format!(
+                            "message {} on /tactus/samples is not a valid sample",
+                            self.messages
+                        )
+                    })?;
+                    self.out.samples.push(sample);
+                } else if encoding == "json" {
+                    let value = serde_json::from_slice(&data).unwrap_or(serde_json::Value::Null);
+                    self.out.json.entry(topic.clone()).or_default().push(value);
+                }
+                self.messages += 1;
+            }
+            mcap::records::Record::Metadata(m) if m.name == "tactus" => {
+                self.out.info = m.metadata;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
 /// Reads a recording: every sample and JSON message up to the first damage. A file that is
 /// not MCAP at all is an error; a truncated or corrupt one gives what was complete and says
-/// where it broke.
+/// where it broke. The file is read record by record (a chunk at a time, each at most
+/// [`MAX_CHUNK_BYTES`] uncompressed), never whole, so a recording of any length reads in
+/// memory bounded by its samples.
 pub fn read_recording(path: &Path) -> Result<Recording> {
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+    use std::io::Read;
+    let io = |source| RecordError::Io {
         path: path.to_path_buf(),
         source,
-    })?;
-    let shown = path.display();
-    if bytes.len() < 8 || &bytes[..8] != b"\x89MCAP0\r\n" {
+    };
+    let file = File::open(path).map_err(io)?;
+    let size = file.metadata().map_err(io)?.len();
+    let mut reader = std::io::BufReader::new(file);
+    let mut magic = [0u8; 8];
+    if size < 8 || reader.read_exact(&mut magic).is_err() || &magic != b"\x89MCAP0\r\n" {
         return Err(RecordError::NotMcap {
             path: path.to_path_buf(),
         });
     }
-    let mut out = Recording {
-        samples: Vec::new(),
-        info: BTreeMap::new(),
-        json: BTreeMap::new(),
-        damage: None,
-    };
-    // The MCAP reader sizes a chunk's buffer by the size the chunk claims: read only the
-    // records before the first implausible one.
-    let (sound, damaged_at) = sound_prefix(&bytes);
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes[..sound],
-        enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-    )
-    .map_err(|source| RecordError::Mcap {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut read = 0;
-    for (k, message) in stream.enumerate() {
-        let m = match message {
-            Ok(m) => m,
-            Err(e) if damaged_at.is_none() => {
-                out.damage = Some(format!(
-                    "{shown} is damaged after {k} messages ({e}); the messages before it were read"
-                ));
-                break;
-            }
-            Err(_) => break,
+    const CHUNK: u8 = 0x06;
+    const FOOTER: u8 = 0x02;
+    let mut walk = Walk::default();
+    let mut at = 8u64;
+    let damage = loop {
+        if at == size {
+            break None; // cut at a record's end (a recording that was not finished)
+        }
+        if size - at < 9 {
+            break Some(format!("a record cut short at byte {at}"));
+        }
+        let mut header = [0u8; 9];
+        reader.read_exact(&mut header).map_err(io)?;
+        let (opcode, len) = (
+            header[0],
+            u64::from_le_bytes(header[1..9].try_into().expect("8 bytes")),
+        );
+        if len > size - at - 9 {
+            break Some(format!(
+                "the record at byte {at} claims {len} bytes, beyond the file's end"
+            ));
+        }
+        if len > MAX_RECORD_BYTES {
+            break Some(format!(
+                "the record at byte {at} claims {len} bytes (at most {MAX_RECORD_BYTES})"
+            ));
+        }
+        let mut body = vec![0u8; len as usize];
+        reader.read_exact(&mut body).map_err(io)?;
+        let taken = if opcode == CHUNK {
+            chunk_records(&body)
+                .map_err(|why| format!("the chunk at byte {at} {why}"))
+                .and_then(|records| {
+                    let mut k = 0usize;
+                    while k < records.len() {
+                        // chunk_records checked that each record fits.
+                        let op = records[k];
+                        let n =
+                            u64::from_le_bytes(records[k + 1..k + 9].try_into().expect("8 bytes"))
+                                as usize;
+                        walk.record(op, &records[k + 9..k + 9 + n])?;
+                        k += 9 + n;
+                    }
+                    Ok(())
+                })
+        } else if opcode == FOOTER {
+            break None;
+        } else {
+            walk.record(opcode, &body)
         };
-        read = k + 1;
-        let schema = m.channel.schema.as_ref().map(|s| s.name.as_str());
-        if schema == Some(SAMPLE_SCHEMA_NAME) {
-            match sample_from_cdr(&m.data) {
-                Some(r) => out.samples.push(r),
-                None => {
-                    out.damage = Some(format!(
-                        "{shown}: message {k} on /tactus/samples is not a valid sample"
-                    ));
-                    break;
-                }
-            }
-        } else if m.channel.message_encoding == "json" {
-            let value = serde_json::from_slice(&m.data).unwrap_or(serde_json::Value::Null);
-            out.json
-                .entry(m.channel.topic.clone())
-                .or_default()
-                .push(value);
+        if let Err(why) = taken {
+            break Some(why);
         }
-    }
-    if let Some(why) = &damaged_at {
-        out.damage.get_or_insert(format!(
-            "{shown} is damaged after {read} messages ({why}); the messages before it were read"
+        at += 9 + len;
+    };
+    let mut out = walk.out;
+    if let Some(why) = damage {
+        out.damage = Some(format!(
+            "{} is damaged after {} messages ({why}); the messages before it were read",
+            path.display(),
+            walk.messages
         ));
-    }
-    if damaged_at.is_none()
-        && let Ok(summary) = mcap::Summary::read(&bytes)
-        && let Some(summary) = summary
-    {
-        for index in &summary.metadata_indexes {
-            if index.name == "tactus"
-                && let Ok(meta) = mcap::read::metadata(&bytes, index)
-            {
-                out.info = meta.metadata;
-            }
-        }
     }
     Ok(out)
 }

@@ -1214,3 +1214,82 @@ fn a_state_from_before_a_stall_is_not_taken_as_where_the_arm_is() {
         "followed after 20 states behind the clock"
     );
 }
+
+/// A replay's waypoints (every 200 ms along a smooth path) on a loaded machine: the loop
+/// stalls for 6–30 ms every 150 ms, and the robot slows meanwhile. Each stall plans the
+/// motion again from where the arm is, the points still to come that much later, a point too
+/// near to reach smoothly passed by: the goal arrives late by about the stalls' total (each
+/// once cost ~70 ms more: a burst or a stop to make the next point, 7 s late in all).
+#[test]
+fn short_stalls_cost_a_waypoint_path_their_own_length_only() {
+    let cfg = baxter_config();
+    let mut interp = Interpolator::new(cfg);
+    let mut robot = Follower::new();
+    let mut statuses = Vec::new();
+    let path = |t: u64| -> [f64; NUM_JOINTS] {
+        // From rest, within every limit: 0.3 rad swings of a 6 s period.
+        let phase = t as f64 / 6000.0 * std::f64::consts::TAU;
+        std::array::from_fn(|i| {
+            NEUTRAL[i % 7] + 0.3 * (1.0 - phase.cos()) * if i % 2 == 0 { 1.0 } else { -0.5 }
+        })
+    };
+    let mut goal = TrajectoryGoal::empty(GoalKind::Waypoints, 70);
+    goal.arms = arm_bits::BOTH;
+    for k in 0..MAX_WAYPOINTS {
+        let tick = 200 * (k as u64 + 1);
+        goal.waypoints[k] = GoalWaypoint {
+            tick,
+            position: path(tick),
+        };
+    }
+    goal.waypoint_count = MAX_WAYPOINTS as u32;
+    robot.position = path(0);
+    robot.step(&mut interp, 0, &[goal], &mut statuses);
+    let (mut t, mut stalled, mut stalls) = (1u64, 0u64, 0);
+    // The commands of each run between stalls (a stall starts a new run at the arm).
+    let mut runs = vec![Vec::new()];
+    let end = 200 * MAX_WAYPOINTS as u64;
+    while t < end + 3000 {
+        if t % 150 == 0 && t < end - 400 {
+            // The loop stalls: the robot brakes towards its last command (a first-order
+            // decay, the simulator's damping time of about 12 ms).
+            let gap = 6 + (t / 150 * 7) % 25;
+            let tau = 0.012;
+            let keep = (-(gap as f64) * TICK_S / tau).exp();
+            for i in 0..NUM_JOINTS {
+                robot.position[i] += robot.velocity[i] * tau * (1.0 - keep);
+                robot.velocity[i] *= keep;
+            }
+            t += gap;
+            stalled += gap;
+            stalls += 1;
+            runs.push(Vec::new());
+        }
+        if let Some(c) = robot.step(&mut interp, t, &[], &mut statuses) {
+            runs.last_mut().unwrap().push(c);
+        }
+        t += 1;
+    }
+    assert!(stalls > 50, "{stalls} stalls");
+    let reached = statuses
+        .iter()
+        .find(|s| s.goal_id == 70 && s.goal_state() == GoalState::Reached)
+        .unwrap_or_else(|| {
+            let last: Vec<String> = statuses
+                .iter()
+                .rev()
+                .take(4)
+                .map(|s| s.text().to_string())
+                .collect();
+            panic!("never reached: {last:?}")
+        });
+    let late = reached.arrival_tick.saturating_sub(end);
+    // Each stall costs its length and a few ms to speed up again.
+    assert!(
+        late <= stalled + 5 * stalls,
+        "{late} ms late after {stalls} stalls of {stalled} ms in all"
+    );
+    for run in &runs {
+        assert_within_limits(run);
+    }
+}

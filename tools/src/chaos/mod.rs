@@ -39,7 +39,8 @@ pub use tactus_rt::observe::{FaultSpan, Figures, Observer};
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Examples:\n  \
     tactus chaos --faults 20 --seed 1\n  \
-    tactus chaos --faults 1000 --seed 7 --json > chaos.json\n\n\
+    tactus chaos --faults 1000 --seed 7 --json > chaos.json\n  \
+    tactus chaos --robot ros --enable --faults 1000 --json   # a Baxter at ROS_MASTER_URI\n\n\
 The JSON object has at least: faults, limit_violations, max_step_rad, steps_beyond_bound, \
 max_hold_ms, lost_samples_outside_faults, max_recovery_ms.")]
 pub struct ChaosCmd {
@@ -69,6 +70,10 @@ pub struct ChaosCmd {
     /// violating joint), to this file.
     #[arg(long, value_name = "FILE")]
     pub trace: Option<PathBuf>,
+    /// Which robot the stack drives: the built-in simulator, or a Baxter over ROS 1 (its
+    /// robot process is faulted like the others; the Baxter, or `tactus sim --ros`, is not).
+    #[command(flatten)]
+    pub robot: crate::robots::RobotChoice,
     #[command(flatten)]
     pub model: ModelArgs,
 }
@@ -312,6 +317,7 @@ impl ChaosCmd {
             ..StackConfig::default()
         };
         config.model = self.model.source();
+        self.robot.apply(&mut config.robot);
         config.validate()?;
         let mut processes = Processes {
             exe: Supervisor::current_exe()?,
