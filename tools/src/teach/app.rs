@@ -125,6 +125,35 @@ pub(crate) fn next_demo_path(dir: &Path) -> PathBuf {
 }
 
 impl App {
+    /// The UI over the demonstrations in `dir` (listed now), showing `status`, the joints
+    /// drawn within `limits` (lower, upper).
+    pub(crate) fn new(
+        dir: &Path,
+        teacher: Option<Task>,
+        next_seed: u64,
+        status: String,
+        limits: ([f64; NUM_JOINTS], [f64; NUM_JOINTS]),
+    ) -> App {
+        App {
+            dir: dir.to_path_buf(),
+            teacher,
+            next_seed,
+            demos: list_demos(dir),
+            selected: ListState::default(),
+            live: None,
+            rate: RateWindow::default(),
+            recording: None,
+            confirm_delete: false,
+            busy: None,
+            status,
+            preview: None,
+            show_preview: false,
+            quit: false,
+            lower: limits.0,
+            upper: limits.1,
+        }
+    }
+
     pub(crate) fn selected_name(&self) -> Option<String> {
         let i = self.selected.selected()?;
         Some(
@@ -267,24 +296,13 @@ mod tests {
     use tactus_record::HandPose;
 
     fn app(dir: &Path) -> App {
-        App {
-            dir: dir.to_path_buf(),
-            teacher: None,
-            next_seed: 1,
-            demos: Vec::new(),
-            selected: ListState::default(),
-            live: None,
-            rate: RateWindow::default(),
-            recording: None,
-            confirm_delete: false,
-            busy: None,
-            status: String::new(),
-            preview: None,
-            show_preview: false,
-            quit: false,
-            lower: [-3.0; NUM_JOINTS],
-            upper: [3.0; NUM_JOINTS],
-        }
+        App::new(
+            dir,
+            None,
+            1,
+            String::new(),
+            ([-3.0; NUM_JOINTS], [3.0; NUM_JOINTS]),
+        )
     }
 
     fn sample(tick: u64) -> RecordedSample {

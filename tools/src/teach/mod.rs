@@ -17,7 +17,6 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use crossbeam_channel::{Receiver, Sender};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
-use ratatui::widgets::ListState;
 use tactus_ipc::{JointSample, Side};
 use tactus_rt::os;
 use tactus_sim::BaxterModel;
@@ -27,7 +26,7 @@ mod app;
 mod source;
 mod view;
 
-use app::{App, Msg, Preview, RateWindow, Sampled, list_demos};
+use app::{App, Msg, Preview, Sampled};
 use source::teacher_source;
 
 use crate::args::ModelArgs;
@@ -131,31 +130,24 @@ impl TeachCmd {
             .iter()
             .flat_map(|s| model.arm(*s).upper())
             .collect();
-        let mut app = App {
-            dir: self.dir.clone(),
-            teacher: self.teacher,
-            next_seed: self.seed,
-            demos: list_demos(&self.dir),
-            selected: ListState::default(),
-            live: None,
-            rate: RateWindow::default(),
-            recording: None,
-            confirm_delete: false,
-            busy: None,
-            status: match self.teacher {
-                Some(t) => format!(
-                    "simulated teacher: {} at {}× real time",
-                    t.name(),
-                    self.speed
-                ),
-                None => format!("waiting for samples from stack {:?}", self.prefix),
-            },
-            preview: None,
-            show_preview: false,
-            quit: false,
-            lower: std::array::from_fn(|i| lower[i]),
-            upper: std::array::from_fn(|i| upper[i]),
+        let status = match self.teacher {
+            Some(t) => format!(
+                "simulated teacher: {} at {}× real time",
+                t.name(),
+                self.speed
+            ),
+            None => format!("waiting for samples from stack {:?}", self.prefix),
         };
+        let mut app = App::new(
+            &self.dir,
+            self.teacher,
+            self.seed,
+            status,
+            (
+                std::array::from_fn(|i| lower[i]),
+                std::array::from_fn(|i| upper[i]),
+            ),
+        );
         if !app.demos.is_empty() {
             app.selected.select(Some(0));
         }
