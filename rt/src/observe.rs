@@ -208,10 +208,15 @@ impl Observer {
             .any(|f| from_ns <= f.until_ns + RECOVERY_NS && until_ns >= f.from_ns)
     }
 
-    fn robot_faulted(&self, from_ns: u64, until_ns: u64) -> bool {
-        self.faults
-            .iter()
-            .any(|f| f.robot && from_ns <= f.until_ns + RECOVERY_NS && until_ns >= f.from_ns)
+    /// Whether the robot or the sampler was faulted between the two times: the robot's own
+    /// timing stopped, or the holding bit reached the samples late (a stopped sampler takes
+    /// the newest state when it continues).
+    fn robot_or_sampler_faulted(&self, from_ns: u64, until_ns: u64) -> bool {
+        self.faults.iter().any(|f| {
+            (f.robot || f.what.1 == "sampler")
+                && from_ns <= f.until_ns + RECOVERY_NS
+                && until_ns >= f.from_ns
+        })
     }
 
     /// Keeps the first violations, each with the fault before it (its kind, its process, and
@@ -252,11 +257,12 @@ impl Observer {
         }
         for side in Side::BOTH {
             let holding = s.faults & fault::holding(side) != 0;
-            // A robot that was itself stopped held late by its own clock: not judged.
+            // A robot that was itself stopped held late by its own clock, and a stopped sampler
+            // shows the hold late: not judged.
             if holding
                 && !self.held[side.index()]
                 && let Some(last) = self.last_command_ns
-                && !self.robot_faulted(last, s.robot.monotonic_ns)
+                && !self.robot_or_sampler_faulted(last, s.robot.monotonic_ns)
             {
                 let ms = s.robot.monotonic_ns.saturating_sub(last) as f64 / 1e6;
                 self.figures.max_hold_ms = self.figures.max_hold_ms.max(ms);
@@ -555,7 +561,7 @@ mod tests {
             until_ns: 20_000_000,
             restarted_ns: Some(20_000_000),
             robot: false,
-            what: ("SIGKILL", "sampler"),
+            what: ("SIGKILL", "interp"),
         });
         o.sample(&sample(30, 0.0, 0));
         assert_eq!(o.figures().lost_samples_in_faults, 24);
@@ -563,9 +569,25 @@ mod tests {
         assert!((o.figures().max_recovery_ms - 11.0).abs() < 1e-9);
         o.sample(&sample(231, 0.0, fault::LEFT_HOLDING));
         assert!((o.figures().max_hold_ms - 200.0).abs() < 1e-9);
+        // A hold the samples show late because the sampler was stopped is not timed.
+        o.sample(&sample(232, 0.0, 0));
+        o.command(9, &command(233, 0.0, 0.0), 233_000_000);
+        o.fault(FaultSpan {
+            from_ns: 300_000_000,
+            until_ns: 900_000_000,
+            restarted_ns: None,
+            robot: false,
+            what: ("SIGSTOP", "sampler"),
+        });
+        o.sample(&sample(1200, 0.0, fault::LEFT_HOLDING));
+        assert!(
+            (o.figures().max_hold_ms - 200.0).abs() < 1e-9,
+            "{:?}",
+            o.figures()
+        );
         // A robot whose ticks begin again.
         o.sample(&sample(1, 0.0, 0));
         assert_eq!(o.figures().robot_restarts, 1);
-        assert_eq!(o.figures().faults, 1);
+        assert_eq!(o.figures().faults, 2);
     }
 }
