@@ -185,6 +185,8 @@ struct Arm {
     /// The state in the last command sent (position, velocity, acceleration): where a short
     /// stall goes on from.
     sent: ([f64; ARM_JOINTS], [f64; ARM_JOINTS], [f64; ARM_JOINTS]),
+    /// The tick of the last start from the measured state.
+    measured_at: Option<u64>,
 }
 
 impl Arm {
@@ -207,6 +209,7 @@ impl Arm {
             holding: false,
             solves: 0,
             sent: ([0.0; ARM_JOINTS], [0.0; ARM_JOINTS], [0.0; ARM_JOINTS]),
+            measured_at: None,
         }
     }
 
@@ -310,6 +313,7 @@ impl Arm {
             self.a[j] = 0.0;
         }
         self.sampled_at = now;
+        self.measured_at = Some(now);
         self.motion = Motion::Hold;
     }
 
@@ -709,7 +713,13 @@ impl Interpolator {
         for (a, arm) in self.arms.iter_mut().enumerate() {
             let holding = s.faults & fault::holding(arm.side) != 0;
             let moving = running && matches!(arm.motion, Motion::Moving { .. });
-            held[a] = moving && holding && !arm.holding;
+            // A hold the robot reports just after the arm started again from its measured
+            // state concerns the commands before: planning again from a measurement a tick
+            // newer would only jolt the velocity by the sensor's noise.
+            let just_measured = arm
+                .measured_at
+                .is_some_and(|t| self.now.saturating_sub(t) <= self.config.max_tick_gap);
+            held[a] = moving && holding && !arm.holding && !just_measured;
             stalled[a] = moving && !held[a] && quiet > self.config.max_tick_gap;
             arm.holding = holding;
         }
@@ -920,6 +930,12 @@ impl Interpolator {
         }
         self.now += 1;
         self.ticks_without_sample += 1;
+        if self.faulted {
+            // Only a healthy sample ends a fault: a tick without one after a sample that
+            // said "not ready" (which restarted the count) commands nothing. (It once
+            // commanded the trajectory of before a robot's stall, 0.24 rad from the arm.)
+            return false;
+        }
         if self.ticks_without_sample <= self.config.sample_timeout_ticks {
             return true;
         }

@@ -242,6 +242,11 @@ impl Observer {
     pub fn sample(&mut self, s: &JointSample) {
         self.remember(Seen::Sample(*s));
         self.figures.samples += 1;
+        if s.faults & fault::BLOCKS_COMMANDS != 0 {
+            // The robot's guard ends its run of commands on such a state (disabled, e-stop,
+            // state too old, a refusal): the next command is the first of a new one.
+            self.last_command = None;
+        }
         if let Some(prev) = self.last_sample {
             if s.robot.tick < prev.robot.tick {
                 self.figures.robot_restarts += 1;

@@ -3,7 +3,9 @@
 //! clock as their processes do (the robot catching up its ticks after a stall, the others
 //! skipping to the next deadline), joined by inboxes that behave like their iceoryx2 topics
 //! (the robot and the interpolator read the newest message, a restarted process starts with
-//! an empty one). Seeded faults stop a process for a while (SIGSTOP/SIGCONT) or kill it and
+//! an empty one). A robot stopped between measuring and publishing sends its old state
+//! first when it continues; one stopped otherwise marks its first state old (`STATE_OLD`, as
+//! the ROS backend does). Seeded faults stop a process for a while (SIGSTOP/SIGCONT) or kill it and
 //! start a new one (a new simulator counts its ticks from 0 again, a new interpolator is a
 //! new sender), while both arms move between two poses on leased goals. The campaign's own
 //! observer judges every command the robot gets: no limit broken, no step beyond its bound.
@@ -126,6 +128,11 @@ struct Stack {
     /// a stall late (its next step catches up a tick later).
     unsent: Option<JointSample>,
     robot_busy: bool,
+    /// A robot with its own clock (Baxter over ROS) continuing after a stall: its first state
+    /// is old (STATE_OLD), the next fresh.
+    state_old_next: bool,
+    /// Whether the robot's current stall stopped it between measuring and publishing.
+    mid_step_stall: bool,
 }
 
 impl Stack {
@@ -148,6 +155,8 @@ impl Stack {
             jitter: None,
             unsent: None,
             robot_busy: false,
+            state_old_next: false,
+            mid_step_stall: false,
         }
     }
 
@@ -189,6 +198,10 @@ impl Stack {
                 continue;
             }
             self.down[role as usize] = None;
+            if !kill && role == Role::Robot && !self.mid_step_stall {
+                // A robot with its own clock (Baxter over ROS): its first state is old.
+                self.state_old_next = true;
+            }
             if !kill {
                 if role == Role::Robot
                     && let Some(state) = self.unsent.take()
@@ -282,6 +295,9 @@ impl Stack {
         r.sim.advance_to(Tick(t - r.start + 1)).unwrap();
         let mut state = r.sim.read_state().unwrap();
         r.guard.observe(&mut state);
+        if std::mem::take(&mut self.state_old_next) {
+            state.faults |= tactus_ipc::fault::STATE_OLD;
+        }
         let mut message = state.to_message(now_ns);
         message.robot.monotonic_ns = now_ns;
         let latency = self.latency();
@@ -308,6 +324,7 @@ impl Stack {
             Some(role) => vec![role],
             None => Role::ALL.to_vec(),
         };
+        self.mid_step_stall = f.mid_step;
         if f.mid_step && !f.kill && f.role.is_none_or(|r| r == Role::Robot) {
             // It steps this tick, but what it computed goes out only when it continues.
             self.tick_robot(f.at);
@@ -333,6 +350,7 @@ impl Stack {
 /// with the timing of a loaded machine if `jitter` has a seed.
 fn campaign(faults: &[Fault], jitter: Option<u64>) -> Figures {
     let mut stack = Stack::new();
+    stack.observer.keep_traces(24);
     stack.jitter = jitter.map(ChaCha8Rng::seed_from_u64);
     let end = faults.last().map_or(0, |f| f.at + f.ticks) + 3000;
     let mut next = 0;
@@ -377,11 +395,12 @@ fn schedule(seed: u64, count: usize) -> Vec<Fault> {
 fn assert_no_jump(figures: &Figures, faults: &[Fault]) {
     assert!(
         figures.limit_violations == 0 && figures.steps_beyond_bound == 0,
-        "{} limit violations, {} steps beyond bound (largest step {:.4} rad):\n{}\nfaults: {faults:?}",
+        "{} limit violations, {} steps beyond bound (largest step {:.4} rad):\n{}\nfaults: {faults:?}\n{}",
         figures.limit_violations,
         figures.steps_beyond_bound,
         figures.max_step_rad,
         figures.violations.join("\n"),
+        figures.traces.join("\n\n"),
     );
     assert!(figures.commands > 1000, "{figures:?}");
 }

@@ -1293,3 +1293,33 @@ fn short_stalls_cost_a_waypoint_path_their_own_length_only() {
         assert_within_limits(run);
     }
 }
+
+/// A sample saying "not ready" (here: state too old) restarts the count of ticks without
+/// samples; a tick without one after it must still command nothing: only a healthy sample
+/// ends a fault. (It once commanded the trajectory of before a robot's stall, 0.24 rad from
+/// the arm; the same after an e-stop state.)
+#[test]
+fn after_a_not_ready_sample_a_missing_sample_commands_nothing() {
+    for bits in [fault::STATE_OLD, fault::ROBOT_ESTOP] {
+        let mut interp = Interpolator::new(baxter_config());
+        let goal = TrajectoryGoal::target(80, Side::Left, target(Side::Left), 2000);
+        interp.step(Some(&sample(0, neutral14())), &[goal]).unwrap();
+        for t in 1..300 {
+            interp.step(Some(&sample(t, neutral14())), &[]).unwrap();
+        }
+        for _ in 0..30 {
+            let _ = interp.step(None, &[]);
+        }
+        assert!(interp.faulted());
+        let mut not_ready = sample(330, neutral14());
+        not_ready.faults = bits;
+        assert!(interp.step(Some(&not_ready), &[]).is_none());
+        for k in 0..3 {
+            assert!(
+                interp.step(None, &[]).is_none(),
+                "{bits:#x}: tick {k} without a sample after it commanded"
+            );
+        }
+        assert!(interp.step(Some(&sample(334, neutral14())), &[]).is_some());
+    }
+}
