@@ -613,7 +613,7 @@ impl Interpolator {
                 );
                 return false;
             }
-            if behind && self.initialized {
+            if behind {
                 // Followed: the clock starts again at the robot's.
                 self.new_robot(s.robot.tick);
             }

@@ -131,8 +131,6 @@ struct Stack {
     /// A robot with its own clock (Baxter over ROS) continuing after a stall: its first state
     /// is old (STATE_OLD), the next fresh.
     state_old_next: bool,
-    /// Whether the robot's current stall stopped it between measuring and publishing.
-    mid_step_stall: bool,
 }
 
 impl Stack {
@@ -156,7 +154,6 @@ impl Stack {
             unsent: None,
             robot_busy: false,
             state_old_next: false,
-            mid_step_stall: false,
         }
     }
 
@@ -198,17 +195,18 @@ impl Stack {
                 continue;
             }
             self.down[role as usize] = None;
-            if !kill && role == Role::Robot && !self.mid_step_stall {
-                // A robot with its own clock (Baxter over ROS): its first state is old.
-                self.state_old_next = true;
-            }
             if !kill {
-                if role == Role::Robot
-                    && let Some(state) = self.unsent.take()
-                {
-                    self.to_sampler.send(t, 0, state);
-                    // This tick went to publishing; the next step catches up.
-                    self.robot_busy = true;
+                if role == Role::Robot {
+                    match self.unsent.take() {
+                        Some(state) => {
+                            self.to_sampler.send(t, 0, state);
+                            // This tick went to publishing; the next step catches up.
+                            self.robot_busy = true;
+                        }
+                        // A robot with its own clock (Baxter over ROS): its first state
+                        // after the stall is old.
+                        None => self.state_old_next = true,
+                    }
                 }
                 continue;
             }
@@ -324,7 +322,6 @@ impl Stack {
             Some(role) => vec![role],
             None => Role::ALL.to_vec(),
         };
-        self.mid_step_stall = f.mid_step;
         if f.mid_step && !f.kill && f.role.is_none_or(|r| r == Role::Robot) {
             // It steps this tick, but what it computed goes out only when it continues.
             self.tick_robot(f.at);
