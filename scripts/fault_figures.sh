@@ -8,7 +8,8 @@
 #    when Debian's ros-core is installed;
 # 3. 10 minutes of `tactus capture` at 1 kHz from a real-time stack while a busy loop
 #    saturates the other core (capture.json: samples, lost, robot ticks the sampler missed).
-# Needs the release binary (cargo build --release -p tactus).
+# Needs the release binary (cargo build --release -p tactus), or TACTUS_BIN naming one (a copy
+# keeps a long run from picking up a rebuild: restarted processes run the file at that path).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-fault-figures}
@@ -16,7 +17,7 @@ faults=${2:-1000}
 seed=${3:-7}
 mkdir -p "$out"
 out=$(cd "$out" && pwd)
-bin=$PWD/target/release/tactus
+bin=${TACTUS_BIN:-$PWD/target/release/tactus}
 [ -x "$bin" ] || { echo "build it first: cargo build --release -p tactus" >&2; exit 1; }
 pids=()
 cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null || true; }

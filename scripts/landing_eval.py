@@ -49,9 +49,15 @@ def main():
             d = [abs(m["arrival_s"] - m["aimed_s"]) * 1000 for m in j["per_move"]]
             truth_err += e
             aim_err += d
-            print(f"{os.path.basename(wav):36s} moves {j['moves']:3d}  median {j['median_ms']:6.1f}  "
-                  f"p95 {j['p95_ms']:6.1f}  max {j['max_ms']:6.1f}  within50 {j['within_50ms']:.2f}  "
-                  f"vs aimed beat: median {j['vs_aimed_beat']['median_ms']:5.1f}")
+            if not j["moves"]:
+                print(f"{os.path.basename(wav):36s} moves   0  (the conductor never started: no steady, sure beat)")
+                continue
+            ms = lambda v, w: "—".rjust(w) if v is None else f"{v:{w}.1f}"
+            within = j["within_50ms"]
+            print(f"{os.path.basename(wav):36s} moves {j['moves']:3d}  median {ms(j['median_ms'], 6)}  "
+                  f"p95 {ms(j['p95_ms'], 6)}  max {ms(j['max_ms'], 6)}  "
+                  f"within50 {'—' if within is None else f'{within:.2f}'}  "
+                  f"vs aimed beat: median {ms(j['vs_aimed_beat']['median_ms'], 5)}")
     n = len(truth_err)
     print(f"POOLED {n} moves: median {percentile(truth_err, 50):.1f} ms, p95 {percentile(truth_err, 95):.1f} ms, "
           f"max {max(truth_err, default=float('nan')):.1f} ms, within 50 ms {sum(x <= 50 for x in truth_err) / max(n, 1):.3f}; "

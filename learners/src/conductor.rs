@@ -89,6 +89,11 @@ pub struct ConductorConfig {
     pub steady_ticks: f64,
     /// No new moves once the newest beat prediction is this old [ticks] (the music stopped).
     pub stale_ticks: f64,
+    /// No new move is aimed while the newest prediction's confidence is below this (0 … 1):
+    /// the tracker is unsure of the beat (free time, rubato, no pulse), and a move aimed at a
+    /// wrong grid lands off the music. The arms finish the move they are in and wait, as a
+    /// dancer does, until the confidence returns. 0 dances on every prediction.
+    pub min_confidence: f32,
     /// Seed of the choice among equally good moves.
     pub seed: u64,
 }
@@ -107,6 +112,7 @@ impl Default for ConductorConfig {
             speed_slack: 1.3,
             steady_ticks: 2000.0,
             stale_ticks: 2500.0,
+            min_confidence: 0.5,
             seed: 1,
         }
     }
@@ -251,6 +257,13 @@ impl Conductor {
                 reason: "must be within 0 ..= 1",
             });
         }
+        if !(0.0..=1.0).contains(&config.min_confidence) {
+            return Err(ConductorError::Setting {
+                name: "min_confidence",
+                value: f64::from(config.min_confidence),
+                reason: "must be within 0 ..= 1",
+            });
+        }
         let poses = policy.poses.iter().map(|p| [p.arm(0), p.arm(1)]).collect();
         Ok(Conductor {
             poses,
@@ -321,8 +334,9 @@ impl Conductor {
         let tick = sample.robot.tick;
         self.detect_arrival(sample, tick);
         let grid = self.grid?;
+        let unsure = grid.confidence < self.config.min_confidence;
         if self.pose.is_none() {
-            if (now as f64) < self.steady_since + self.config.steady_ticks {
+            if (now as f64) < self.steady_since + self.config.steady_ticks || unsure {
                 return None;
             }
             return self.first_move(sample, &grid, now);
@@ -346,7 +360,7 @@ impl Conductor {
         // a little after its beat).
         let landed =
             current.arrival_tick.is_some() || now as f64 >= landed_beat + self.config.settle_ticks;
-        if (now as f64) < landed_beat.floor() || !landed || self.stopped || stale {
+        if (now as f64) < landed_beat.floor() || !landed || self.stopped || stale || unsure {
             return self.keep_alive(now);
         }
         // The move has landed on its beat: choose the next one, aimed `beats_per_move` later.
@@ -679,6 +693,17 @@ mod tests {
     /// Conductor, interpolator and simulated robot in one loop, one tick at a time, for
     /// `ticks` ticks of a metronome.
     fn dance(ticks: u64, first: f64, period: f64, change: Option<(f64, f64)>) -> Outcome {
+        dance_unsure(ticks, first, period, change, |_| 0.9)
+    }
+
+    /// [`dance`] with the tracker's confidence at each prediction given by `confidence(tick)`.
+    fn dance_unsure(
+        ticks: u64,
+        first: f64,
+        period: f64,
+        change: Option<(f64, f64)>,
+        confidence: impl Fn(u64) -> f32,
+    ) -> Outcome {
         let model = BaxterModel::builtin();
         let robot = RobotConfig::default();
         let library = PoseLibrary::builtin();
@@ -694,7 +719,9 @@ mod tests {
             let sample = *stack.sample();
             // A new prediction every 50 ticks, as a tracker commits beats.
             if tick >= 3000 && tick % 50 == 0 {
-                conductor.on_beats(grid_at(tick as f64, first, period, change));
+                let mut grid = grid_at(tick as f64, first, period, change);
+                grid.confidence = confidence(tick);
+                conductor.on_beats(grid);
             }
             let goals = std::mem::take(&mut pending);
             stack.step(&goals).unwrap();
@@ -768,5 +795,71 @@ mod tests {
             assert!(on_new_grid(m.beat_tick), "{m:?}");
             assert!((arrival - m.beat_tick).abs() <= 25.0, "{m:?}");
         }
+    }
+
+    #[test]
+    fn no_move_is_aimed_while_the_tracker_is_unsure_and_dancing_resumes_when_it_is_sure_again() {
+        // Sure, then 6 s unsure (a free-tempo passage), then sure again.
+        let (unsure_from, unsure_to) = (9_000, 15_000);
+        let confidence = |tick: u64| {
+            if (unsure_from..unsure_to).contains(&tick) {
+                0.2
+            } else {
+                0.9
+            }
+        };
+        let out = dance_unsure(25_000, 1000.0, 500.0, None, confidence);
+        assert_eq!(out.rejected, 0);
+        let chosen: Vec<u64> = out.moves.iter().map(|m| m.chosen_tick).collect();
+        assert!(
+            chosen.iter().any(|&t| t < unsure_from),
+            "danced before: {chosen:?}"
+        );
+        assert!(
+            chosen
+                .iter()
+                .all(|&t| !(unsure_from..unsure_to).contains(&t)),
+            "a move was aimed while unsure: {chosen:?}"
+        );
+        let after: Vec<_> = out
+            .moves
+            .iter()
+            .filter(|m| m.chosen_tick >= unsure_to)
+            .collect();
+        assert!(after.len() >= 3, "dancing resumed: {chosen:?}");
+        // The first move after the pause is chosen on the first sure prediction.
+        assert!(after[0].chosen_tick < unsure_to + 100, "{:?}", after[0]);
+        for m in after.iter().filter(|m| m.beat_tick < 24_700.0) {
+            assert!(m.arrival_tick.is_some(), "{m:?}");
+        }
+        // A move in flight when the doubt began still lands.
+        let before = out
+            .moves
+            .iter()
+            .rfind(|m| m.chosen_tick < unsure_from)
+            .unwrap();
+        assert!(before.arrival_tick.is_some(), "{before:?}");
+        // The same dance, always sure, chooses moves throughout that stretch.
+        let sure = dance(25_000, 1000.0, 500.0, None);
+        assert!(
+            sure.moves
+                .iter()
+                .any(|m| (unsure_from..unsure_to).contains(&m.chosen_tick))
+        );
+    }
+
+    #[test]
+    fn a_confidence_threshold_outside_0_to_1_is_refused() {
+        let model = BaxterModel::builtin();
+        let library = PoseLibrary::builtin();
+        let limits = model.arm_limits(&RobotConfig::default());
+        let table = planned_move_table(&library, limits).unwrap();
+        let policy = policy_for_every_tempo(&library, &table).unwrap();
+        let config = ConductorConfig {
+            min_confidence: 1.5,
+            ..ConductorConfig::default()
+        };
+        let err = Conductor::new(policy, limits, config).err().unwrap();
+        assert!(err.to_string().contains("min_confidence"), "{err}");
     }
 }

@@ -46,6 +46,17 @@ pub struct TrackerConfig {
     /// many times more strongly than on them (summed over the beats, for a second in a row),
     /// the beat grid moves by half a beat; 0 never moves it.
     pub offbeat_ratio: f64,
+    /// How much more strongly (ratio) the onsets of the last few seconds must fall on the
+    /// beat grid than on the grid's average phase for a committed beat to have full
+    /// confidence: at 1 (onsets anywhere, free tempo, no pulse) the confidence is 0, from this
+    /// ratio on it is the tempo model's. See [`Beat::confidence`].
+    pub clear_pulse_ratio: f64,
+    /// The median change (absolute log-ratio) between successive intervals of the last
+    /// [`REGULARITY_BEATS`] committed beats at which a beat's confidence falls to 0 (it starts
+    /// to fall at a third of this): in free time the committed beats follow whatever onsets
+    /// come, and their intervals jump; in time, even with rubato or a tempo step, they change
+    /// little from one to the next. 0 disables it.
+    pub irregular_intervals: f64,
 }
 
 impl Default for TrackerConfig {
@@ -63,6 +74,8 @@ impl Default for TrackerConfig {
             rephase_on_change: true,
             trend_lead_s: 2.0,
             offbeat_ratio: 1.2,
+            clear_pulse_ratio: 2.5,
+            irregular_intervals: 0.15,
         }
     }
 }
@@ -76,7 +89,10 @@ pub struct Beat {
     pub emit_s: f64,
     /// Beat period at the time of commitment, seconds.
     pub period_s: f64,
-    /// Tempo confidence at commitment (0..1).
+    /// How sure the tracker is of this beat (0..1): the tempo model's belief in its tempo
+    /// (posterior mass within 4 %) times how clearly the onsets of the last few seconds fall on
+    /// the beat grid rather than anywhere (see [`TrackerConfig::clear_pulse_ratio`]). Low in
+    /// free time, rubato or a passage without a pulse; a dancer should wait for it to return.
     pub confidence: f64,
     /// Running number of committed beats (0-based).
     pub index: u64,
@@ -181,6 +197,8 @@ struct Analysis {
     report_features: bool,
     /// Tempo updates in a row the committed grid has looked half a beat off.
     offbeat_streak: u32,
+    /// Frames of the last committed beats, oldest first (up to [`REGULARITY_BEATS`] - 1).
+    recent_beats: heapless::Vec<f64, { REGULARITY_BEATS - 1 }>,
 }
 
 const DOWNMIX_BLOCK: usize = 1024;
@@ -195,6 +213,10 @@ const OFFBEAT_WINDOW_S: f64 = 5.0;
 const OFFBEAT_UPDATES: u32 = 12;
 /// Largest log-period trend believed, per second (a tempo halving in 7 s).
 const MAX_TREND: f64 = 0.1;
+/// Grid phases (evenly spaced over one period) whose onsets the pulse clarity averages.
+const CLARITY_PHASES: usize = 8;
+/// Committed beats (the newest included) whose intervals the regularity of a beat compares.
+pub const REGULARITY_BEATS: usize = 7;
 
 impl BeatTracker {
     /// A tracker for audio at `input_rate` samples per second.
@@ -236,6 +258,7 @@ impl BeatTracker {
                 report_frames: false,
                 report_features: false,
                 offbeat_streak: 0,
+                recent_beats: heapless::Vec::new(),
             },
             staged: vec![0.0; DOWNMIX_BLOCK],
             non_finite: 0,
@@ -373,6 +396,73 @@ impl Analysis {
         }
     }
 
+    /// How many times more strongly the onsets of the last [`OFFBEAT_WINDOW_S`] fell on the
+    /// grid through `beat` at `period` than at the average of [`CLARITY_PHASES`] phases of it
+    /// (1 for onsets anywhere, up to `CLARITY_PHASES` for a lone pulse on the grid); `None`
+    /// before enough onsets are held.
+    fn pulse_clarity(&self, beat: f64, period: f64, now: u64) -> Option<f64> {
+        let mut last = beat;
+        while last + 2.0 >= now as f64 {
+            last -= period;
+        }
+        let beats = (OFFBEAT_WINDOW_S * FRAME_RATE / period)
+            .round()
+            .clamp(4.0, 16.0) as usize;
+        let on = self.score.grid_onsets(last, period, beats)?;
+        let mut total = 0.0;
+        for k in 0..CLARITY_PHASES {
+            let shift = k as f64 * period / CLARITY_PHASES as f64;
+            total += self.score.grid_onsets(last - shift, period, beats)?;
+        }
+        let mean = total / CLARITY_PHASES as f64;
+        Some(if mean > 0.0 { on / mean } else { 1.0 })
+    }
+
+    /// The median absolute log-ratio of successive intervals of the recent committed beats
+    /// and `beat`; `None` with fewer than four beats.
+    fn interval_changes(&self, beat: f64) -> Option<f64> {
+        let mut frames = [0.0; REGULARITY_BEATS];
+        let held = self.recent_beats.len();
+        frames[..held].copy_from_slice(&self.recent_beats);
+        frames[held] = beat;
+        let frames = &frames[..=held];
+        if frames.len() < 4 {
+            return None;
+        }
+        let mut changes = [0.0f64; REGULARITY_BEATS];
+        let count = frames.len() - 2;
+        for k in 0..count {
+            let (a, b) = (frames[k + 1] - frames[k], frames[k + 2] - frames[k + 1]);
+            changes[k] = (b.max(1e-9) / a.max(1e-9)).ln().abs();
+        }
+        let changes = &mut changes[..count];
+        changes.sort_unstable_by(f64::total_cmp);
+        Some(if count % 2 == 1 {
+            changes[count / 2]
+        } else {
+            0.5 * (changes[count / 2 - 1] + changes[count / 2])
+        })
+    }
+
+    /// The confidence of a beat committed at `beat` (see [`Beat::confidence`]).
+    fn beat_confidence(&self, tempo: f64, beat: f64, period: f64, now: u64) -> f64 {
+        let clear = self.config.clear_pulse_ratio;
+        let pulse = match self.pulse_clarity(beat, period, now) {
+            Some(_) if clear <= 1.0 => 1.0,
+            Some(clarity) => ((clarity - 1.0) / (clear - 1.0)).clamp(0.0, 1.0),
+            None => 0.0,
+        };
+        let irregular = self.config.irregular_intervals;
+        let regular = match self.interval_changes(beat) {
+            Some(change) if irregular > 0.0 => {
+                let from = irregular / 3.0;
+                (1.0 - (change - from) / (irregular - from)).clamp(0.0, 1.0)
+            }
+            _ => 1.0,
+        };
+        tempo * pulse * regular
+    }
+
     fn frame_time(&self, frame: f64) -> f64 {
         self.frame0_s + frame * HOP as f64 / f64::from(ANALYSIS_RATE)
     }
@@ -496,11 +586,16 @@ impl Analysis {
         self.last_beat_frame = Some(beat);
         self.last_committed_frame = Some(beat);
         let time_s = self.frame_time(beat);
+        let confidence = self.beat_confidence(estimate.confidence, beat, period, now);
+        if self.recent_beats.is_full() {
+            self.recent_beats.remove(0);
+        }
+        let _ = self.recent_beats.push(beat);
         let event = Beat {
             time_s,
             emit_s,
             period_s: period / FRAME_RATE,
-            confidence: estimate.confidence,
+            confidence,
             index: self.committed,
         };
         self.committed += 1;
@@ -511,7 +606,7 @@ impl Analysis {
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
     let t = &config.tempo;
     let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
-    let checks: [(bool, &str); 11] = [
+    let checks: [(bool, &str); 13] = [
         (
             t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
             "tempo range: need 20 <= min_bpm < max_bpm",
@@ -555,6 +650,14 @@ fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
         (
             config.offbeat_ratio.is_finite() && config.offbeat_ratio >= 0.0,
             "offbeat_ratio must be 0 (off) or more",
+        ),
+        (
+            config.clear_pulse_ratio.is_finite() && config.clear_pulse_ratio >= 1.0,
+            "clear_pulse_ratio must be 1 (confidence from the tempo alone) or more",
+        ),
+        (
+            config.irregular_intervals.is_finite() && config.irregular_intervals >= 0.0,
+            "irregular_intervals must be 0 (off) or more",
         ),
     ];
     for (ok, what) in checks {

@@ -296,3 +296,50 @@ fn bad_settings_and_rates_are_refused_with_a_reason() {
     let err = BeatTracker::new(44_100, config).err().unwrap();
     assert!(err.to_string().contains("offbeat_ratio"), "{err}");
 }
+
+#[test]
+fn beats_in_free_time_have_low_confidence_and_it_returns_with_the_pulse() {
+    // A groove at 120 BPM, 10 s of drums at random times (gaps of 0.15-0.9 s: no pulse),
+    // then the groove again.
+    let rate = 22_050;
+    let mut noise = Noise::new(11);
+    let mut hits = beat_times(|_| 120.0, 0.5, 10.0);
+    let mut t = 10.0;
+    while t < 20.0 {
+        hits.push(t);
+        t += 0.525 + 0.375 * f64::from(noise.next());
+    }
+    hits.extend(beat_times(|_| 120.0, 20.0, 32.0));
+    let audio = render(&hits, rate, 32.0, 5);
+    let (beats, _, _) = run(&audio, rate, 1);
+    let confidence_in = |from: f64, to: f64| -> Vec<f64> {
+        beats
+            .iter()
+            .filter(|b| (from..to).contains(&b.time_s))
+            .map(|b| b.confidence)
+            .collect()
+    };
+    let sure = |c: &[f64]| c.iter().filter(|&&c| c >= 0.5).count() as f64 / c.len() as f64;
+    let before = confidence_in(5.0, 10.0);
+    let free = confidence_in(13.0, 20.0);
+    let after = confidence_in(25.0, 32.0);
+    assert!(sure(&before) >= 0.9, "in time before: {before:.2?}");
+    assert!(
+        !free.is_empty() && sure(&free) == 0.0,
+        "free time: {free:.2?}"
+    );
+    assert!(sure(&after) >= 0.9, "in time after: {after:.2?}");
+    // The tempo model's belief alone does not see it: it stays sure of some tempo.
+    let tempo_only = TrackerConfig {
+        clear_pulse_ratio: 1.0,
+        irregular_intervals: 0.0,
+        ..TrackerConfig::default()
+    };
+    let (beats, _, _) = run_with(&audio, rate, 1, tempo_only);
+    let free: Vec<f64> = beats
+        .iter()
+        .filter(|b| (13.0..20.0).contains(&b.time_s))
+        .map(|b| b.confidence)
+        .collect();
+    assert!(sure(&free) > 0.5, "tempo alone in free time: {free:.2?}");
+}
