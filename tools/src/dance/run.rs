@@ -94,6 +94,11 @@ pub struct DanceCmd {
     /// Seed of the choice among equally good moves.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Aim no new move while the beat tracker's confidence is below this (0 to 1; 0 dances on
+    /// every prediction): in free time, rubato or a passage without a pulse the arms finish
+    /// their move and wait for the beat to be clear again.
+    #[arg(long, value_name = "C", default_value_t = 0.5)]
+    pub min_confidence: f32,
     /// Name prefix of this dance's iceoryx2 services [default: unique per run].
     #[arg(long)]
     pub prefix: Option<String>,
@@ -133,6 +138,7 @@ impl DanceCmd {
         let config = ConductorConfig {
             style: self.style,
             seed: self.seed,
+            min_confidence: self.min_confidence,
             ..ConductorConfig::default()
         };
         let conductor = Conductor::new(policy, model.arm_limits(&robot), config)?;
@@ -273,6 +279,13 @@ fn print_summary(r: &LandingReport) {
         "danced {} moves to {} ({:.1} s, {} beats committed)",
         r.moves, r.audio, r.duration_s, r.beats_committed
     );
+    if r.moves == 0 {
+        println!(
+            "no move was aimed: the tempo never held for 2 s with the tracker sure of the beat \
+             (confidence 0.5 or more), or the music was too short"
+        );
+        return;
+    }
     if let Some(t) = &r.vs_truth {
         println!(
             "landing error vs the true beats: median {:.1} ms, p95 {:.1} ms, max {:.1} ms; {:.0} % within 50 ms",
