@@ -378,13 +378,7 @@ impl Analysis {
             self.offbeat_streak = 0;
             return;
         };
-        let mut last = committed;
-        while last + 2.0 >= now as f64 {
-            last -= period;
-        }
-        let beats = (OFFBEAT_WINDOW_S * FRAME_RATE / period)
-            .round()
-            .clamp(4.0, 16.0) as usize;
+        let (last, beats) = past_grid(committed, period, now);
         let on = self.score.grid_onsets(last, period, beats);
         let off = self.score.grid_onsets(last - 0.5 * period, period, beats);
         let off_beat = matches!((on, off), (Some(on), Some(off)) if off > ratio * on);
@@ -401,13 +395,7 @@ impl Analysis {
     /// (1 for onsets anywhere, up to `CLARITY_PHASES` for a lone pulse on the grid); `None`
     /// before enough onsets are held.
     fn pulse_clarity(&self, beat: f64, period: f64, now: u64) -> Option<f64> {
-        let mut last = beat;
-        while last + 2.0 >= now as f64 {
-            last -= period;
-        }
-        let beats = (OFFBEAT_WINDOW_S * FRAME_RATE / period)
-            .round()
-            .clamp(4.0, 16.0) as usize;
+        let (last, beats) = past_grid(beat, period, now);
         let on = self.score.grid_onsets(last, period, beats)?;
         let mut total = 0.0;
         for k in 0..CLARITY_PHASES {
@@ -601,6 +589,20 @@ impl Analysis {
         self.committed += 1;
         sink(TrackerEvent::Beat(event));
     }
+}
+
+/// The grid through `beat` at `period` over the last [`OFFBEAT_WINDOW_S`] before frame `now`:
+/// its latest point already heard (with the two frames its onset is looked for in) and how many
+/// points (4 to 16) it has.
+fn past_grid(beat: f64, period: f64, now: u64) -> (f64, usize) {
+    let mut last = beat;
+    while last + 2.0 >= now as f64 {
+        last -= period;
+    }
+    let beats = (OFFBEAT_WINDOW_S * FRAME_RATE / period)
+        .round()
+        .clamp(4.0, 16.0) as usize;
+    (last, beats)
 }
 
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
