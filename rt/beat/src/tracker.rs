@@ -52,7 +52,7 @@ pub struct TrackerConfig {
     /// ratio on it is the tempo model's. See [`Beat::confidence`].
     pub clear_pulse_ratio: f64,
     /// The median change (absolute log-ratio) between successive intervals of the last
-    /// [`REGULARITY_BEATS`] committed beats at which a beat's confidence falls to 0 (it starts
+    /// 7 committed beats at which a beat's confidence falls to 0 (it starts
     /// to fall at a third of this): in free time the committed beats follow whatever onsets
     /// come, and their intervals jump; in time, even with rubato or a tempo step, they change
     /// little from one to the next. 0 disables it.
@@ -216,7 +216,7 @@ const MAX_TREND: f64 = 0.1;
 /// Grid phases (evenly spaced over one period) whose onsets the pulse clarity averages.
 const CLARITY_PHASES: usize = 8;
 /// Committed beats (the newest included) whose intervals the regularity of a beat compares.
-pub const REGULARITY_BEATS: usize = 7;
+const REGULARITY_BEATS: usize = 7;
 
 impl BeatTracker {
     /// A tracker for audio at `input_rate` samples per second.
