@@ -4,7 +4,7 @@
 //! exactly the path live audio takes.
 
 use std::fs::File;
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
 
 use symphonia::core::codecs::audio::{AudioDecoder, AudioDecoderOptions};
@@ -117,9 +117,16 @@ impl FileSource {
 
     fn from_stream(
         shown: String,
-        source: Box<dyn symphonia::core::io::MediaSource>,
+        mut source: Box<dyn symphonia::core::io::MediaSource>,
         extension: Option<&str>,
     ) -> Result<Self> {
+        check_wav_channels(&mut source)
+            .map_err(|e| AudioError::Format(format!("{shown}: {e}")))?
+            .map_or(Ok(()), |channels| {
+                Err(AudioError::Format(format!(
+                    "{shown}: its WAV header says {channels} channels: 1 to {MAX_CHANNELS} are supported"
+                )))
+            })?;
         let mss = MediaSourceStream::new(source, Default::default());
         let mut hint = Hint::new();
         if let Some(ext) = extension {
@@ -332,6 +339,42 @@ pub struct RawSource<R: Read> {
 /// enough that a block of frames is a sane allocation.
 pub const MAX_CHANNELS: usize = 64;
 
+/// Bytes of a file's start searched for a WAV file's `fmt ` chunk.
+const WAV_HEADER_SEARCH: u64 = 1 << 16;
+
+/// When `source` is a RIFF/WAVE file whose `fmt ` chunk gives a channel count outside
+/// 1..=[`MAX_CHANNELS`], that count; otherwise `None` (not WAV, no `fmt ` chunk in the first
+/// 64 KiB, or a count that is fine). Leaves `source` at its start. Checked before symphonia
+/// reads the header: its WAV reader multiplies the count in 16 bits and panics (debug builds) on
+/// a huge one.
+fn check_wav_channels<S: Read + Seek + ?Sized>(source: &mut S) -> std::io::Result<Option<u16>> {
+    let mut head = Vec::new();
+    Read::take(&mut *source, WAV_HEADER_SEARCH).read_to_end(&mut head)?;
+    source.seek(SeekFrom::Start(0))?;
+    if head.len() < 12 || &head[..4] != b"RIFF" || &head[8..12] != b"WAVE" {
+        return Ok(None);
+    }
+    let mut at = 12usize;
+    while at + 8 <= head.len() {
+        let id = &head[at..at + 4];
+        let size = u32::from_le_bytes([head[at + 4], head[at + 5], head[at + 6], head[at + 7]]);
+        let body = at + 8;
+        if id == b"fmt " {
+            if body + 4 > head.len() {
+                return Ok(None);
+            }
+            let channels = u16::from_le_bytes([head[body + 2], head[body + 3]]);
+            let fine = (1..=MAX_CHANNELS).contains(&usize::from(channels));
+            return Ok((!fine).then_some(channels));
+        }
+        // Chunks are padded to an even length.
+        at = body
+            .saturating_add(size as usize)
+            .saturating_add(size as usize & 1);
+    }
+    Ok(None)
+}
+
 impl<R: Read> RawSource<R> {
     /// Raw PCM of the given encoding, rate and channel count.
     pub fn new(reader: R, format: RawFormat, rate: u32, channels: usize) -> Result<Self> {
@@ -481,8 +524,12 @@ mod tests {
         let err = FileSource::from_bytes("many.wav", wav(8000, 300, 10))
             .err()
             .expect("300 channels refused");
-        // symphonia's WAV reader refuses it before tactus's own bound (64) is asked.
-        assert!(err.to_string().contains("channel"), "{err}");
+        // Read from the header before symphonia parses it (its reader overflows on huge counts).
+        assert!(err.to_string().contains("300 channels"), "{err}");
+        let err = FileSource::from_bytes("none.wav", wav(8000, 0, 10))
+            .err()
+            .expect("0 channels refused");
+        assert!(err.to_string().contains("0 channels"), "{err}");
     }
 
     proptest! {
