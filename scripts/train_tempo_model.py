@@ -195,9 +195,18 @@ def main():
     ap.add_argument("--iterations", type=int, default=300, help="L-BFGS iterations at most")
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial weights")
     ap.add_argument("--rust-out", help="write the weights as this Rust module (rt/beat/src/tempo_model.rs)")
+    ap.add_argument("--drop", nargs="*", default=[], metavar="FEATURE",
+                    help="features the network must not use (their weights are 0), by name or by a "
+                         "suffix such as _spec")
     args = ap.parse_args()
 
     bpms, names, x, mask, clips = collect(args.tactus, args.train, args.tracker_config, args.every, args.start)
+    dropped = [k for k, n in enumerate(names) if any(n == d or n.endswith(d) for d in args.drop)]
+    if args.drop and not dropped:
+        sys.exit(f"--drop {' '.join(args.drop)}: no such feature (features: {', '.join(names)})")
+    if dropped:
+        print("dropped: " + ", ".join(names[k] for k in dropped), file=sys.stderr)
+    x[..., dropped] = 0.0
     flat = x.reshape(-1, x.shape[2])
     mean = flat.mean(axis=0)
     scale = flat.std(axis=0) + 1e-9
@@ -207,6 +216,11 @@ def main():
     res = minimize(model.loss_and_grad, model.init, args=((x - mean) / scale, mask, args.l2), jac=True,
                    method="L-BFGS-B", options={"maxiter": args.iterations})
     print(f"fit: loss {res.fun:.4f} after {res.nit} iterations ({res.message})")
+    # A dropped feature was 0 in training, so its weights never mattered: make them 0 so that
+    # the tracker's real values of it do not count either.
+    w, _, _, u = model.unpack(res.x)
+    w[:, dropped] = 0.0
+    u[dropped] = 0.0
 
     def accuracy(label, bpms, x, mask, clips):
         s, _ = model.scores(res.x, (x - mean) / scale)
@@ -215,6 +229,7 @@ def main():
     lines = [accuracy("train", bpms, x, mask, clips)]
     for d in args.check:
         b2, _, x2, m2, c2 = collect(args.tactus, [d], args.tracker_config, args.every, args.start)
+        x2[..., dropped] = 0.0
         lines.append(accuracy(f"check {os.path.basename(os.path.normpath(d))}", b2, x2, m2, c2))
     for line in lines:
         print(line)
