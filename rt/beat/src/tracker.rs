@@ -91,8 +91,9 @@ pub struct Beat {
     pub period_s: f64,
     /// How sure the tracker is of this beat (0..1): the tempo model's belief in its tempo
     /// (posterior mass within 4 %) times how clearly the onsets of the last few seconds fall on
-    /// the beat grid rather than anywhere (see [`TrackerConfig::clear_pulse_ratio`]). Low in
-    /// free time, rubato or a passage without a pulse; a dancer should wait for it to return.
+    /// the beat grid rather than anywhere (see [`TrackerConfig::clear_pulse_ratio`]) times how
+    /// regular the last committed intervals are ([`TrackerConfig::irregular_intervals`]). Low
+    /// in free time or a passage without a pulse; a dancer should wait for it to return.
     pub confidence: f64,
     /// Running number of committed beats (0-based).
     pub index: u64,
@@ -435,10 +436,14 @@ impl Analysis {
     /// The confidence of a beat committed at `beat` (see [`Beat::confidence`]).
     fn beat_confidence(&self, tempo: f64, beat: f64, period: f64, now: u64) -> f64 {
         let clear = self.config.clear_pulse_ratio;
-        let pulse = match self.pulse_clarity(beat, period, now) {
-            Some(_) if clear <= 1.0 => 1.0,
-            Some(clarity) => ((clarity - 1.0) / (clear - 1.0)).clamp(0.0, 1.0),
-            None => 0.0,
+        let pulse = if clear <= 1.0 {
+            1.0
+        } else {
+            // Unknown (too little heard yet) counts as unclear.
+            self.pulse_clarity(beat, period, now)
+                .map_or(0.0, |clarity| {
+                    ((clarity - 1.0) / (clear - 1.0)).clamp(0.0, 1.0)
+                })
         };
         let irregular = self.config.irregular_intervals;
         let regular = match self.interval_changes(beat) {
