@@ -685,6 +685,15 @@ mod tests {
         }
     }
 
+    /// The policy learned for every tempo class on the built-in poses, and the built-in
+    /// robot's arm limits.
+    fn builtin_policy() -> (DancePolicy, [ArmLimits; 2]) {
+        let library = PoseLibrary::builtin();
+        let limits = BaxterModel::builtin().arm_limits(&RobotConfig::default());
+        let table = planned_move_table(&library, limits).unwrap();
+        (policy_for_every_tempo(&library, &table).unwrap(), limits)
+    }
+
     struct Outcome {
         moves: Vec<MoveRecord>,
         rejected: usize,
@@ -704,14 +713,9 @@ mod tests {
         change: Option<(f64, f64)>,
         confidence: impl Fn(u64) -> f32,
     ) -> Outcome {
-        let model = BaxterModel::builtin();
-        let robot = RobotConfig::default();
-        let library = PoseLibrary::builtin();
-        let limits = model.arm_limits(&robot);
-        let table = planned_move_table(&library, limits).unwrap();
-        let policy = policy_for_every_tempo(&library, &table).unwrap();
+        let (policy, limits) = builtin_policy();
         let mut conductor = Conductor::new(policy, limits, ConductorConfig::default()).unwrap();
-        let sim = SimBaxter::new(model, robot, 7);
+        let sim = SimBaxter::new(BaxterModel::builtin(), RobotConfig::default(), 7);
         let mut stack = LockstepStack::new(sim, InterpConfig::new(limits)).unwrap();
         let mut pending: Vec<TrajectoryGoal> = Vec::new();
         let mut rejected = 0;
@@ -850,11 +854,7 @@ mod tests {
 
     #[test]
     fn a_confidence_threshold_outside_0_to_1_is_refused() {
-        let model = BaxterModel::builtin();
-        let library = PoseLibrary::builtin();
-        let limits = model.arm_limits(&RobotConfig::default());
-        let table = planned_move_table(&library, limits).unwrap();
-        let policy = policy_for_every_tempo(&library, &table).unwrap();
+        let (policy, limits) = builtin_policy();
         let config = ConductorConfig {
             min_confidence: 1.5,
             ..ConductorConfig::default()

@@ -82,6 +82,9 @@ pub struct FaultSpan {
     pub restarted_ns: Option<u64>,
     /// Whether the robot process was the one faulted (its own timing stopped with it).
     pub robot: bool,
+    /// Whether the sampler was faulted (a stopped sampler shows the robot's states late: it
+    /// takes the newest when it continues).
+    pub sampler: bool,
     /// What the fault was ("SIGKILL", "SIGSTOP", "SIGTERM") and to which process, for the
     /// violations that follow it.
     pub what: (&'static str, &'static str),
@@ -213,9 +216,7 @@ impl Observer {
     /// the newest state when it continues).
     fn robot_or_sampler_faulted(&self, from_ns: u64, until_ns: u64) -> bool {
         self.faults.iter().any(|f| {
-            (f.robot || f.what.1 == "sampler")
-                && from_ns <= f.until_ns + RECOVERY_NS
-                && until_ns >= f.from_ns
+            (f.robot || f.sampler) && from_ns <= f.until_ns + RECOVERY_NS && until_ns >= f.from_ns
         })
     }
 
@@ -545,6 +546,7 @@ mod tests {
             until_ns: 1_000_000,
             restarted_ns: None,
             robot: false,
+            sampler: false,
             what: ("SIGSTOP", "interp"),
         });
         o.command(3, &command(6, 2.5, 3.0), 4_000_000);
@@ -566,6 +568,7 @@ mod tests {
             until_ns: 20_000_000,
             restarted_ns: Some(20_000_000),
             robot: false,
+            sampler: false,
             what: ("SIGKILL", "interp"),
         });
         o.sample(&sample(30, 0.0, 0));
@@ -582,6 +585,7 @@ mod tests {
             until_ns: 900_000_000,
             restarted_ns: None,
             robot: false,
+            sampler: true,
             what: ("SIGSTOP", "sampler"),
         });
         o.sample(&sample(1200, 0.0, fault::LEFT_HOLDING));

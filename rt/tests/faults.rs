@@ -335,6 +335,7 @@ impl Stack {
             until_ns: (f.at + f.ticks) * MS,
             restarted_ns: f.kill.then_some((f.at + f.ticks) * MS),
             robot: f.role.is_none_or(|r| r == Role::Robot),
+            sampler: f.role.is_none_or(|r| r == Role::Sampler),
             what: (
                 if f.kill { "SIGKILL" } else { "SIGSTOP" },
                 f.role.map_or("every process (a VM pause)", Role::name),

@@ -120,13 +120,13 @@ impl FileSource {
         mut source: Box<dyn symphonia::core::io::MediaSource>,
         extension: Option<&str>,
     ) -> Result<Self> {
-        check_wav_channels(&mut source)
-            .map_err(|e| AudioError::Format(format!("{shown}: {e}")))?
-            .map_or(Ok(()), |channels| {
-                Err(AudioError::Format(format!(
-                    "{shown}: its WAV header says {channels} channels: 1 to {MAX_CHANNELS} are supported"
-                )))
-            })?;
+        let bad_channels = check_wav_channels(&mut source)
+            .map_err(|e| AudioError::Format(format!("{shown}: {e}")))?;
+        if let Some(channels) = bad_channels {
+            return Err(AudioError::Format(format!(
+                "{shown}: its WAV header says {channels} channels: 1 to {MAX_CHANNELS} are supported"
+            )));
+        }
         let mss = MediaSourceStream::new(source, Default::default());
         let mut hint = Hint::new();
         if let Some(ext) = extension {

@@ -449,6 +449,7 @@ impl ChaosCmd {
                         until_ns: t,
                         restarted_ns: Some(t),
                         robot: role == Role::Robot,
+                        sampler: role == Role::Sampler,
                         what: (fault.signal_name(), role.subcommand()),
                     }
                 }
@@ -461,6 +462,7 @@ impl ChaosCmd {
                         until_ns: os::monotonic_ns(),
                         restarted_ns: None,
                         robot: role == Role::Robot,
+                        sampler: role == Role::Sampler,
                         what: (fault.signal_name(), role.subcommand()),
                     }
                 }

@@ -202,7 +202,7 @@ impl DanceCmd {
             eprintln!("tactus dance: warning: the interpolator rejected a goal: {r}");
         }
         let report = landing_report(&run, truth.as_deref(), &name);
-        print_summary(&report);
+        print_summary(&report, &config);
         if let Some(path) = &self.report {
             write_atomically(path, &serde_json::to_string_pretty(&report)?)?;
             eprintln!("tactus dance: report written to {}", path.display());
@@ -274,15 +274,17 @@ pub fn read_beats(path: &Path) -> Result<Vec<f64>> {
     Ok(parse_beat_times(&text, &path.display().to_string())?)
 }
 
-fn print_summary(r: &LandingReport) {
+fn print_summary(r: &LandingReport, config: &ConductorConfig) {
     println!(
         "danced {} moves to {} ({:.1} s, {} beats committed)",
         r.moves, r.audio, r.duration_s, r.beats_committed
     );
     if r.moves == 0 {
         println!(
-            "no move was aimed: the tempo never held for 2 s with the tracker sure of the beat \
-             (confidence 0.5 or more), or the music was too short"
+            "no move was aimed: the tempo never held for {:.1} s with the tracker sure of the \
+             beat (confidence {} or more), or the music was too short",
+            config.steady_ticks / 1000.0,
+            config.min_confidence
         );
         return;
     }
