@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what tactus needs on a Debian machine and builds it.
 #   scripts/setup.sh            install system packages + Rust if missing, build release binary
-#   scripts/setup.sh --deps     only install what is missing (used by .ci/run)
+#   scripts/setup.sh --deps     only install what is missing (used by .ci/run and before the tests)
 # Safe to run again: it installs only what is absent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,6 +17,9 @@ missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
+# Node.js runs the live view's test client (tests/view, Foxglove's protocol client from npm);
+# a machine that has node from elsewhere keeps it.
+command -v node >/dev/null 2>&1 || missing+=(nodejs npm)
 if ((${#missing[@]})); then
   sudo=""; [ "$(id -u)" -eq 0 ] || sudo="sudo"
   echo "setup: installing Debian packages: ${missing[*]}"
@@ -35,6 +38,13 @@ if need_rust; then
   curl --proto '=https' --tlsv1.2 -sSf https://sh.rustup.rs | sh -s -- -y --profile minimal --component clippy,rustfmt
   # shellcheck disable=SC1091
   . "$HOME/.cargo/env"
+fi
+
+# The live view's test client (Foxglove's own protocol client and readers, from npm), pinned
+# by its lock file; only when its packages are not there yet.
+if [ ! -d tests/view/node_modules ] || [ tests/view/package-lock.json -nt tests/view/node_modules ]; then
+  echo "setup: installing the view test's client packages (npm ci --prefix tests/view)"
+  npm ci --prefix tests/view --no-audit --no-fund --loglevel=error
 fi
 
 if [ "${1:-}" = "--deps" ]; then

@@ -132,6 +132,7 @@ impl Topic for SampleTopic {
 }
 
 /// Trajectory goals to the interpolator. Buffer 64: goals are rare, none may be lost.
+/// Subscribers: the interpolator, and observers (`tactus chaos`, `tactus view`).
 pub struct GoalTopic;
 impl Topic for GoalTopic {
     type Msg = TrajectoryGoal;
@@ -140,7 +141,7 @@ impl Topic for GoalTopic {
         history: 0,
         buffer: 64,
         publishers: 8,
-        subscribers: 2,
+        subscribers: 4,
     };
 }
 

@@ -33,6 +33,15 @@ impl ModelArgs {
         load_model(&self.source())
     }
 
+    /// The URDF's text: the file named on the command line, or the built-in model's.
+    pub fn urdf_text(&self) -> Result<String> {
+        match &self.urdf {
+            Some(path) => std::fs::read_to_string(path)
+                .with_context(|| format!("reading the URDF {}", path.display())),
+            None => Ok(tactus_sim::model::BUILTIN_URDF.to_string()),
+        }
+    }
+
     /// Loads the configuration named on the command line, or the defaults.
     pub fn config(&self) -> Result<RobotConfig> {
         load_robot_config(&self.source())

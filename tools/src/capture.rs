@@ -23,6 +23,7 @@ use tactus_sim::teacher::{Task, TeacherConfig, demonstrate};
 use crate::args::ModelArgs;
 use tactus_record::{RecordedSample, Recorder};
 use tactus_tasks::hand_poses;
+use tactus_view::{RECORDED_FRAME_EVERY_TICKS, tool_frames};
 
 /// Which arms a capture is about (recorded in the file; every joint is always recorded).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -154,7 +155,9 @@ impl CaptureCmd {
             &[],
             self.force,
         )?
-        .with_samples(&info)?;
+        .with_samples(&info)?
+        .with_robot_description(&self.model.urdf_text()?, 0)?
+        .with_transforms()?;
         let (tx, rx) = crossbeam_channel::unbounded::<JointSample>();
         let stop = Arc::new(AtomicBool::new(false));
         let reader = {
@@ -215,6 +218,9 @@ impl CaptureCmd {
                 hands: hand_poses(&model, &sample),
             };
             recorder.sample(&recorded, time_ns)?;
+            if sample.robot.tick.is_multiple_of(RECORDED_FRAME_EVERY_TICKS) {
+                recorder.transforms(&tool_frames(&model, &sample, time_ns), time_ns)?;
+            }
             let now = os::monotonic_ns();
             if now - last_report > 5_000_000_000 {
                 last_report = now;
@@ -259,6 +265,7 @@ impl CaptureCmd {
     fn capture_teacher(&self, model: &BaxterModel, task: Task) -> Result<()> {
         anyhow::ensure!(self.demos > 0, "--demos must be at least 1");
         let robot = self.model.config()?;
+        let urdf = self.model.urdf_text()?;
         let mut teacher = TeacherConfig::default();
         if let Some(s) = self.demo_seconds {
             anyhow::ensure!(
@@ -288,7 +295,9 @@ impl CaptureCmd {
                 &[("/tactus/gripper_events", GRIPPER_EVENT_SCHEMA)],
                 self.force,
             )?
-            .with_samples(&info)?;
+            .with_samples(&info)?
+            .with_robot_description(&urdf, 0)?
+            .with_transforms()?;
             for (n, state) in demo.samples.iter().enumerate() {
                 let mut sample = state.to_message(0);
                 sample.sequence = n as u64;
@@ -300,6 +309,9 @@ impl CaptureCmd {
                     },
                     time_ns,
                 )?;
+                if state.tick.0.is_multiple_of(RECORDED_FRAME_EVERY_TICKS) {
+                    rec.transforms(&tool_frames(model, &sample, time_ns), time_ns)?;
+                }
                 for p in demo.presses.iter().filter(|p| p.sample == n) {
                     rec.json(
                         "/tactus/gripper_events",

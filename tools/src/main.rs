@@ -22,6 +22,7 @@ mod robots;
 mod stack;
 mod teach;
 mod teach_sim;
+mod view;
 
 use std::process::ExitCode;
 
@@ -84,6 +85,8 @@ enum Command {
     /// Fault campaign: kill, pause and restart the stack's processes under a moving arm and
     /// measure that the arm never jumps or leaves its limits.
     Chaos(chaos::ChaosCmd),
+    /// Watch the running stack live in Foxglove (WebSocket server), robot model included.
+    View(view::ViewCmd),
 }
 
 fn main() -> ExitCode {
@@ -114,6 +117,7 @@ fn main() -> ExitCode {
         Command::Teach(cmd) => cmd.run(),
         Command::Bench(cmd) => cmd.run(),
         Command::Chaos(cmd) => cmd.run(),
+        Command::View(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -59,6 +59,11 @@ pub struct ReplayCmd {
     pub json: bool,
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Serve the replay live to Foxglove (a `tactus view` of the --stack) on ADDR (default
+    /// 127.0.0.1:8765); the built-in simulation has no stack to view.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, requires = "stack",
+          default_missing_value = crate::view::DEFAULT_LISTEN)]
+    pub view: Option<std::net::SocketAddr>,
 }
 
 impl ReplayCmd {
@@ -67,6 +72,14 @@ impl ReplayCmd {
         // Ctrl-C / SIGTERM end the replay between ticks: on a running stack its motion is
         // cancelled at once (the arm stops within its limits) rather than left to its lease.
         tactus_rt::os::install_termination_handler();
+        let _view = match &self.stack {
+            Some(prefix) => crate::view::ViewOption { view: self.view }.start(
+                prefix,
+                &self.model.source(),
+                false,
+            )?,
+            None => None,
+        };
         let report = self.execute()?;
         if let Some(path) = &self.report {
             crate::dance::write_atomically(path, &serde_json::to_string_pretty(&report)?)?;

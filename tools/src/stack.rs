@@ -221,6 +221,8 @@ pub struct UpArgs {
     pub print_stack_config: bool,
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub view: crate::view::ViewOption,
 }
 
 impl UpArgs {
@@ -251,6 +253,7 @@ pub fn run_up(args: &UpArgs) -> Result<()> {
     }
     os::install_termination_handler();
     let supervisor = Supervisor::start(&Supervisor::current_exe()?, &config, ChildOutput::Inherit)?;
+    let _view = args.view.start(&config.prefix, &config.model, false)?;
     let mode = if config.realtime() {
         "real time"
     } else {

@@ -54,6 +54,14 @@ pub enum DanceError {
     /// The recording failed.
     #[error(transparent)]
     Record(#[from] RecordError),
+    /// The URDF named for the robot could not be read (for the recording's robot description).
+    #[error("reading the URDF {}: {source}", path.display())]
+    Urdf {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: std::io::Error,
+    },
     /// SIGINT/SIGTERM arrived.
     #[error("interrupted")]
     Interrupted,
@@ -118,10 +126,9 @@ pub struct DanceOutcome {
     pub recorded_messages: Option<u64>,
 }
 
-/// JSON schema of the `/tactus/beats` channel.
-pub const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type":"number"},"emit_s":{"type":"number"},"bpm":{"type":"number"},"confidence":{"type":"number"}}}"#;
-/// JSON schema of the `/tactus/moves` channel.
-pub const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"beat_s":{"type":"number"},"bpm":{"type":"number"},"arrival_s":{"type":"number"}}}"#;
+/// The recording's beat and move channels: the live view's (`tactus view`), so one Foxglove
+/// layout opens both.
+pub use tactus_record::channels::{BEAT_SCHEMA, BEATS_TOPIC, MOVE_SCHEMA, MOVES_TOPIC};
 
 /// Dances `conductor` to `music` on a stack of its own (started here and stopped before this
 /// returns, however it returns); `on_move` hears of every move as it is chosen.
@@ -132,15 +139,24 @@ pub fn dance(
     on_move: &mut dyn FnMut(&MoveEvent<'_>),
 ) -> Result<DanceOutcome, DanceError> {
     let mut recorder = match &setup.recording {
-        Some(path) => Some(Recorder::create(
-            path,
-            tactus_ipc::joint_names().to_vec(),
-            &[
-                ("/tactus/beats", BEAT_SCHEMA),
-                ("/tactus/moves", MOVE_SCHEMA),
-            ],
-            setup.replace_recording,
-        )?),
+        Some(path) => {
+            let urdf = match &setup.model.urdf {
+                Some(file) => std::fs::read_to_string(file).map_err(|source| DanceError::Urdf {
+                    path: file.clone(),
+                    source,
+                })?,
+                None => tactus_sim::model::BUILTIN_URDF.to_string(),
+            };
+            Some(
+                Recorder::create(
+                    path,
+                    tactus_ipc::joint_names().to_vec(),
+                    &[(BEATS_TOPIC, BEAT_SCHEMA), (MOVES_TOPIC, MOVE_SCHEMA)],
+                    setup.replace_recording,
+                )?
+                .with_robot_description(&urdf, 0)?,
+            )
+        }
         None => None,
     };
     let realtime = matches!(music, Music::Live(_));
@@ -262,7 +278,7 @@ impl Log<'_> {
         self.run.beats.push((beat.time_s, beat.emit_s, bpm));
         if let Some(rec) = self.recorder.as_deref_mut() {
             rec.json(
-                "/tactus/beats",
+                BEATS_TOPIC,
                 time_ns,
                 &serde_json::json!({"beat_s": beat.time_s, "emit_s": beat.emit_s, "bpm": bpm, "confidence": beat.confidence}),
             )?;
@@ -299,12 +315,13 @@ impl Log<'_> {
             let Some(arrival) = m.arrival_tick else { break };
             if let Some(rec) = self.recorder.as_deref_mut() {
                 rec.json(
-                    "/tactus/moves",
+                    MOVES_TOPIC,
                     time_ns,
                     &serde_json::json!({
                         "from": conductor.pose_name(m.from), "to": conductor.pose_name(m.to),
                         "beat_s": (m.beat_tick - zero) / 1000.0, "bpm": m.bpm,
                         "arrival_s": (arrival as f64 - zero) / 1000.0,
+                        "landing_error_ms": arrival as f64 - m.beat_tick,
                     }),
                 )?;
             }

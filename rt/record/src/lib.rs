@@ -10,7 +10,10 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use foxglove::schemas::FrameTransforms;
 use tactus_ipc::{JointSample, NUM_JOINTS};
+
+pub mod channels;
 
 /// What went wrong writing or reading a recording; each names the file.
 #[derive(Debug, thiserror::Error)]
@@ -69,7 +72,7 @@ pub fn partial_path(path: &Path) -> PathBuf {
 pub type Result<T, E = RecordError> = std::result::Result<T, E>;
 
 /// `sensor_msgs/msg/JointState` with its dependencies, in the `ros2msg` schema format.
-const JOINT_STATE_SCHEMA: &str = "std_msgs/Header header\nstring[] name\nfloat64[] position\n\
+pub const JOINT_STATE_SCHEMA: &str = "std_msgs/Header header\nstring[] name\nfloat64[] position\n\
 float64[] velocity\nfloat64[] effort\n\
 ================================================================================\n\
 MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n\
@@ -249,6 +252,7 @@ pub struct Recorder {
     names: Vec<String>,
     joints: u16,
     samples: Option<u16>,
+    transforms: Option<u16>,
     json: BTreeMap<&'static str, u16>,
     sequence: u32,
     messages: u64,
@@ -287,13 +291,18 @@ impl Recorder {
         let mut writer = mcap::Writer::new(BufWriter::new(file)).map_err(mcap_err)?;
         let schema = writer
             .add_schema(
-                "sensor_msgs/msg/JointState",
+                channels::JOINT_STATE_SCHEMA_NAME,
                 "ros2msg",
                 JOINT_STATE_SCHEMA.as_bytes(),
             )
             .map_err(mcap_err)?;
         let joints = writer
-            .add_channel(schema, "/joint_states", "cdr", &BTreeMap::new())
+            .add_channel(
+                schema,
+                channels::JOINT_STATES_TOPIC,
+                "cdr",
+                &BTreeMap::new(),
+            )
             .map_err(mcap_err)?;
         let mut json = BTreeMap::new();
         for (topic, schema_text) in json_topics {
@@ -315,6 +324,7 @@ impl Recorder {
             names: joint_names,
             joints,
             samples: None,
+            transforms: None,
             json,
             sequence: 0,
             messages: 0,
@@ -380,6 +390,66 @@ impl Recorder {
         let data = sample_cdr(r);
         self.write(channel, time_ns, &data)?;
         self.joint_state(&r.sample, time_ns)
+    }
+
+    /// Adds the robot's URDF on [`channels::ROBOT_DESCRIPTION_TOPIC`] (written once, at
+    /// `time_ns`), so Foxglove's URDF layer draws the robot that was recorded.
+    pub fn with_robot_description(mut self, urdf: &str, time_ns: u64) -> Result<Recorder> {
+        let schema = self
+            .writer
+            .add_schema(
+                channels::STRING_SCHEMA_NAME,
+                "ros2msg",
+                channels::STRING_SCHEMA.as_bytes(),
+            )
+            .map_err(|e| self.mcap_error(e))?;
+        let channel = self
+            .writer
+            .add_channel(
+                schema,
+                channels::ROBOT_DESCRIPTION_TOPIC,
+                "cdr",
+                &BTreeMap::new(),
+            )
+            .map_err(|e| self.mcap_error(e))?;
+        self.write(channel, time_ns, &channels::string_cdr(urdf))?;
+        Ok(self)
+    }
+
+    /// Adds [`channels::TRANSFORMS_TOPIC`] (`foxglove.FrameTransforms`, protobuf) for
+    /// [`Recorder::transforms`].
+    pub fn with_transforms(mut self) -> Result<Recorder> {
+        use foxglove::Encode;
+        let schema = FrameTransforms::get_schema().expect("Foxglove's own types have schemas");
+        let id = self
+            .writer
+            .add_schema(&schema.name, &schema.encoding, &schema.data)
+            .map_err(|e| self.mcap_error(e))?;
+        let channel = self
+            .writer
+            .add_channel(
+                id,
+                channels::TRANSFORMS_TOPIC,
+                &FrameTransforms::get_message_encoding(),
+                &BTreeMap::new(),
+            )
+            .map_err(|e| self.mcap_error(e))?;
+        self.transforms = Some(channel);
+        Ok(self)
+    }
+
+    /// Records tool frames on [`channels::TRANSFORMS_TOPIC`].
+    pub fn transforms(&mut self, transforms: &FrameTransforms, time_ns: u64) -> Result<()> {
+        use foxglove::Encode;
+        let channel = self.transforms.ok_or_else(|| RecordError::NoChannel {
+            path: self.path.clone(),
+            topic: channels::TRANSFORMS_TOPIC.into(),
+        })?;
+        let mut data = Vec::with_capacity(transforms.encoded_len().unwrap_or(256));
+        transforms
+            .encode(&mut data)
+            .expect("a Vec grows to take any protobuf message");
+        self.write(channel, time_ns, &data)
     }
 
     /// Records a JSON message on one of the JSON topics.

@@ -109,6 +109,8 @@ pub struct DanceCmd {
     pub tracker: TrackerArgs,
     #[command(flatten)]
     pub model: ModelArgs,
+    #[command(flatten)]
+    pub view: crate::view::ViewOption,
 }
 
 impl DanceCmd {
@@ -185,6 +187,7 @@ impl DanceCmd {
             let opener = self.source_opener();
             Music::Live(Box::new(move || opener().map_err(Into::into)))
         };
+        let _view = self.view.start(&setup.prefix, &setup.model, false)?;
         let quiet = self.quiet;
         let outcome = dance(&setup, conductor, music, &mut |m| {
             if !quiet {

@@ -66,6 +66,11 @@ pub struct TeachCmd {
     pub prefix: String,
     #[command(flatten)]
     pub model: ModelArgs,
+    /// Serve the stack live to Foxglove while teaching (a `tactus view` of --prefix) on ADDR
+    /// (default 127.0.0.1:8765); the simulated teacher (--teacher) has no stack to view.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, conflicts_with = "teacher",
+          default_missing_value = crate::view::DEFAULT_LISTEN)]
+    pub view: Option<std::net::SocketAddr>,
 }
 
 impl TeachCmd {
@@ -80,6 +85,12 @@ impl TeachCmd {
             .with_context(|| format!("creating {}", self.dir.display()))?;
         let model = self.model.model()?;
         let robot = self.model.config()?;
+        // Quiet: its messages would tear the terminal UI.
+        let _view = crate::view::ViewOption { view: self.view }.start(
+            &self.prefix,
+            &self.model.source(),
+            true,
+        )?;
         let (sample_tx, sample_rx) = crossbeam_channel::bounded::<Sampled>(200_000);
         let (msg_tx, msg_rx) = crossbeam_channel::unbounded::<Msg>();
         let (record_tx, record_rx) = crossbeam_channel::unbounded::<u64>();
