@@ -58,9 +58,22 @@ fn lockstep_capture_records_every_sample_and_damage_is_reported() {
     let stats: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("s.json")).unwrap()).unwrap();
     assert_eq!(stats["samples"], 30_000);
+    // The live view's channels too: the robot, and the tool frames at 100 Hz.
+    let bytes = std::fs::read(dir.join("c.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let count = |topic: &str| {
+        let (id, _) = summary
+            .channels
+            .iter()
+            .find(|(_, c)| c.topic == topic)
+            .unwrap_or_else(|| panic!("no channel {topic}"));
+        summary.stats.as_ref().unwrap().channel_message_counts[id]
+    };
+    assert_eq!(count("/robot_description"), 1);
+    assert_eq!(count("/tf"), 3_000);
+    assert_eq!(count("/joint_states"), 30_000);
 
     // Cut the file: what was complete is still read, and the damage is named.
-    let bytes = std::fs::read(dir.join("c.mcap")).unwrap();
     std::fs::write(dir.join("cut.mcap"), &bytes[..bytes.len() / 2]).unwrap();
     let (cut, out) = inspect(&dir, "cut.mcap");
     let n = cut["samples"].as_u64().unwrap();

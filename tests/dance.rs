@@ -168,12 +168,37 @@ fn real_time_dance_runs_to_a_file_played_at_real_speed() {
             "report.json",
             "--no-plot",
             "-q",
+            "--view",
+            "127.0.0.1:0",
         ],
     );
     assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("live view of stack"),
+        "--view says where: {}",
+        text(&o)
+    );
     let r = report(&dir);
     assert!(r["moves"].as_u64().unwrap() >= 1, "{r}");
-    assert!(std::fs::metadata(dir.join("dance.mcap")).unwrap().len() > 100_000);
+    let mcap = std::fs::read(dir.join("dance.mcap")).unwrap();
+    assert!(mcap.len() > 100_000);
+    // The live view's channel names, so one Foxglove layout opens the recording too.
+    let summary = mcap::Summary::read(&mcap).unwrap().unwrap();
+    let mut topics: Vec<&str> = summary
+        .channels
+        .values()
+        .map(|c| c.topic.as_str())
+        .collect();
+    topics.sort();
+    assert_eq!(
+        topics,
+        [
+            "/joint_states",
+            "/robot_description",
+            "/tactus/beats",
+            "/tactus/moves"
+        ]
+    );
 }
 
 #[test]

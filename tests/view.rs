@@ -18,7 +18,7 @@ use tactus_sim::poses::named_pose;
 use tactus_sim::{BaxterModel, Tool};
 
 mod common;
-use common::lockstep::{Proc, libc_kill, paused_stack, spawn, unique_prefix};
+use common::lockstep::{Proc, libc_kill, paused_stack, start_paused, unique_prefix};
 
 const CLIENT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/view/client.mjs");
 
@@ -437,15 +437,7 @@ fn clients_that_stall_or_leave_cost_neither_the_stack_nor_the_view() {
     let ticks = 8_000u64;
     let prefix = unique_prefix("view-stall");
     let dir = common::scratch("view", "stall");
-    let _up = spawn(&[
-        "up",
-        "--lockstep",
-        "--paused",
-        "--prefix",
-        &prefix,
-        "--ticks",
-        &ticks.to_string(),
-    ]);
+    let _up = start_paused(&prefix, ticks, &[]);
     let (view, port) = start_view(&prefix, &["--rate", "1000"]);
     let view_pid = view.0.as_ref().unwrap().id();
     let mut stalled = Client::start(port, &["--stall", "--max-seconds", "600"]);
@@ -470,20 +462,10 @@ fn clients_that_stall_or_leave_cost_neither_the_stack_nor_the_view() {
     assert!(capture.status.success(), "{}", common::text(&capture));
     let figures: Value = serde_json::from_slice(&std::fs::read(&stats).unwrap()).unwrap();
     assert_eq!(figures["lost"], 0, "the capture lost samples: {figures}");
-    let leaving = leaving.finish();
-    assert_eq!(
-        leaving.last().unwrap()["reason"],
-        "disconnect-after",
-        "{:?}",
-        leaving.last()
-    );
-    let reading = reading.finish();
-    assert_eq!(
-        reading.last().unwrap()["reason"],
-        "tick",
-        "{:?}",
-        reading.last()
-    );
+    for (client, why) in [(leaving, "disconnect-after"), (reading, "tick")] {
+        let seen = client.finish();
+        assert_eq!(seen.last().unwrap()["reason"], why, "{:?}", seen.last());
+    }
     // The stalled client is still connected and the view still up, its memory bounded by the
     // SDK's per-client outbox (1024 messages) however far the stalled client fell behind.
     stalled.take();
@@ -516,22 +498,12 @@ fn up_with_view_serves_its_stack_and_a_taken_port_is_a_clear_error() {
     let free = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let port = free.local_addr().unwrap().port();
     drop(free);
-    let _up = spawn(&[
-        "up",
-        "--lockstep",
-        "--paused",
-        "--ticks",
-        "100",
-        "--prefix",
-        &prefix,
-        "--view",
-        &format!("127.0.0.1:{port}"),
-    ]);
+    let _up = start_paused(&prefix, 100, &["--view", &format!("127.0.0.1:{port}")]);
     // `up` returns from starting the view only once it listens; the client may still be
     // early by the stack's own start, so it tries for a while.
     let end = Instant::now() + Duration::from_secs(30);
     loop {
-        let mut client = Client::start(port, &["--max-seconds", "2"]);
+        let client = Client::start(port, &["--max-seconds", "2"]);
         let seen = client.finish_or_error();
         if let Some(channels) = seen.iter().find(|v| v["kind"] == "channels") {
             let server = seen.iter().find(|v| v["kind"] == "server").unwrap();

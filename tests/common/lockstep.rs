@@ -160,18 +160,24 @@ impl Driver {
 pub fn paused_stack(name: &str, ticks: u64, extra: &[&str]) -> (Driver, Proc) {
     let prefix = unique_prefix(name);
     let mut driver = Driver::new(&prefix);
+    let up = start_paused(&prefix, ticks, extra);
+    driver.wait_command(0);
+    (driver, up)
+}
+
+/// Starts `tactus up --lockstep --paused` of `ticks` on `prefix`, then `extra`, for a driver
+/// of the test's choosing (a `Driver`, or `tactus capture --lockstep`).
+pub fn start_paused(prefix: &str, ticks: u64, extra: &[&str]) -> Proc {
     let ticks = ticks.to_string();
     let mut args = vec![
         "up",
         "--lockstep",
         "--paused",
         "--prefix",
-        &prefix,
+        prefix,
         "--ticks",
         &ticks,
     ];
     args.extend_from_slice(extra);
-    let up = spawn(&args);
-    driver.wait_command(0);
-    (driver, up)
+    spawn(&args)
 }

@@ -45,7 +45,8 @@ pub struct ViewCmd {
     /// machine that reaches it watch (Foxglove's protocol has no authentication).
     #[arg(long, value_name = "ADDR", default_value = DEFAULT_LISTEN)]
     pub listen: SocketAddr,
-    /// Joint states and tool frames per second (1 to 1000; 1000 is every sample).
+    /// Joint states and tool frames per second (1 to 1000; 1000 is every sample; sent every
+    /// round(1000 / HZ) robot ticks).
     #[arg(long, value_name = "HZ", default_value_t = 100,
           value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub rate: u32,
@@ -83,7 +84,7 @@ impl ViewCmd {
         let mut view = View::start(ViewConfig {
             prefix: self.prefix.clone(),
             listen: self.listen,
-            joint_every_ticks: u64::from(1000 / self.rate),
+            joint_every_ticks: (1000.0 / f64::from(self.rate)).round() as u64,
             urdf,
             model,
             package_path,
@@ -175,6 +176,12 @@ impl ViewOption {
             bail!(
                 "tactus view for --view {listen} did not start ({status}): is the port in use? \
                  (`tactus view --listen {listen}` says why)"
+            );
+        }
+        if !quiet {
+            eprintln!(
+                "tactus: live view of stack {prefix:?} at {} (Foxglove: open connection)",
+                line.trim().trim_start_matches("listening on ")
             );
         }
         Ok(Some(ViewProcess(child)))
