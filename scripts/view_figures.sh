@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The live view's figures, measured side by side in one run on this machine:
 #   scripts/view_figures.sh [OUT_DIR] [SECONDS]      (default: view-figures/, 20 s per phase)
+#   FIFO=80 scripts/view_figures.sh …                the stack's loops at SCHED_FIFO 80 (root)
 # 1. added latency from a sample leaving the sampler to its WebSocket frame at the client
 #    (joint states; the header stamp is the sampler's publish time), p50/p99, at 100 Hz and
 #    at 1 kHz, with the client of tests/view (Foxglove's own protocol client, node);
@@ -35,31 +36,30 @@ phase() {
   port=$(sed -n 's/.*:\([0-9]*\)$/\1/p' "$out/$name.view.out" | head -1)
   local before after hz
   before=$(cpu_ticks "$view")
-  node tests/view/client.mjs "ws://127.0.0.1:$port" --max-seconds "$secs" > "$out/$name.client.jsonl"
+  node tests/view/client.mjs "ws://127.0.0.1:$port" --max-seconds "$secs" --summary > "$out/$name.client.jsonl"
   after=$(cpu_ticks "$view")
   hz=$(getconf CLK_TCK)
   kill "$view"; wait "$view" 2>/dev/null || true
   python3 - "$out/$name.client.jsonl" "$before" "$after" "$hz" "$secs" "$name" <<'PY' | tee -a "$out/summary.txt"
 import json, sys
 path, before, after, hz, secs, name = sys.argv[1:]
-lat, count = [], 0
-for line in open(path):
-    m = json.loads(line)
-    if m.get("kind") == "message" and m["topic"] == "/joint_states":
-        s = m["value"]["header"]["stamp"]
-        lat.append((int(m["recv_ns"]) - (s["sec"] * 10**9 + s["nanosec"])) / 1e3)
-        count += 1
-lat.sort()
+summary = next(m for m in map(json.loads, open(path)) if m.get("kind") == "summary")
+lat = summary["latency_us"]
+count = len(lat)
 pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))]
 cpu = (int(after) - int(before)) / int(hz) / float(secs) * 100
-print(f"{name}: {count} joint states ({count / float(secs):.0f}/s), added latency p50 {pick(0.5):.0f} us, "
-      f"p99 {pick(0.99):.0f} us, max {lat[-1]:.0f} us; view CPU {cpu:.1f} % of a core")
+print(f"{name}: {count} joint states received ({count / float(secs):.0f}/s), added latency p50 {pick(0.5):.0f} us, "
+      f"p99 {pick(0.99):.0f} us, max {lat[-1]:.0f} us; view CPU {cpu:.1f} % of a core; "
+      f"all received: {summary['counts']}")
 PY
+  sed -n 's/^tactus view: done: /  the view: /p' "$out/$name.view.err" | tee -a "$out/summary.txt"
 }
 
 echo "== 1, 2: latency and CPU of the view (stack in real time)" | tee "$out/summary.txt"
 prefix=tactus-viewfig-$$
-"$bin" up --realtime --prefix "$prefix" > "$out/up.log" 2>&1 &
+fifo=()
+[ -n "${FIFO:-}" ] && fifo=(--fifo "$FIFO")
+"$bin" up --realtime "${fifo[@]}" --prefix "$prefix" > "$out/up.log" 2>&1 &
 pids+=($!)
 sleep 2
 phase "$prefix" 100 view-100hz
@@ -68,8 +68,8 @@ kill "${pids[0]}"; wait "${pids[0]}" 2>/dev/null || true
 pids=()
 
 echo "== 3: tactus jitter --ipc without and with a viewer at 1 kHz" | tee -a "$out/summary.txt"
-"$bin" jitter --ipc --duration "$secs" --json --prefix "$prefix-a" > "$out/jitter-alone.json"
-"$bin" jitter --ipc --duration "$secs" --json --prefix "$prefix-b" > "$out/jitter-viewed.json" &
+"$bin" jitter --ipc "${fifo[@]}" --duration "$secs" --json --prefix "$prefix-a" > "$out/jitter-alone.json"
+"$bin" jitter --ipc "${fifo[@]}" --duration "$secs" --json --prefix "$prefix-b" > "$out/jitter-viewed.json" &
 jit=$!
 sleep 1
 phase "$prefix-b" 1000 view-during-jitter > /dev/null

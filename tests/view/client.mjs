@@ -4,6 +4,7 @@
 // as the Foxglove app reads them) and protobufjs (Foxglove's protobuf schemas).
 //
 //   node client.mjs URL [--stop-after-tick T] [--max-seconds S] [--disconnect-after N] [--stall]
+//                       [--summary]
 //
 // Prints one JSON object per line on stdout: {"kind":"server"} (server info), {"kind":
 // "channels"} (what was advertised), {"kind":"subscribed"}, then {"kind":"message"} for each
@@ -35,6 +36,12 @@ const stopAfterTick = option("--stop-after-tick", Infinity);
 const maxSeconds = option("--max-seconds", 60);
 const disconnectAfter = option("--disconnect-after", Infinity);
 const stall = args.includes("--stall");
+// --summary: print no messages, only at the end the count per topic and, for joint states,
+// the added latency (receive time − the header stamp, the sampler's publish time) [µs],
+// sorted: a light client for measuring (scripts/view_figures.sh).
+const summary = args.includes("--summary");
+const counts = {};
+const latencyUs = [];
 
 const nowNs = () => BigInt(Math.round((performance.timeOrigin + performance.now()) * 1e6));
 const say = (obj) =>
@@ -57,6 +64,10 @@ let ended = false;
 function end(reason, code = 0) {
   if (ended) return;
   ended = true;
+  if (summary) {
+    latencyUs.sort((a, b) => a - b);
+    say({ kind: "summary", counts, latency_us: latencyUs });
+  }
   say({ kind: "end", reason, received });
   client.close();
   // Let stdout drain before leaving.
@@ -116,7 +127,15 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
   const value = channel.decode(bytes);
   received += 1;
-  say({ kind: "message", topic: channel.topic, recv_ns: recv, log_ns: timestamp, value });
+  if (summary) {
+    counts[channel.topic] = (counts[channel.topic] ?? 0) + 1;
+    if (channel.topic === "/joint_states") {
+      const stamp = BigInt(value.header.stamp.sec) * 1000000000n + BigInt(value.header.stamp.nanosec);
+      latencyUs.push(Number(recv - stamp) / 1000);
+    }
+  } else {
+    say({ kind: "message", topic: channel.topic, recv_ns: recv, log_ns: timestamp, value });
+  }
   if (received >= disconnectAfter) {
     end("disconnect-after");
   } else if (channel.topic === "/joint_states" && origin !== null) {

@@ -104,7 +104,7 @@ impl ViewCmd {
         let verbose = self.verbose;
         view.run(
             || os::termination_requested() || end.is_some_and(|e| std::time::Instant::now() >= e),
-            Duration::from_millis(1),
+            Duration::from_micros(250),
             |c| {
                 if verbose {
                     eprintln!(
