@@ -694,31 +694,30 @@ mod tests {
             LOOP_TOPIC,
             LOG_TOPIC,
         ];
-        let mut named = Vec::new();
-        for (id, panel) in layout["configById"].as_object().unwrap() {
-            for path in panel["paths"].as_array().into_iter().flatten() {
-                let value = path["value"].as_str().unwrap();
-                let topic = value.split(['.', '{']).next().unwrap();
-                named.push((id.clone(), topic.to_string()));
-            }
-            for key in ["topic", "jointStatesTopic", "topicToRender"] {
-                for layer in panel["layers"]
-                    .as_object()
-                    .into_iter()
-                    .flat_map(|l| l.values())
-                {
-                    if let Some(t) = layer[key].as_str().filter(|t| !t.is_empty()) {
-                        named.push((id.clone(), t.to_string()));
+        // Every topic a panel reads: plot series (`/topic.field…`), layer and panel topics.
+        fn walk(v: &serde_json::Value, named: &mut Vec<String>) {
+            match v {
+                serde_json::Value::Object(m) => {
+                    for (k, v) in m {
+                        if let (true, Some(s)) = (
+                            ["value", "topic", "jointStatesTopic", "topicToRender"]
+                                .contains(&k.as_str()),
+                            v.as_str(),
+                        ) {
+                            named.push(s.split(['.', '{']).next().unwrap().to_string());
+                        }
+                        walk(v, named);
                     }
                 }
-                if let Some(t) = panel[key].as_str() {
-                    named.push((id.clone(), t.to_string()));
-                }
+                serde_json::Value::Array(a) => a.iter().for_each(|v| walk(v, named)),
+                _ => {}
             }
         }
+        let mut named = Vec::new();
+        walk(&layout, &mut named);
         assert!(named.len() > 20, "{named:?}");
-        for (panel, topic) in &named {
-            assert!(served.contains(&topic.as_str()), "{panel} reads {topic}");
+        for topic in &named {
+            assert!(served.contains(&topic.as_str()), "the layout reads {topic}");
         }
         for topic in [
             JOINT_STATES_TOPIC,
@@ -727,10 +726,7 @@ mod tests {
             MOVES_TOPIC,
             LOG_TOPIC,
         ] {
-            assert!(
-                named.iter().any(|(_, t)| t == topic),
-                "the layout shows {topic}"
-            );
+            assert!(named.iter().any(|t| t == topic), "the layout shows {topic}");
         }
     }
 
