@@ -51,11 +51,29 @@ fn every_subcommand_has_help() {
         vec!["learn", "--help"],
         vec!["replay", "--help"],
         vec!["teach", "--help"],
+        vec!["view", "--help"],
     ] {
         let o = tactus(&args);
         assert!(o.status.success(), "{args:?}: {}", stderr(&o));
         assert!(stdout(&o).contains("Usage"), "{args:?}");
     }
+}
+
+/// `--view` needs a stack to view: the built-in simulations have none, and say so.
+#[test]
+fn view_options_name_what_they_need() {
+    let o = tactus(&["replay", "model-dir", "--view"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--stack"), "{}", stderr(&o));
+    let o = tactus(&["teach", "--teacher", "pick-and-place", "--view"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--teacher"), "{}", stderr(&o));
+    let o = tactus(&["view", "--rate", "0"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--rate"), "{}", stderr(&o));
+    let o = tactus(&["view", "--listen", "localhost"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--listen"), "{}", stderr(&o));
 }
 
 #[test]
