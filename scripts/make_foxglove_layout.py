@@ -92,87 +92,43 @@ log = fl.LogPanel(
     config=fl.LogConfig(topic_to_render="/tactus/log", min_log_level=1),
 )
 
+def split(direction, *items):
+    """A split container of (proportion, content) items."""
+    return fl.SplitContainer(
+        direction=direction,
+        items=[fl.SplitItem(proportion=p, content=c) for p, c in items],
+    )
+
+
+arms = split(
+    "row",
+    (1, plot("Left arm [rad]", [(f"/joint_states.position[{i}]", n) for i, n in enumerate(LEFT)])),
+    (1, plot("Right arm [rad]", [(f"/joint_states.position[{i + 7}]", n) for i, n in enumerate(RIGHT)])),
+)
+beats = plot(
+    "Beats: tempo and confidence",
+    [("/tactus/beats.bpm", "tempo [BPM]"), ("/tactus/beats.confidence", "confidence")],
+)
+landing = plot(
+    "Moves: landing error (arrival - beat) [ms]",
+    [("/tactus/moves.landing_error_ms", "landing error [ms]")],
+)
+loops = plot(
+    "Loops: lateness per 100 ms, missed ticks",
+    [
+        ('/tactus/loop{process=="sampler"}.lateness_us_max', "sampler max [us]"),
+        ('/tactus/loop{process=="interp"}.lateness_us_max', "interp max [us]"),
+        ('/tactus/loop{process=="robot"}.lateness_us_max', "robot max [us]"),
+        ('/tactus/loop{process=="sampler"}.missed_ticks', "sampler missed"),
+        ('/tactus/loop{process=="interp"}.missed_ticks', "interp missed"),
+    ],
+)
 layout = fl.Layout(
-    content=fl.SplitContainer(
-        direction="row",
-        items=[
-            fl.SplitItem(
-                proportion=45,
-                content=fl.SplitContainer(
-                    direction="column",
-                    items=[
-                        fl.SplitItem(proportion=70, content=baxter),
-                        fl.SplitItem(proportion=30, content=log),
-                    ],
-                ),
-            ),
-            fl.SplitItem(
-                proportion=55,
-                content=fl.SplitContainer(
-                    direction="column",
-                    items=[
-                        fl.SplitItem(
-                            proportion=40,
-                            content=fl.SplitContainer(
-                                direction="row",
-                                items=[
-                                    fl.SplitItem(
-                                        proportion=1,
-                                        content=plot(
-                                            "Left arm [rad]",
-                                            [(f"/joint_states.position[{i}]", n) for i, n in enumerate(LEFT)],
-                                        ),
-                                    ),
-                                    fl.SplitItem(
-                                        proportion=1,
-                                        content=plot(
-                                            "Right arm [rad]",
-                                            [(f"/joint_states.position[{i + 7}]", n) for i, n in enumerate(RIGHT)],
-                                        ),
-                                    ),
-                                ],
-                            ),
-                        ),
-                        fl.SplitItem(
-                            proportion=20,
-                            content=plot(
-                                "Beats: tempo and confidence",
-                                [("/tactus/beats.bpm", "tempo [BPM]"), ("/tactus/beats.confidence", "confidence")],
-                            ),
-                        ),
-                        fl.SplitItem(
-                            proportion=40,
-                            content=fl.SplitContainer(
-                                direction="row",
-                                items=[
-                                    fl.SplitItem(
-                                        proportion=1,
-                                        content=plot(
-                                            "Moves: landing error (arrival - beat) [ms]",
-                                            [("/tactus/moves.landing_error_ms", "landing error [ms]")],
-                                        ),
-                                    ),
-                                    fl.SplitItem(
-                                        proportion=1,
-                                        content=plot(
-                                            "Loops: lateness per 100 ms, missed ticks",
-                                            [
-                                                ('/tactus/loop{process=="sampler"}.lateness_us_max', "sampler max [us]"),
-                                                ('/tactus/loop{process=="interp"}.lateness_us_max', "interp max [us]"),
-                                                ('/tactus/loop{process=="robot"}.lateness_us_max', "robot max [us]"),
-                                                ('/tactus/loop{process=="sampler"}.missed_ticks', "sampler missed"),
-                                                ('/tactus/loop{process=="interp"}.missed_ticks', "interp missed"),
-                                            ],
-                                        ),
-                                    ),
-                                ],
-                            ),
-                        ),
-                    ],
-                ),
-            ),
-        ],
-    ),
+    content=split(
+        "row",
+        (45, split("column", (70, baxter), (30, log))),
+        (55, split("column", (40, arms), (20, beats), (40, split("row", (1, landing), (1, loops))))),
+    )
 )
 
 # The app's panel ids of the API's panel types.
