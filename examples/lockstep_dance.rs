@@ -6,7 +6,7 @@
 //! `cargo build -p tactus && cargo run --example lockstep_dance`
 
 use tactus_beat::source::FileSource;
-use tactus_dance::{DanceSetup, Music, dance};
+use tactus_dance::{DanceEvent, DanceSetup, Music, dance};
 use tactus_learners::conductor::{Conductor, ConductorConfig};
 use tactus_learners::dance::{PoseLibrary, planned_move_table, policy_for_every_tempo};
 use tactus_learners::landing::{landing_report, parse_beat_times};
@@ -33,11 +33,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         replace_recording: false,
     };
     let music = Music::Lockstep(Box::new(FileSource::open(std::path::Path::new(CLIP))?));
-    let outcome = dance(&setup, conductor, music, &mut |m| {
-        println!(
-            "move {}: {} → {} on the beat at {:.3} s",
-            m.number, m.from, m.to, m.beat_s
-        );
+    let outcome = dance(&setup, conductor, music, &mut |event| {
+        if let DanceEvent::Move(m) = event {
+            println!(
+                "move {}: {} → {} on the beat at {:.3} s",
+                m.number, m.from, m.to, m.beat_s
+            );
+        }
     })?;
     let truth = parse_beat_times(BEATS, "funk_100-108.beats")?;
     let report = landing_report(&outcome.run, Some(&truth), "funk_100-108.wav");

@@ -6,6 +6,7 @@
 //! else of tactus.
 
 pub mod bus;
+pub mod clock;
 pub mod limits;
 pub mod messages;
 pub mod robot;

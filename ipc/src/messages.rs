@@ -1,12 +1,16 @@
 //! The messages tactus processes exchange over iceoryx2: `#[repr(C)]`, fixed-size, no pointers
 //! or heap, each with a format version, a tick number and a `CLOCK_MONOTONIC` timestamp.
+//! Every message is also [`Pod`] (no padding, any bit pattern valid: enums travel as integers),
+//! so its bytes are its wire form: a bridge to another host sends them as they are, and a
+//! receiver checks length and version before taking them.
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::vocab::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side};
 
 /// Version of the message layouts below; bumped on any change so a bridge or recorder can tell.
-pub const MESSAGE_VERSION: u16 = 3;
+pub const MESSAGE_VERSION: u16 = 4;
 
 /// Most timed waypoints one [`TrajectoryGoal`] can carry.
 pub const MAX_WAYPOINTS: usize = 64;
@@ -15,11 +19,11 @@ pub const MAX_WAYPOINTS: usize = 64;
 pub const MAX_BEATS: usize = 8;
 
 /// Length of the human-readable text of a [`GoalStatus`].
-pub const STATUS_TEXT_LEN: usize = 120;
+pub const STATUS_TEXT_LEN: usize = 128;
 
 /// When something happened: the control tick and the monotonic clock.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Pod, Zeroable)]
 pub struct Stamp {
     /// Control tick (the robot's 1 ms step count; in lockstep the only clock).
     pub tick: u64,
@@ -102,7 +106,7 @@ pub mod fault {
 /// The robot's state at one tick. The robot (simulator or hardware backend) publishes it on the
 /// robot-state service; the sampler re-stamps it and publishes it as the stack's sample.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct JointSample {
     /// [`MESSAGE_VERSION`].
     pub version: u16,
@@ -178,7 +182,7 @@ pub mod arm_bits {
 
 /// What the interpolator tells the robot to do this tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct JointCommand {
     /// [`MESSAGE_VERSION`].
     pub version: u16,
@@ -253,7 +257,7 @@ impl GoalKind {
 
 /// One timed waypoint of both arms.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct GoalWaypoint {
     /// Tick at which the arms should pass through it.
     pub tick: u64,
@@ -263,7 +267,7 @@ pub struct GoalWaypoint {
 
 /// A motion request to the interpolator.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct TrajectoryGoal {
     /// [`MESSAGE_VERSION`].
     pub version: u16,
@@ -450,7 +454,7 @@ impl GoalReason {
 
 /// The interpolator's answer about a goal.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct GoalStatus {
     /// [`MESSAGE_VERSION`].
     pub version: u16,
@@ -528,11 +532,12 @@ impl GoalStatus {
 
 /// Predicted beats for the dance conductor.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct BeatEvent {
     /// [`MESSAGE_VERSION`].
     pub version: u16,
-    /// Used entries of `beats_ns`.
+    /// Used entries of `beats_ns`; 0 says the stream ended: no beats follow
+    /// ([`BeatEvent::end_of_stream`]).
     pub count: u16,
     /// Confidence 0 … 1.
     pub confidence: f32,
@@ -550,9 +555,34 @@ pub struct BeatEvent {
     pub beats_ns: [u64; MAX_BEATS],
 }
 
+impl BeatEvent {
+    /// The tracker's last word: the music (file or microphone) ended at `stamp_ns`, so a
+    /// listener on another machine knows to stop rather than dance on predictions.
+    pub fn end_of_stream(stamp_ns: u64, audio_origin_ns: u64, index: u64) -> BeatEvent {
+        BeatEvent {
+            version: MESSAGE_VERSION,
+            count: 0,
+            confidence: 0.0,
+            stamp: Stamp {
+                tick: 0,
+                monotonic_ns: stamp_ns,
+            },
+            period_ns: 0,
+            index,
+            audio_origin_ns,
+            beats_ns: [0; MAX_BEATS],
+        }
+    }
+
+    /// Whether this says the stream ended.
+    pub fn is_end_of_stream(&self) -> bool {
+        self.count == 0
+    }
+}
+
 /// Lockstep clock: the simulator may step up to and including this tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct ClockGrant {
     /// [`MESSAGE_VERSION`].
     pub version: u16,

@@ -87,7 +87,9 @@ pub struct ConductorConfig {
     /// The first move waits until the tempo has held (within 4 %) for this long [ticks], as a
     /// dancer listens for a bar or two before starting.
     pub steady_ticks: f64,
-    /// No new moves once the newest beat prediction is this old [ticks] (the music stopped).
+    /// No new moves once the newest beat prediction is this old [ticks] (the music stopped,
+    /// or the link to a tracker on another machine dropped). When predictions come again,
+    /// dancing resumes only once the tempo has held for `steady_ticks` again.
     pub stale_ticks: f64,
     /// No new move is aimed while the newest prediction's confidence is below this (0 … 1):
     /// the tracker is unsure of the beat (free time, rubato, no pulse), and a move aimed at a
@@ -223,6 +225,9 @@ pub struct Conductor {
     fresh_grid: bool,
     /// Since when [ticks] the tempo has held.
     steady_since: f64,
+    /// Predictions came back after a gap (older than `stale_ticks`): no new move until the
+    /// tempo has held for `steady_ticks` since then.
+    resuming: bool,
     /// Pose the arms are at or headed to (`None` before the first move).
     pose: Option<usize>,
     previous: Option<usize>,
@@ -274,6 +279,7 @@ impl Conductor {
             grid: None,
             fresh_grid: false,
             steady_since: f64::INFINITY,
+            resuming: false,
             pose: None,
             previous: None,
             plan: None,
@@ -284,6 +290,11 @@ impl Conductor {
             moves: Vec::new(),
             stopped: false,
         })
+    }
+
+    /// How old [ticks] the newest prediction may be for a new move to be aimed on it.
+    pub fn stale_ticks(&self) -> f64 {
+        self.config.stale_ticks
     }
 
     /// The moves so far.
@@ -318,11 +329,18 @@ impl Conductor {
 
     /// A new beat prediction.
     pub fn on_beats(&mut self, grid: BeatGrid) {
-        let held = self
+        let after_gap = self
             .grid
-            .is_some_and(|g| (g.period / grid.period - 1.0).abs() <= 0.04);
+            .is_some_and(|g| grid.emitted - g.emitted > self.config.stale_ticks);
+        let held = !after_gap
+            && self
+                .grid
+                .is_some_and(|g| (g.period / grid.period - 1.0).abs() <= 0.04);
         if !held {
             self.steady_since = grid.emitted;
+        }
+        if after_gap && self.pose.is_some() {
+            self.resuming = true;
         }
         self.grid = Some(grid);
         self.fresh_grid = true;
@@ -356,11 +374,20 @@ impl Conductor {
         }
         let landed_beat = current.beat_tick;
         let stale = now as f64 - grid.emitted > self.config.stale_ticks;
+        if self.resuming && now as f64 >= self.steady_since + self.config.steady_ticks {
+            self.resuming = false;
+        }
         // The next move starts once this one has landed (or, if the arms are slow to settle,
         // a little after its beat).
         let landed =
             current.arrival_tick.is_some() || now as f64 >= landed_beat + self.config.settle_ticks;
-        if (now as f64) < landed_beat.floor() || !landed || self.stopped || stale || unsure {
+        if (now as f64) < landed_beat.floor()
+            || !landed
+            || self.stopped
+            || stale
+            || unsure
+            || self.resuming
+        {
             return self.keep_alive(now);
         }
         // The move has landed on its beat: choose the next one, aimed `beats_per_move` later.
@@ -713,6 +740,19 @@ mod tests {
         change: Option<(f64, f64)>,
         confidence: impl Fn(u64) -> f32,
     ) -> Outcome {
+        dance_with(ticks, first, period, change, confidence, 0..0, None)
+    }
+
+    /// [`dance_unsure`] with no predictions at all during `silent` (a link that dropped).
+    fn dance_with(
+        ticks: u64,
+        first: f64,
+        period: f64,
+        change: Option<(f64, f64)>,
+        confidence: impl Fn(u64) -> f32,
+        silent: std::ops::Range<u64>,
+        stop_at: Option<u64>,
+    ) -> Outcome {
         let (policy, limits) = builtin_policy();
         let mut conductor = Conductor::new(policy, limits, ConductorConfig::default()).unwrap();
         let sim = SimBaxter::new(BaxterModel::builtin(), RobotConfig::default(), 7);
@@ -722,7 +762,10 @@ mod tests {
         for tick in 0..ticks {
             let sample = *stack.sample();
             // A new prediction every 50 ticks, as a tracker commits beats.
-            if tick >= 3000 && tick % 50 == 0 {
+            if stop_at == Some(tick) {
+                conductor.stop();
+            }
+            if tick >= 3000 && tick % 50 == 0 && !silent.contains(&tick) {
                 let mut grid = grid_at(tick as f64, first, period, change);
                 grid.confidence = confidence(tick);
                 conductor.on_beats(grid);
@@ -850,6 +893,54 @@ mod tests {
                 .iter()
                 .any(|m| (unsure_from..unsure_to).contains(&m.chosen_tick))
         );
+    }
+
+    #[test]
+    fn when_predictions_stop_the_arms_land_and_hold_and_resume_only_on_a_steady_tempo_again() {
+        // Predictions stop for 6 s (the link to the tracker dropped), then come again.
+        let (gap_from, gap_to) = (9_000u64, 15_000u64);
+        let config = ConductorConfig::default();
+        let out = dance_with(25_000, 1000.0, 500.0, None, |_| 0.9, gap_from..gap_to, None);
+        assert_eq!(out.rejected, 0);
+        let chosen: Vec<u64> = out.moves.iter().map(|m| m.chosen_tick).collect();
+        // Nothing is aimed on predictions older than `stale_ticks`, nor before the tempo has
+        // held for `steady_ticks` after they return.
+        // (A move chosen on the sample of tick t takes effect at t + 1.)
+        let quiet =
+            (gap_from + config.stale_ticks as u64)..(gap_to + config.steady_ticks as u64 - 1);
+        assert!(
+            chosen.iter().all(|t| !quiet.contains(t)),
+            "a move was aimed in {quiet:?}: {chosen:?}"
+        );
+        // Every move aimed before the gap landed: the arms finished and held.
+        for m in out.moves.iter().filter(|m| m.chosen_tick < gap_from) {
+            assert!(m.arrival_tick.is_some(), "{m:?}");
+        }
+        let after: Vec<_> = out
+            .moves
+            .iter()
+            .filter(|m| m.chosen_tick >= quiet.end)
+            .collect();
+        assert!(after.len() >= 3, "dancing resumed: {chosen:?}");
+        assert!(after[0].chosen_tick < quiet.end + 600, "{:?}", after[0]);
+        for m in after.iter().filter(|m| m.beat_tick < 24_700.0) {
+            let arrival = m.arrival_tick.expect("lands") as f64;
+            assert!((arrival - m.beat_tick).abs() <= 25.0, "{m:?}");
+        }
+    }
+
+    #[test]
+    fn a_move_in_flight_when_the_music_ends_still_lands() {
+        // The music ends (no more predictions, the conductor told to stop) at every point of
+        // a move's flight in turn.
+        for end in (12_000u64..14_500).step_by(250) {
+            let out = dance_with(25_000, 1000.0, 500.0, None, |_| 0.9, end..25_000, Some(end));
+            assert!(!out.moves.is_empty());
+            for m in &out.moves {
+                assert!(m.arrival_tick.is_some(), "music ended at {end}: {m:?}");
+                assert!(m.chosen_tick <= end, "chosen after the end: {m:?}");
+            }
+        }
     }
 
     #[test]

@@ -130,6 +130,8 @@ pub struct MoveLanding {
     pub to: String,
     /// Tempo when chosen [BPM].
     pub bpm: f64,
+    /// When the conductor chose it [s of audio].
+    pub chosen_s: f64,
     /// The beat it was aimed at [s of audio].
     pub aimed_s: f64,
     /// When the plan had the arms enter the tolerance [s of audio].
@@ -231,6 +233,7 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
             from: run.pose_names[m.from].clone(),
             to: run.pose_names[m.to].clone(),
             bpm: m.bpm,
+            chosen_s: (m.chosen_tick as f64 - zero) / 1000.0,
             aimed_s: aim,
             planned_entry_s: (m.planned_entry_tick - zero) / 1000.0,
             arrival_s: t,

@@ -4,17 +4,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// `CLOCK_MONOTONIC` now [ns].
-#[inline]
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+pub use tactus_ipc::clock::monotonic_ns;
 
 /// Sleeps until the absolute `CLOCK_MONOTONIC` time `deadline_ns`, resuming after signals.
 #[inline]

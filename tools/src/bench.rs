@@ -36,6 +36,9 @@ enum BenchWhat {
     /// sustained command rate, states lost, the 1 kHz loop's lateness with and without it
     /// (needs a running master: `roscore -p 11311 &`).
     Ros(crate::bench_ros::RosBenchArgs),
+    /// One hop between two stacks over Zenoh on loopback (iceoryx2 → bridge → Zenoh → bridge
+    /// → iceoryx2) next to raw Zenoh pub/sub of the same payload: latency, rate, losses.
+    Bridge(crate::bench_bridge::BridgeBenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -154,6 +157,7 @@ impl BenchCmd {
             BenchWhat::Ipc(a) => a.run(),
             BenchWhat::IpcSub(a) => a.run(),
             BenchWhat::Ros(a) => a.run(),
+            BenchWhat::Bridge(a) => a.run(),
         }
     }
 }

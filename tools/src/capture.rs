@@ -170,12 +170,7 @@ impl CaptureCmd {
                 .spawn(move || read_samples(&prefix, lockstep, ticks, &stop, &tx))
                 .context("starting the reader thread")?
         };
-        let realtime_offset = {
-            let wall = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos() as i64);
-            wall - os::monotonic_ns() as i64
-        };
+        let realtime_offset = tactus_ipc::clock::unix_minus_monotonic_ns();
         let mut counts = Counts::default();
         let mut last_report = os::monotonic_ns();
         eprintln!(

@@ -22,7 +22,8 @@ use tactus_dance::beat_event;
 #[command(
     after_help = "Examples:\n  tactus listen --list-devices\n  tactus listen\n  \
     tactus listen --device pulse --duration 60\n  tactus listen --file song.wav   \
-    # a file at real speed, as if heard live"
+    # a file at real speed, as if heard live\n  \
+    tactus listen --zenoh --stack stage --zenoh-listen tcp/0.0.0.0:7447   # for robots elsewhere"
 )]
 pub struct ListenCmd {
     /// List the audio input devices and exit.
@@ -38,8 +39,18 @@ pub struct ListenCmd {
     #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
     /// Do not publish BeatEvents over iceoryx2.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "zenoh")]
     pub no_publish: bool,
+    /// Publish the beats over Zenoh too, for robots on other machines (`tactus dance --beats
+    /// zenoh --from STACK` there), with this host's clock for them to measure.
+    #[arg(long)]
+    pub zenoh: bool,
+    /// This tracker's name in Zenoh keys (`tactus/<stack>/beats/predicted`) [default: the
+    /// prefix].
+    #[arg(long, value_name = "NAME", requires = "zenoh")]
+    pub stack: Option<String>,
+    #[command(flatten)]
+    pub zenoh_args: crate::zenoh_link::ZenohArgs,
     /// Name prefix of the stack's iceoryx2 services.
     #[arg(long, env = "TACTUS_PREFIX", default_value = tactus_ipc::bus::DEFAULT_PREFIX)]
     pub prefix: String,
@@ -78,6 +89,19 @@ impl ListenCmd {
             .as_ref()
             .map(|bus| bus.publisher::<BeatTopic>().context("publishing beats"))
             .transpose()?;
+        let bridge = if self.zenoh {
+            let stack = self.stack.clone().unwrap_or_else(|| self.prefix.clone());
+            let route = tactus_bridge::Route::parse("beats", tactus_bridge::Direction::Out)?;
+            Some(crate::zenoh_link::BridgeThread::start(
+                "listen",
+                &stack,
+                &self.prefix,
+                vec![route],
+                &self.zenoh_args,
+            )?)
+        } else {
+            None
+        };
         let config = self.tracker.config()?;
         let mut on_beat = |beat: &Beat, source: &dyn AudioSource| -> Result<()> {
             let clock = |t: f64| source.monotonic_ns_at(t).unwrap_or(0);
@@ -95,6 +119,18 @@ impl ListenCmd {
             Ok(())
         };
         let run = track(source.as_mut(), config, Keep::default(), &mut on_beat)?;
+        if let Some(p) = &publisher {
+            // Listeners elsewhere stop dancing when the music does.
+            let end = tactus_ipc::BeatEvent::end_of_stream(
+                os::monotonic_ns(),
+                source.monotonic_ns_at(0.0).unwrap_or(0),
+                run.beats.len() as u64,
+            );
+            p.send(&end).context("publishing the end of the stream")?;
+        }
+        if let Some(bridge) = bridge {
+            bridge.finish("listen")?;
+        }
         for warning in &run.warnings {
             eprintln!("tactus listen: warning: {warning}");
         }

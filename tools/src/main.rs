@@ -4,7 +4,9 @@
 mod args;
 mod beats;
 mod bench;
+mod bench_bridge;
 mod bench_ros;
+mod bridge;
 mod capture;
 mod chaos;
 mod dance;
@@ -23,6 +25,7 @@ mod stack;
 mod teach;
 mod teach_sim;
 mod view;
+mod zenoh_link;
 
 use std::process::ExitCode;
 
@@ -71,7 +74,7 @@ enum Command {
     /// Check a recording (MCAP): samples, lost samples, damage.
     Inspect(capture::InspectCmd),
     /// Dance to music on the simulated robot, landing each move on a beat.
-    Dance(dance::run::DanceCmd),
+    Dance(Box<dance::run::DanceCmd>),
     /// Learn dance moves for a tempo or a song by Q-learning (writes a policy).
     LearnDance(dance::learn::LearnDanceCmd),
     /// Learn a task from recorded demonstrations (or a LASA shape) into a model folder.
@@ -87,6 +90,8 @@ enum Command {
     Chaos(chaos::ChaosCmd),
     /// Watch the running stack live in Foxglove (WebSocket server), robot model included.
     View(view::ViewCmd),
+    /// Forward chosen services of the stack over Zenoh, to and from other machines.
+    Bridge(bridge::BridgeCmd),
 }
 
 fn main() -> ExitCode {
@@ -118,6 +123,7 @@ fn main() -> ExitCode {
         Command::Bench(cmd) => cmd.run(),
         Command::Chaos(cmd) => cmd.run(),
         Command::View(cmd) => cmd.run(),
+        Command::Bridge(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

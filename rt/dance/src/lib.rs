@@ -80,6 +80,29 @@ pub enum Music {
     /// Real time: a source that delivers at real speed (a paced file or a microphone),
     /// opened when the stack is ready.
     Live(SourceOpener),
+    /// Real time, beats from elsewhere: a tracker on another machine whose `BeatEvent`s a
+    /// bridge publishes on this dance's beat service, already on this host's clock. The
+    /// dance lasts `duration_s` (or until interrupted).
+    Remote,
+}
+
+/// What the dance says as it goes, for a running commentary.
+pub enum DanceEvent<'a> {
+    /// A move was chosen.
+    Move(MoveEvent<'a>),
+    /// No beat prediction for this long [s] while dancing: the arms finish their move and
+    /// hold (the music stopped, or the link to the tracker dropped).
+    BeatsLost {
+        /// Seconds since the last prediction.
+        silent_s: f64,
+    },
+    /// Predictions came again after a gap; dancing resumes once the tempo holds.
+    BeatsBack {
+        /// How long they were missing [s].
+        gap_s: f64,
+    },
+    /// A remote tracker said its music ended: the last move lands and the dance ends.
+    MusicEnded,
 }
 
 /// Everything a dance needs besides the conductor and the music.
@@ -131,12 +154,13 @@ pub struct DanceOutcome {
 pub use tactus_record::channels::{BEAT_SCHEMA, BEATS_TOPIC, MOVE_SCHEMA, MOVES_TOPIC};
 
 /// Dances `conductor` to `music` on a stack of its own (started here and stopped before this
-/// returns, however it returns); `on_move` hears of every move as it is chosen.
+/// returns, however it returns); `on_event` hears of every move as it is chosen, and of beats
+/// lost and back.
 pub fn dance(
     setup: &DanceSetup,
     conductor: Conductor,
     music: Music,
-    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+    on_event: &mut dyn FnMut(&DanceEvent<'_>),
 ) -> Result<DanceOutcome, DanceError> {
     let mut recorder = match &setup.recording {
         Some(path) => {
@@ -159,15 +183,26 @@ pub fn dance(
         }
         None => None,
     };
-    let realtime = matches!(music, Music::Live(_));
+    let realtime = !matches!(music, Music::Lockstep(_));
     let stack = Stack::start(setup, realtime)?;
     let result = match music {
-        Music::Lockstep(source) => {
-            run_lockstep(setup, source, conductor, &stack, recorder.as_mut(), on_move)
-        }
-        Music::Live(open) => {
-            run_realtime(setup, open, conductor, &stack, recorder.as_mut(), on_move)
-        }
+        Music::Lockstep(source) => run_lockstep(
+            setup,
+            source,
+            conductor,
+            &stack,
+            recorder.as_mut(),
+            on_event,
+        ),
+        Music::Live(open) => run_realtime(
+            setup,
+            Some(open),
+            conductor,
+            &stack,
+            recorder.as_mut(),
+            on_event,
+        ),
+        Music::Remote => run_realtime(setup, None, conductor, &stack, recorder.as_mut(), on_event),
     };
     // Stopping the stack (its Drop) before finishing the file: the robot's part is over.
     drop(stack);
@@ -212,6 +247,18 @@ pub fn beat_event(beat: &Beat, to_monotonic: impl Fn(f64) -> u64) -> BeatEvent {
         index: beat.index,
         audio_origin_ns: to_monotonic(0.0),
         beats_ns,
+    }
+}
+
+/// A remote tracker's beat as the log keeps it (audio seconds from its `audio_origin_ns`).
+fn remote_beat(event: &BeatEvent) -> Beat {
+    let audio_s = |ns: u64| (ns as f64 - event.audio_origin_ns as f64) / 1e9;
+    Beat {
+        time_s: audio_s(event.beats_ns[0]),
+        emit_s: audio_s(event.stamp.monotonic_ns),
+        period_s: event.period_ns as f64 / 1e9,
+        confidence: f64::from(event.confidence),
+        index: event.index,
     }
 }
 
@@ -264,7 +311,7 @@ fn first_sample(samples: &Sub<SampleTopic>) -> Result<JointSample, DanceError> {
 struct Log<'a> {
     run: DanceRun,
     recorder: Option<&'a mut Recorder>,
-    on_move: &'a mut dyn FnMut(&MoveEvent<'_>),
+    on_event: &'a mut dyn FnMut(&DanceEvent<'_>),
     reported_moves: usize,
     arrivals_recorded: usize,
     /// Whether the interpolator answered a goal of the dance: one that restarts after that
@@ -301,13 +348,13 @@ impl Log<'_> {
         let zero = self.run.audio_zero_tick;
         while self.reported_moves < conductor.moves().len() {
             let m = &conductor.moves()[self.reported_moves];
-            (self.on_move)(&MoveEvent {
+            (self.on_event)(&DanceEvent::Move(MoveEvent {
                 number: self.reported_moves + 1,
                 from: conductor.pose_name(m.from),
                 to: conductor.pose_name(m.to),
                 beat_s: (m.beat_tick - zero) / 1000.0,
                 record: m,
-            });
+            }));
             self.reported_moves += 1;
         }
         while self.arrivals_recorded < conductor.moves().len() {
@@ -333,7 +380,7 @@ impl Log<'_> {
 
 fn new_log<'a>(
     recorder: Option<&'a mut Recorder>,
-    on_move: &'a mut dyn FnMut(&MoveEvent<'_>),
+    on_event: &'a mut dyn FnMut(&DanceEvent<'_>),
     conductor: &Conductor,
     zero: f64,
 ) -> Log<'a> {
@@ -351,7 +398,7 @@ fn new_log<'a>(
             correction_ms: 0.0,
         },
         recorder,
-        on_move,
+        on_event,
         reported_moves: 0,
         arrivals_recorded: 0,
         answered: false,
@@ -389,7 +436,7 @@ fn run_lockstep(
     mut conductor: Conductor,
     stack: &Stack,
     recorder: Option<&mut Recorder>,
-    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+    on_event: &mut dyn FnMut(&DanceEvent<'_>),
 ) -> Result<DanceRun, DanceError> {
     const STEP: u64 = 10;
     let bus = &stack.bus;
@@ -407,7 +454,7 @@ fn run_lockstep(
             .map(|n| (n > 0).then_some(()))
     })
     .map_err(|e| DanceError::Stack(format!("the interpolator did not come up: {e}")))?;
-    let mut log = new_log(recorder, on_move, &conductor, first.robot.tick as f64);
+    let mut log = new_log(recorder, on_event, &conductor, first.robot.tick as f64);
     let zero = first.robot.tick;
     let limit_ticks = setup.duration_s.map(|d| (d * 1000.0) as u64);
     let mut block = Vec::new();
@@ -488,14 +535,15 @@ fn run_lockstep(
 }
 
 /// Real time: a listening thread streams the audio (at real speed) through the tracker and
-/// publishes `BeatEvent`s; the conductor polls samples and beats every half millisecond.
+/// publishes `BeatEvent`s (or, without a source, a bridge publishes a remote tracker's); the
+/// conductor polls samples and beats every half millisecond.
 fn run_realtime(
     setup: &DanceSetup,
-    open_source: SourceOpener,
+    open_source: Option<SourceOpener>,
     mut conductor: Conductor,
     stack: &Stack,
     recorder: Option<&mut Recorder>,
-    on_move: &mut dyn FnMut(&MoveEvent<'_>),
+    on_event: &mut dyn FnMut(&DanceEvent<'_>),
 ) -> Result<DanceRun, DanceError> {
     let bus = &stack.bus;
     let goals = bus.publisher::<GoalTopic>()?;
@@ -508,39 +556,56 @@ fn run_realtime(
             .map(|n| (n > 0).then_some(()))
     })
     .map_err(|e| DanceError::Stack(format!("the interpolator did not come up: {e}")))?;
-    let source = open_source().map_err(DanceError::Source)?;
-    let tracker_config = setup.tracker.clone();
-    let prefix = setup.prefix.clone();
     // Beats with audio times, for the log (the bus carries them on the monotonic clock).
     let (beat_tx, beat_rx) = std::sync::mpsc::channel::<Beat>();
-    let listener = std::thread::Builder::new()
-        .name("listen".into())
-        .spawn(move || -> Result<f64, DanceError> {
-            let mut source = source;
-            let bus = Bus::new(&prefix, "tactus-dance-listen")?;
-            let publisher = bus.publisher::<BeatTopic>()?;
-            let run = track::<DanceError>(
-                source.as_mut(),
-                tracker_config,
-                Keep::default(),
-                &mut |beat, src| {
-                    let clock = |t: f64| src.monotonic_ns_at(t).unwrap_or(0);
-                    publisher.send(&beat_event(beat, clock))?;
-                    let _ = beat_tx.send(*beat);
-                    Ok(())
-                },
-            )?;
-            Ok(run.duration_s)
-        })
-        .map_err(|e| DanceError::Stack(format!("starting the listening thread: {e}")))?;
+    let listener = match open_source {
+        Some(open) => {
+            let source = open().map_err(DanceError::Source)?;
+            let tracker_config = setup.tracker.clone();
+            let prefix = setup.prefix.clone();
+            Some(
+                std::thread::Builder::new()
+                    .name("listen".into())
+                    .spawn(move || -> Result<f64, DanceError> {
+                        let mut source = source;
+                        let bus = Bus::new(&prefix, "tactus-dance-listen")?;
+                        let publisher = bus.publisher::<BeatTopic>()?;
+                        let run = track::<DanceError>(
+                            source.as_mut(),
+                            tracker_config,
+                            Keep::default(),
+                            &mut |beat, src| {
+                                let clock = |t: f64| src.monotonic_ns_at(t).unwrap_or(0);
+                                publisher.send(&beat_event(beat, clock))?;
+                                let _ = beat_tx.send(*beat);
+                                Ok(())
+                            },
+                        )?;
+                        Ok(run.duration_s)
+                    })
+                    .map_err(|e| {
+                        DanceError::Stack(format!("starting the listening thread: {e}"))
+                    })?,
+            )
+        }
+        None => None,
+    };
+    let remote = listener.is_none();
+    let remote_end = setup
+        .duration_s
+        .map(|d| first.robot.tick + (d * 1000.0) as u64);
+    let mut last_beat_ns: Option<u64> = None;
+    let mut beats_lost = false;
+    let mut last_index: Option<u64> = None;
     // Ticks and the monotonic clock, from the newest sample (1 tick = 1 ms).
     let mut clock = (first.robot.tick, first.sampled.monotonic_ns);
     let to_tick = |c: (u64, u64), ns: u64| c.0 as f64 + (ns as f64 - c.1 as f64) / 1e6;
-    let mut log = new_log(recorder, on_move, &conductor, f64::NAN);
-    let realtime_offset = realtime_minus_monotonic();
+    let stale_ns = conductor.stale_ticks() * 1e6;
+    let mut log = new_log(recorder, on_event, &conductor, f64::NAN);
+    let realtime_offset = tactus_ipc::clock::unix_minus_monotonic_ns();
     let mut ended_at: Option<u64> = None;
     let mut duration_s = 0.0;
-    let mut listener = Some(listener);
+    let mut listener = listener;
     loop {
         if os::termination_requested() {
             conductor.stop();
@@ -549,12 +614,47 @@ fn run_realtime(
             }
         }
         while let Some(event) = beats_in.next()? {
+            if event.is_end_of_stream() {
+                if remote && ended_at.is_none() {
+                    conductor.stop();
+                    ended_at = Some(clock.0);
+                    (log.on_event)(&DanceEvent::MusicEnded);
+                }
+                continue;
+            }
             if log.run.audio_zero_tick.is_nan() && event.audio_origin_ns > 0 {
                 log.run.audio_zero_tick = to_tick(clock, event.audio_origin_ns);
             }
             if let Some(grid) = BeatGrid::from_event(&event, |ns| to_tick(clock, ns)) {
                 conductor.on_beats(grid);
             }
+            let now_ns = os::monotonic_ns();
+            if beats_lost {
+                beats_lost = false;
+                let gap_s = last_beat_ns.map_or(0.0, |t| (now_ns - t) as f64 / 1e9);
+                (log.on_event)(&DanceEvent::BeatsBack { gap_s });
+            }
+            last_beat_ns = Some(now_ns);
+            if remote && last_index.is_none_or(|k| event.index > k) && event.count > 0 {
+                last_index = Some(event.index);
+                log.beat(
+                    &remote_beat(&event),
+                    clock.1.saturating_add_signed(realtime_offset),
+                )?;
+            }
+        }
+        if let Some(t) = last_beat_ns {
+            let silent_ns = os::monotonic_ns().saturating_sub(t);
+            if !beats_lost && ended_at.is_none() && silent_ns as f64 > stale_ns {
+                beats_lost = true;
+                (log.on_event)(&DanceEvent::BeatsLost {
+                    silent_s: silent_ns as f64 / 1e9,
+                });
+            }
+        }
+        if remote_end.is_some_and(|end| clock.0 >= end) && ended_at.is_none() {
+            conductor.stop();
+            ended_at = Some(clock.0);
         }
         while let Ok(beat) = beat_rx.try_recv() {
             log.beat(&beat, clock.1.saturating_add_signed(realtime_offset))?;
@@ -595,16 +695,11 @@ fn run_realtime(
     if log.run.audio_zero_tick.is_nan() {
         log.run.audio_zero_tick = first.robot.tick as f64;
     }
+    if remote {
+        duration_s = (clock.0 as f64 - log.run.audio_zero_tick) / 1000.0;
+    }
     log.run.duration_s = duration_s;
     log.run.moves = conductor.moves().to_vec();
     log.run.correction_ms = conductor.correction();
     Ok(log.run)
-}
-
-/// CLOCK_REALTIME − CLOCK_MONOTONIC [ns], to stamp recordings with wall-clock time.
-fn realtime_minus_monotonic() -> i64 {
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i64);
-    wall - os::monotonic_ns() as i64
 }

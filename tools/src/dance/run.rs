@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use tactus_beat::source::{AudioSource, FileSource};
-use tactus_dance::{DanceSetup, MoveEvent, Music, dance};
+use tactus_dance::{DanceEvent, DanceSetup, MoveEvent, Music, dance};
 use tactus_learners::conductor::{Conductor, ConductorConfig, MoveStyle};
 use tactus_learners::dance::{DancePolicy, policy_for_every_tempo};
 use tactus_learners::landing::{LandingReport, landing_report, parse_beat_times};
@@ -35,7 +35,8 @@ const BUNDLED_NAME: &str = "funk_100-108.wav (bundled)";
     tactus dance --audio song.wav                  # a file at real speed, as if heard live\n  \
     tactus dance --audio song.wav --lockstep --truth song.beats --report report.json\n  \
     tactus dance --mic                             # live from the default microphone\n  \
-    tactus learn-dance --audio song.wav --out p.toml && tactus dance --audio song.wav --policy p.toml\n\n\
+    tactus learn-dance --audio song.wav --out p.toml && tactus dance --audio song.wav --policy p.toml\n  \
+    tactus dance --beats zenoh --from stage --duration 180 --zenoh-connect tcp/stage.local:7447\n\n\
     Landing error: the time between the arms' arrival at each pose (every joint within 0.05 rad) \
     and the nearest ground-truth beat (--truth: one beat time in seconds per line). Without a \
     policy, one is learned first for every tempo class (about 0.1 s).")]
@@ -43,6 +44,20 @@ pub struct DanceCmd {
     /// Music to dance to (WAV, FLAC, MP3, OGG) [default: the bundled 20 s clip].
     #[arg(long, value_name = "FILE", conflicts_with = "mic")]
     pub audio: Option<PathBuf>,
+    /// Where the beats come from: `audio` (this machine's tracker on --audio, --mic or the
+    /// bundled clip) or `zenoh` (a tracker on another machine, `tactus listen --zenoh`: its
+    /// beats over a bridge, moved onto this machine's clock; needs --from). It ends when the tracker says the music
+    /// ended, at --duration, or on Ctrl-C.
+    #[arg(long, value_name = "SOURCE", default_value = "audio", value_parser = ["audio", "zenoh"])]
+    pub beats: String,
+    /// The tracker's stack for `--beats zenoh` (its `tactus listen --stack` name).
+    #[arg(long, value_name = "STACK")]
+    pub from: Option<String>,
+    /// This dance's name in Zenoh keys for `--beats zenoh` [default: its prefix].
+    #[arg(long, value_name = "NAME")]
+    pub stack: Option<String>,
+    #[command(flatten)]
+    pub zenoh: crate::zenoh_link::ZenohArgs,
     /// Dance to the microphone (`--device` picks one; `tactus listen --list-devices`).
     #[arg(long)]
     pub mic: bool,
@@ -134,7 +149,9 @@ impl DanceCmd {
         };
         let truth = match (&self.truth, &self.audio, self.mic) {
             (Some(path), _, _) => Some(read_beats(path)?),
-            (None, None, false) => Some(parse_beat_times(BUNDLED_BEATS, "the bundled beats")?),
+            (None, None, false) if self.beats == "audio" => {
+                Some(parse_beat_times(BUNDLED_BEATS, "the bundled beats")?)
+            }
             _ => None,
         };
         let config = ConductorConfig {
@@ -149,6 +166,10 @@ impl DanceCmd {
             .clone()
             .unwrap_or_else(|| format!("tactus-dance-{}", std::process::id()));
         let name = match (&self.audio, self.mic) {
+            _ if self.beats == "zenoh" => format!(
+                "the beats of {} over Zenoh",
+                self.from.as_deref().unwrap_or("?")
+            ),
             (Some(p), _) => p.display().to_string(),
             (None, true) => "microphone".to_string(),
             (None, false) => BUNDLED_NAME.to_string(),
@@ -175,7 +196,35 @@ impl DanceCmd {
             recording: (!self.no_record).then(|| record.clone()),
             replace_recording: self.force,
         };
-        let music = if self.lockstep {
+        let remote = self.beats == "zenoh";
+        if remote && (self.lockstep || self.mic || self.audio.is_some()) {
+            anyhow::bail!(
+                "--beats zenoh takes the beats of a tracker on another machine: drop --audio, --mic and --lockstep (the music plays there)"
+            );
+        }
+        let bridge = match (remote, &self.from) {
+            (false, _) => None,
+            (true, None) => anyhow::bail!(
+                "--beats zenoh needs --from STACK: the tracker's stack name (tactus listen --zenoh --stack STACK)"
+            ),
+            (true, Some(from)) => {
+                let stack = self.stack.clone().unwrap_or_else(|| setup.prefix.clone());
+                let route = tactus_bridge::Route::parse(
+                    &format!("beats:{from}"),
+                    tactus_bridge::Direction::In,
+                )?;
+                Some(crate::zenoh_link::BridgeThread::start(
+                    "dance",
+                    &stack,
+                    &setup.prefix,
+                    vec![route],
+                    &self.zenoh,
+                )?)
+            }
+        };
+        let music = if remote {
+            Music::Remote
+        } else if self.lockstep {
             Music::Lockstep(open_music(
                 false,
                 None,
@@ -189,11 +238,25 @@ impl DanceCmd {
         };
         let _view = self.view.start(&setup.prefix, &setup.model, false)?;
         let quiet = self.quiet;
-        let outcome = dance(&setup, conductor, music, &mut |m| {
-            if !quiet {
-                say_move(m)
+        let outcome = dance(&setup, conductor, music, &mut |event| match event {
+            DanceEvent::Move(m) => {
+                if !quiet {
+                    say_move(m)
+                }
             }
+            DanceEvent::BeatsLost { silent_s } => eprintln!(
+                "tactus dance: no beats for {silent_s:.1} s (the music stopped or the link to the tracker dropped): the arms finish their move and hold"
+            ),
+            DanceEvent::BeatsBack { gap_s } => eprintln!(
+                "tactus dance: beats again after {gap_s:.1} s: dancing resumes once the tempo holds"
+            ),
+            DanceEvent::MusicEnded => eprintln!(
+                "tactus dance: the tracker says the music ended: the last move lands, then the dance ends"
+            ),
         })?;
+        if let Some(bridge) = bridge {
+            bridge.finish("dance")?;
+        }
         if let Some(messages) = outcome.recorded_messages {
             eprintln!(
                 "tactus dance: recorded {messages} messages to {}",

@@ -174,19 +174,10 @@ fn package_asset(roots: &[PathBuf], uri: &str) -> Result<Vec<u8>, String> {
 
 /// The clock offset between Unix time and `CLOCK_MONOTONIC`, read now.
 pub fn time_base_now() -> TimeBase {
-    let unix = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as i128);
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes the timespec we own.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    let mono = ts.tv_sec as i128 * 1_000_000_000 + ts.tv_nsec as i128;
+    let offset = tactus_ipc::clock::unix_minus_monotonic_ns();
     TimeBase {
-        monotonic_to_unix_ns: unix - mono,
-        lockstep_origin_unix_ns: unix.max(0) as u64,
+        monotonic_to_unix_ns: offset as i128,
+        lockstep_origin_unix_ns: (tactus_ipc::clock::monotonic_ns() as i64 + offset).max(0) as u64,
     }
 }
 

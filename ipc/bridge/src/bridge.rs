@@ -1,0 +1,768 @@
+//! The bridge process's driver: one Zenoh session, one iceoryx2 node, and a loop that moves
+//! messages between them as the routes say. Nothing here runs on a stack's 1 kHz path: the
+//! bridge is one more subscriber and publisher of the stack, like `tactus capture`.
+//!
+//! Each bridge also answers clock queries on `tactus/<stack>/clock` (its host's monotonic
+//! clock, read in Zenoh's callback as the query arrives) and holds a liveliness token on
+//! `tactus/<stack>/bridge`; for every stack it takes services from, it measures the clock
+//! offset (see [`crate::clock`]) and watches that stack's token, so it can say when the link
+//! is lost and back.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use tactus_ipc::bus::{BeatTopic, GoalTopic, SampleTopic, StatusTopic};
+use tactus_ipc::clock::monotonic_ns;
+use tactus_ipc::{Bus, IpcError, Pub, Sub, Topic};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::{Sample, SampleKind};
+
+use crate::clock::{ClockEstimate, ClockEstimator};
+use crate::route::{
+    Direction, RateGate, Route, RouteError, Service, alive_key, check_routes, check_stack_name,
+    clock_key,
+};
+use crate::wire::{self, WireMessage};
+
+/// Zenoh's error type.
+pub type ZenohError = zenoh::Error;
+
+/// Why a bridge could not start or stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// A route or the stack name is wrong.
+    #[error(transparent)]
+    Route(#[from] RouteError),
+    /// The stack's iceoryx2 services failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// Zenoh refused something (its configuration, an endpoint, a declaration).
+    #[error("zenoh: {what}: {source}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's error.
+        source: ZenohError,
+    },
+    /// The Zenoh configuration file could not be used.
+    #[error("zenoh configuration {}: {source}", path.display())]
+    Config {
+        /// The file.
+        path: PathBuf,
+        /// Zenoh's error.
+        source: ZenohError,
+    },
+}
+
+fn zenoh_err(what: impl Into<String>) -> impl FnOnce(ZenohError) -> BridgeError {
+    let what = what.into();
+    move |source| BridgeError::Zenoh { what, source }
+}
+
+/// How the bridge joins Zenoh.
+#[derive(Debug, Clone, Default)]
+pub struct ZenohSettings {
+    /// A Zenoh configuration file (JSON5) to start from: endpoints, TLS, access control and
+    /// everything else Zenoh offers. Without one: peer mode, multicast scouting off.
+    pub config_file: Option<PathBuf>,
+    /// Endpoints to listen on (`tcp/127.0.0.1:7447`); they replace the file's. Without a file
+    /// and without these: `tcp/127.0.0.1:7447`, loopback only.
+    pub listen: Vec<String>,
+    /// Endpoints of other bridges to connect to (retried until they answer); they replace
+    /// the file's.
+    pub connect: Vec<String>,
+}
+
+/// The loopback endpoint a bridge listens on when told nothing.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+
+impl ZenohSettings {
+    /// The Zenoh configuration these settings make.
+    pub fn config(&self) -> Result<zenoh::Config, BridgeError> {
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|source| BridgeError::Config {
+                path: path.clone(),
+                source,
+            })?,
+            None => {
+                let mut c = zenoh::Config::default();
+                set(&mut c, "mode", "\"peer\"")?;
+                set(&mut c, "scouting/multicast/enabled", "false")?;
+                // A dropped link is tried again within a second (Zenoh's default waits up
+                // to 4 s): a robot should not miss a verse to a cable pulled and put back.
+                set(
+                    &mut c,
+                    "connect/retry",
+                    "{period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2}",
+                )?;
+                c
+            }
+        };
+        let listen: Vec<String> = if !self.listen.is_empty() {
+            self.listen.clone()
+        } else if self.config_file.is_none() {
+            vec![DEFAULT_LISTEN.to_string()]
+        } else {
+            Vec::new()
+        };
+        if !listen.is_empty() {
+            set(&mut config, "listen/endpoints", &json_list(&listen))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
+        }
+        Ok(config)
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).expect("strings serialise")
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), BridgeError> {
+    config
+        .insert_json5(key, value)
+        .map_err(zenoh_err(format!("setting {key} = {value}")))
+}
+
+/// Everything a bridge needs.
+#[derive(Debug, Clone)]
+pub struct BridgeConfig {
+    /// This stack's name in Zenoh keys (`tactus/<stack>/…`).
+    pub stack: String,
+    /// This stack's iceoryx2 prefix.
+    pub prefix: String,
+    /// What goes out and comes in.
+    pub routes: Vec<Route>,
+    /// How to join Zenoh.
+    pub zenoh: ZenohSettings,
+    /// Test only: this host's clock reads this much ahead of `CLOCK_MONOTONIC` [ns], on
+    /// every time the bridge sends or answers, as a host whose clock differs would.
+    pub clock_shift_ns: i64,
+    /// How often the clock offset of each peer is measured again.
+    pub clock_refresh: Duration,
+}
+
+/// What one route has done.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RouteStats {
+    /// The route, as a person reads it.
+    pub route: String,
+    /// Messages forwarded.
+    pub forwarded: u64,
+    /// Messages left out by the route's rate.
+    pub rate_skipped: u64,
+    /// Payloads refused (wrong schema, length or version).
+    pub refused: u64,
+    /// Why the last one was refused.
+    pub last_refusal: Option<String>,
+    /// Beats whose committed beat was already past when they arrived, or that came before
+    /// the peer's clock offset was known: never acted on.
+    pub stale: u64,
+}
+
+/// What is known of one peer stack.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct PeerStats {
+    /// Whether its bridge's liveliness token is seen now.
+    pub alive: bool,
+    /// Times its token went away (the link or its bridge lost).
+    pub losses: u64,
+    /// Remote clock minus this host's clock [ms], as now estimated.
+    pub clock_offset_ms: Option<f64>,
+    /// The estimate's error bound (half its exchange's round trip) [ms].
+    pub clock_error_bound_ms: Option<f64>,
+    /// The round trip of the fastest recent exchange [ms].
+    pub round_trip_ms: Option<f64>,
+    /// Clock exchanges answered.
+    pub exchanges: u64,
+}
+
+/// A snapshot of the bridge for people and scripts (`tactus bridge --status FILE`).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct BridgeStats {
+    /// This stack's name.
+    pub stack: String,
+    /// Per route, in the order given.
+    pub routes: Vec<RouteStats>,
+    /// Per peer stack.
+    pub peers: BTreeMap<String, PeerStats>,
+}
+
+/// Something a person should hear about as it happens.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BridgeEvent {
+    /// A peer's bridge appeared (or came back).
+    PeerUp(String),
+    /// A peer's bridge went away: its link dropped or it stopped.
+    PeerLost(String),
+    /// The first clock estimate of a peer.
+    ClockKnown(String, ClockEstimate),
+}
+
+/// This host's clock as the bridge presents it (shifted in tests).
+#[derive(Debug, Clone, Copy)]
+struct HostClock {
+    shift_ns: i64,
+}
+
+impl HostClock {
+    fn now(self) -> u64 {
+        self.to_host(monotonic_ns())
+    }
+    /// A `CLOCK_MONOTONIC` time as this host's clock reads it.
+    fn to_host(self, mono: u64) -> u64 {
+        mono.saturating_add_signed(self.shift_ns)
+    }
+    /// A time of this host's clock back on `CLOCK_MONOTONIC`.
+    fn to_monotonic(self, host: u64) -> u64 {
+        host.saturating_add_signed(-self.shift_ns)
+    }
+}
+
+/// One peer's clock measurement: exchanges answered in Zenoh's callback (so the receive time
+/// is taken as the answer arrives, not when the loop gets to it).
+struct PeerClock {
+    key: String,
+    estimator: ClockEstimator,
+    answers: mpsc::Receiver<(u64, u64, u64)>,
+    answer_tx: mpsc::Sender<(u64, u64, u64)>,
+    next_query_ns: u64,
+    queries: u32,
+    exchanges: u64,
+    announced: bool,
+}
+
+/// Exchanges at start, this far apart, before settling to the refresh period.
+const FIRST_EXCHANGES: u32 = 8;
+const FIRST_EXCHANGE_GAP_NS: u64 = 25_000_000;
+/// Exchanges kept for the estimate (8 at the 1 s refresh: a drift of 50 ppm between hosts
+/// moves the clocks at most 0.4 ms within the window).
+const CLOCK_WINDOW: usize = 8;
+
+/// The bridge.
+pub struct Bridge {
+    config: BridgeConfig,
+    session: zenoh::Session,
+    host: HostClock,
+    outs: Vec<Box<dyn Forward>>,
+    ins: Vec<Box<dyn Forward>>,
+    clocks: BTreeMap<String, PeerClock>,
+    liveliness: mpsc::Receiver<(String, bool)>,
+    peers: BTreeMap<String, PeerStats>,
+    events: Vec<BridgeEvent>,
+    own_publishers: Vec<u128>,
+    _bus: Bus,
+    _clock_server: zenoh::query::Queryable<()>,
+    _token: zenoh::liveliness::LivelinessToken,
+    _liveliness: Vec<Subscriber<()>>,
+}
+
+impl Bridge {
+    /// Joins Zenoh and the stack and declares every route. Fails, naming what, on a bad
+    /// route, an endpoint Zenoh cannot use (e.g. a port taken by another bridge) or a local
+    /// service that cannot be opened.
+    pub fn start(config: BridgeConfig) -> Result<Bridge, BridgeError> {
+        check_stack_name(&config.stack)?;
+        check_routes(&config.routes)?;
+        let zenoh_config = config.zenoh.config()?;
+        let session = zenoh::open(zenoh_config)
+            .wait()
+            .map_err(zenoh_err("opening the session (is the listen port taken by another bridge? pass --listen tcp/127.0.0.1:PORT)"))?;
+        let bus = Bus::new(&config.prefix, "tactus-bridge")?;
+        let host = HostClock {
+            shift_ns: config.clock_shift_ns,
+        };
+        let clock_server = session
+            .declare_queryable(clock_key(&config.stack))
+            .callback(move |query| {
+                let now = host.now();
+                let _ = query
+                    .reply(query.key_expr().clone(), now.to_le_bytes().to_vec())
+                    .wait();
+            })
+            .wait()
+            .map_err(zenoh_err("declaring the clock queryable"))?;
+        let token = session
+            .liveliness()
+            .declare_token(alive_key(&config.stack))
+            .wait()
+            .map_err(zenoh_err("declaring the liveliness token"))?;
+        let mut outs: Vec<Box<dyn Forward>> = Vec::new();
+        let mut ins: Vec<Box<dyn Forward>> = Vec::new();
+        let mut clocks = BTreeMap::new();
+        let (alive_tx, liveliness) = mpsc::channel();
+        let mut liveliness_subs = Vec::new();
+        let mut peers = BTreeMap::new();
+        for route in &config.routes {
+            let key = route.key(&config.stack);
+            let describe = route.describe(&config.stack);
+            match route.direction {
+                Direction::Out => outs.push(match route.service {
+                    Service::Beats => out_route::<BeatTopic>(&session, &bus, route, key, describe)?,
+                    Service::Samples => {
+                        out_route::<SampleTopic>(&session, &bus, route, key, describe)?
+                    }
+                    Service::Statuses => {
+                        out_route::<StatusTopic>(&session, &bus, route, key, describe)?
+                    }
+                    Service::Goals => out_route::<GoalTopic>(&session, &bus, route, key, describe)?,
+                }),
+                Direction::In => ins.push(match route.service {
+                    Service::Beats => in_route::<BeatTopic>(&session, &bus, route, key, describe)?,
+                    Service::Samples => {
+                        in_route::<SampleTopic>(&session, &bus, route, key, describe)?
+                    }
+                    Service::Statuses => {
+                        in_route::<StatusTopic>(&session, &bus, route, key, describe)?
+                    }
+                    Service::Goals => in_route::<GoalTopic>(&session, &bus, route, key, describe)?,
+                }),
+            }
+            if let Some(peer) = &route.peer
+                && !clocks.contains_key(peer)
+            {
+                let (answer_tx, answers) = mpsc::channel();
+                clocks.insert(
+                    peer.clone(),
+                    PeerClock {
+                        key: clock_key(peer),
+                        estimator: ClockEstimator::new(CLOCK_WINDOW),
+                        answers,
+                        answer_tx,
+                        next_query_ns: 0,
+                        queries: 0,
+                        exchanges: 0,
+                        announced: false,
+                    },
+                );
+                peers.insert(peer.clone(), PeerStats::default());
+                let name = peer.clone();
+                let tx = alive_tx.clone();
+                liveliness_subs.push(
+                    session
+                        .liveliness()
+                        .declare_subscriber(alive_key(peer))
+                        .history(true)
+                        .callback(move |sample: Sample| {
+                            let _ = tx.send((name.clone(), sample.kind() == SampleKind::Put));
+                        })
+                        .wait()
+                        .map_err(zenoh_err(format!("watching the bridge of {peer}")))?,
+                );
+            }
+        }
+        let own_publishers = ins.iter().filter_map(|r| r.local_publisher()).collect();
+        Ok(Bridge {
+            own_publishers,
+            config,
+            session,
+            host,
+            outs,
+            ins,
+            clocks,
+            liveliness,
+            peers,
+            events: Vec::new(),
+            _bus: bus,
+            _clock_server: clock_server,
+            _token: token,
+            _liveliness: liveliness_subs,
+        })
+    }
+
+    /// Moves what has arrived either way, measures clocks when due; returns the messages
+    /// forwarded.
+    pub fn poll(&mut self) -> Result<usize, BridgeError> {
+        self.watch_peers();
+        self.measure_clocks()?;
+        let host = self.host;
+        let mut moved = 0;
+        let ctx = Context {
+            host,
+            clocks: &self.clocks,
+            own_publishers: &self.own_publishers,
+        };
+        for route in self.outs.iter_mut().chain(self.ins.iter_mut()) {
+            moved += route.poll(&ctx)?;
+        }
+        Ok(moved)
+    }
+
+    /// Runs until `stop()` says so; polls every 200 µs when idle.
+    pub fn run(&mut self, stop: impl Fn() -> bool) -> Result<(), BridgeError> {
+        while !stop() {
+            if self.poll()? == 0 {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        }
+        Ok(())
+    }
+
+    /// Takes the events since the last call.
+    pub fn take_events(&mut self) -> Vec<BridgeEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// The newest clock estimate of `peer`.
+    pub fn clock(&self, peer: &str) -> Option<ClockEstimate> {
+        self.clocks.get(peer).and_then(|c| c.estimator.best())
+    }
+
+    /// A snapshot of what every route and peer has done.
+    pub fn stats(&self) -> BridgeStats {
+        let mut peers = self.peers.clone();
+        for (name, clock) in &self.clocks {
+            let p = peers.entry(name.clone()).or_default();
+            p.exchanges = clock.exchanges;
+            if let Some(best) = clock.estimator.best() {
+                p.clock_offset_ms = Some(best.offset_ns as f64 / 1e6);
+                p.clock_error_bound_ms = Some(best.error_bound_ns() as f64 / 1e6);
+                p.round_trip_ms = Some(best.round_trip_ns as f64 / 1e6);
+            }
+        }
+        BridgeStats {
+            stack: self.config.stack.clone(),
+            routes: self
+                .outs
+                .iter()
+                .chain(&self.ins)
+                .map(|r| r.stats().clone())
+                .collect(),
+            peers,
+        }
+    }
+
+    /// Closes the Zenoh session (peers see this bridge's token go at once).
+    pub fn close(self) -> Result<(), BridgeError> {
+        self.session
+            .close()
+            .wait()
+            .map_err(zenoh_err("closing the session"))
+    }
+
+    fn watch_peers(&mut self) {
+        while let Ok((peer, alive)) = self.liveliness.try_recv() {
+            let stats = self.peers.entry(peer.clone()).or_default();
+            if alive && !stats.alive {
+                self.events.push(BridgeEvent::PeerUp(peer));
+            } else if !alive && stats.alive {
+                stats.losses += 1;
+                self.events.push(BridgeEvent::PeerLost(peer));
+            }
+            stats.alive = alive;
+        }
+    }
+
+    fn measure_clocks(&mut self) -> Result<(), BridgeError> {
+        let now = self.host.now();
+        let refresh = self.config.clock_refresh.as_nanos() as u64;
+        for (name, clock) in &mut self.clocks {
+            while let Ok((sent, remote, received)) = clock.answers.try_recv() {
+                if clock.estimator.add(sent, remote, received) {
+                    clock.exchanges += 1;
+                }
+            }
+            if !clock.announced
+                && let Some(best) = clock.estimator.best()
+            {
+                clock.announced = true;
+                self.events
+                    .push(BridgeEvent::ClockKnown(name.clone(), best));
+            }
+            if now < clock.next_query_ns {
+                continue;
+            }
+            clock.queries += 1;
+            clock.next_query_ns = now
+                + if clock.queries < FIRST_EXCHANGES {
+                    FIRST_EXCHANGE_GAP_NS
+                } else {
+                    refresh
+                };
+            let tx = clock.answer_tx.clone();
+            let host = self.host;
+            let sent = host.now();
+            self.session
+                .get(clock.key.as_str())
+                .timeout(Duration::from_millis(500))
+                .callback(move |reply| {
+                    let received = host.now();
+                    if let Ok(sample) = reply.result()
+                        && let Ok(bytes) = <[u8; 8]>::try_from(sample.payload().to_bytes().as_ref())
+                    {
+                        let _ = tx.send((sent, u64::from_le_bytes(bytes), received));
+                    }
+                })
+                .wait()
+                .map_err(zenoh_err(format!("asking {} the time", clock.key)))?;
+        }
+        Ok(())
+    }
+}
+
+/// What a route sees of the bridge when it polls.
+struct Context<'a> {
+    host: HostClock,
+    clocks: &'a BTreeMap<String, PeerClock>,
+    /// The bridge's own iceoryx2 publishers (its in-routes).
+    own_publishers: &'a [u128],
+}
+
+/// One route's forwarding, whatever its message type.
+trait Forward {
+    fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError>;
+    fn stats(&self) -> &RouteStats;
+    /// The iceoryx2 publisher an in-route sends from.
+    fn local_publisher(&self) -> Option<u128> {
+        None
+    }
+}
+
+/// How a service's messages travel over Zenoh: beats, goals and statuses are few and must all
+/// arrive (blocking congestion control, high priority); samples are many and a late one is
+/// worth less than the next (dropped on congestion; a receiver counts the loss by sequence).
+fn qos(service: Service) -> (CongestionControl, Priority) {
+    match service {
+        Service::Beats | Service::Goals => (CongestionControl::Block, Priority::RealTime),
+        Service::Statuses => (CongestionControl::Block, Priority::InteractiveHigh),
+        Service::Samples => (CongestionControl::Drop, Priority::DataHigh),
+    }
+}
+
+fn encoding<T: WireMessage>() -> Encoding {
+    Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<T>())
+}
+
+/// The schema a sample carries, if it is one of ours in form (`application/octet-stream;S`).
+fn schema_of(sample: &Sample) -> Option<String> {
+    let text = sample.encoding().to_string();
+    text.strip_prefix("application/octet-stream;")
+        .map(str::to_string)
+}
+
+struct OutRoute<T: Topic>
+where
+    T::Msg: WireMessage,
+{
+    local: Sub<T>,
+    publisher: Publisher<'static>,
+    gate: RateGate,
+    stats: RouteStats,
+}
+
+fn out_route<T: Topic + 'static>(
+    session: &zenoh::Session,
+    bus: &Bus,
+    route: &Route,
+    key: String,
+    describe: String,
+) -> Result<Box<dyn Forward>, BridgeError>
+where
+    T::Msg: WireMessage,
+{
+    let (congestion, priority) = qos(route.service);
+    let publisher = session
+        .declare_publisher(key.clone())
+        .encoding(encoding::<T::Msg>())
+        .congestion_control(congestion)
+        .priority(priority)
+        .express(true)
+        .wait()
+        .map_err(zenoh_err(format!("declaring a publisher on {key}")))?;
+    Ok(Box::new(OutRoute::<T> {
+        local: bus.subscriber::<T>()?,
+        publisher,
+        gate: RateGate::new(route.max_rate_hz),
+        stats: RouteStats {
+            route: describe,
+            ..RouteStats::default()
+        },
+    }))
+}
+
+impl<T: Topic> Forward for OutRoute<T>
+where
+    T::Msg: WireMessage,
+{
+    fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError> {
+        let mut moved = 0;
+        while let Some((sender, mut msg)) = self.local.next_with_sender()? {
+            if ctx.own_publishers.contains(&sender) {
+                // Came in over this bridge: never echoed back out.
+                continue;
+            }
+            let pass = match msg.grid_tick() {
+                Some(tick) => self.gate.tick(tick),
+                None => self.gate.time(monotonic_ns()),
+            };
+            if !pass {
+                self.stats.rate_skipped += 1;
+                continue;
+            }
+            msg.map_times(&|t| ctx.host.to_host(t));
+            self.publisher
+                .put(wire::encode(&msg).to_vec())
+                .wait()
+                .map_err(zenoh_err(format!(
+                    "sending on {}",
+                    self.publisher.key_expr()
+                )))?;
+            self.stats.forwarded += 1;
+            moved += 1;
+        }
+        Ok(moved)
+    }
+
+    fn stats(&self) -> &RouteStats {
+        &self.stats
+    }
+}
+
+struct InRoute<T: Topic>
+where
+    T::Msg: WireMessage,
+{
+    service: Service,
+    peer: Option<String>,
+    remote: Subscriber<FifoChannelHandler<Sample>>,
+    local: Pub<T>,
+    gate: RateGate,
+    stats: RouteStats,
+}
+
+fn in_route<T: Topic + 'static>(
+    session: &zenoh::Session,
+    bus: &Bus,
+    route: &Route,
+    key: String,
+    describe: String,
+) -> Result<Box<dyn Forward>, BridgeError>
+where
+    T::Msg: WireMessage,
+{
+    let local = bus.publisher::<T>()?;
+    let remote = session
+        .declare_subscriber(key.clone())
+        .with(zenoh::handlers::FifoChannel::new(4096))
+        .wait()
+        .map_err(zenoh_err(format!("subscribing to {key}")))?;
+    Ok(Box::new(InRoute::<T> {
+        service: route.service,
+        peer: route.peer.clone(),
+        remote,
+        local,
+        gate: RateGate::new(route.max_rate_hz),
+        stats: RouteStats {
+            route: describe,
+            ..RouteStats::default()
+        },
+    }))
+}
+
+impl<T: Topic> Forward for InRoute<T>
+where
+    T::Msg: WireMessage,
+{
+    fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError> {
+        let mut moved = 0;
+        let clock = self
+            .peer
+            .as_ref()
+            .and_then(|p| ctx.clocks.get(p))
+            .and_then(|c| c.estimator.best());
+        while let Ok(Some(sample)) = self.remote.try_recv() {
+            let payload = sample.payload().to_bytes();
+            let mut msg: T::Msg = match wire::decode(&payload, schema_of(&sample).as_deref()) {
+                Ok(m) => m,
+                Err(e) => {
+                    self.stats.refused += 1;
+                    self.stats.last_refusal = Some(e.to_string());
+                    continue;
+                }
+            };
+            if self.peer.is_some() {
+                // Times of the peer's clock, onto this host's.
+                let Some(clock) = clock else {
+                    if self.service == Service::Beats {
+                        self.stats.stale += 1;
+                        continue;
+                    }
+                    // Samples and statuses before the first estimate keep the peer's times.
+                    self.local.send(&msg)?;
+                    self.stats.forwarded += 1;
+                    moved += 1;
+                    continue;
+                };
+                msg.map_times(&|t| ctx.host.to_monotonic(clock.to_local(t)));
+            }
+            if msg.stale_at(monotonic_ns()) {
+                self.stats.stale += 1;
+                continue;
+            }
+            if !self.gate.time(monotonic_ns()) {
+                self.stats.rate_skipped += 1;
+                continue;
+            }
+            self.local.send(&msg)?;
+            self.stats.forwarded += 1;
+            moved += 1;
+        }
+        Ok(moved)
+    }
+
+    fn stats(&self) -> &RouteStats {
+        &self.stats
+    }
+
+    fn local_publisher(&self) -> Option<u128> {
+        Some(self.local.id())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_make_a_config_zenoh_accepts_and_a_bad_file_is_named() {
+        ZenohSettings::default().config().unwrap();
+        ZenohSettings {
+            listen: vec!["tcp/127.0.0.1:7450".into()],
+            connect: vec!["tcp/127.0.0.1:7451".into(), "tls/robot.local:7447".into()],
+            ..ZenohSettings::default()
+        }
+        .config()
+        .unwrap();
+        let dir = std::env::temp_dir().join(format!("tactus-bridge-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.json5");
+        std::fs::write(
+            &good,
+            "{ mode: 'peer', scouting: { multicast: { enabled: false } } }",
+        )
+        .unwrap();
+        ZenohSettings {
+            config_file: Some(good),
+            ..ZenohSettings::default()
+        }
+        .config()
+        .unwrap();
+        let bad = dir.join("bad.json5");
+        std::fs::write(&bad, "{ mode: 'peer', nonsense: [ }").unwrap();
+        let err = ZenohSettings {
+            config_file: Some(bad.clone()),
+            ..ZenohSettings::default()
+        }
+        .config()
+        .unwrap_err();
+        assert!(err.to_string().contains("bad.json5"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

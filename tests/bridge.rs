@@ -1,0 +1,614 @@
+//! `tactus bridge` between stacks on this machine, each bridge with its own Zenoh session on
+//! explicit `tcp/127.0.0.1` ports (no scouting), and a plain Zenoh client of the test's own
+//! standing in for another machine's program.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use tactus_bridge::wire;
+use tactus_ipc::bus::{BeatTopic, GoalTopic};
+use tactus_ipc::clock::monotonic_ns;
+use tactus_ipc::{
+    BeatEvent, Bus, GoalState, GoalStatus, JointSample, MAX_BEATS, MESSAGE_VERSION, Side, Stamp,
+    TrajectoryGoal,
+};
+use tactus_sim::poses::named_pose;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+
+mod common;
+use common::lockstep::{Proc, paused_stack, unique_prefix};
+
+/// A port nobody listens on now.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Starts `tactus bridge ARGS` and waits for its "ready" line.
+fn start_bridge(args: &[&str]) -> Proc {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .arg("bridge")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("tactus bridge starts");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.contains("ready"), "bridge {args:?} said {line:?}");
+    Proc(Some(child))
+}
+
+/// Reads a bridge's status file until `ready(status)` holds (20 s at most).
+fn wait_status(path: &Path, what: &str, ready: impl Fn(&Value) -> bool) -> Value {
+    let start = Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(path)
+            && let Ok(v) = serde_json::from_str::<Value>(&text)
+            && ready(&v)
+        {
+            return v;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "waited 20 s for {what}; status: {:?}",
+            std::fs::read_to_string(path)
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A Zenoh peer session of the test's own, connected to `port`, scouting off.
+fn client_session(port: u16) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    config.insert_json5("mode", "\"peer\"").unwrap();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    config.insert_json5("listen/endpoints", "[]").unwrap();
+    config
+        .insert_json5("connect/endpoints", &format!("[\"{}\"]", endpoint(port)))
+        .unwrap();
+    zenoh::open(config).wait().unwrap()
+}
+
+fn beat_at(now: u64, first_in_ns: u64, index: u64) -> BeatEvent {
+    let mut beats_ns = [0u64; MAX_BEATS];
+    for (k, b) in beats_ns.iter_mut().enumerate() {
+        *b = now + first_in_ns + k as u64 * 500_000_000;
+    }
+    BeatEvent {
+        version: MESSAGE_VERSION,
+        count: MAX_BEATS as u16,
+        confidence: 0.9,
+        stamp: Stamp {
+            tick: 0,
+            monotonic_ns: now,
+        },
+        period_ns: 500_000_000,
+        index,
+        audio_origin_ns: now - 1_000_000_000,
+        beats_ns,
+    }
+}
+
+fn recv_within<T>(what: &str, mut next: impl FnMut() -> Option<T>) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = next() {
+            return v;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "nothing for {what} in 20 s"
+        );
+        std::thread::sleep(Duration::from_micros(200));
+    }
+}
+
+#[test]
+fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (stage, robot) = (unique_prefix("stage"), unique_prefix("robot"));
+    let (stage_port, robot_port) = (free_port(), free_port());
+    let (stage_status, robot_status) =
+        (dir.path().join("stage.json"), dir.path().join("robot.json"));
+    // The stage's host clock reads 5 s ahead of this one's.
+    let _stage_bridge = start_bridge(&[
+        "--prefix",
+        &stage,
+        "--out",
+        "beats",
+        "--listen",
+        &endpoint(stage_port),
+        "--clock-shift-ms",
+        "5000",
+        "--status",
+        stage_status.to_str().unwrap(),
+    ]);
+    let from_stage = format!("beats:{stage}");
+    let _robot_bridge = start_bridge(&[
+        "--prefix",
+        &robot,
+        "--in",
+        &from_stage,
+        "--listen",
+        &endpoint(robot_port),
+        "--connect",
+        &endpoint(stage_port),
+        "--status",
+        robot_status.to_str().unwrap(),
+    ]);
+    let status = wait_status(&robot_status, "the stage's clock", |s| {
+        s["peers"][&stage]["alive"] == true && s["peers"][&stage]["exchanges"].as_u64() >= Some(8)
+    });
+    let peer = &status["peers"][&stage];
+    let offset_ms = peer["clock_offset_ms"].as_f64().unwrap();
+    let bound_ms = peer["clock_error_bound_ms"].as_f64().unwrap();
+    assert!(
+        (offset_ms - 5000.0).abs() <= bound_ms,
+        "offset {offset_ms} ms ± {bound_ms} ms, injected 5000 ms"
+    );
+    assert!(
+        bound_ms < 5.0,
+        "a loopback round trip is short: ± {bound_ms} ms"
+    );
+
+    let stage_bus = Bus::new(&stage, "test-tracker").unwrap();
+    let beats_out = stage_bus.publisher::<BeatTopic>().unwrap();
+    let robot_bus = Bus::new(&robot, "test-conductor").unwrap();
+    let beats_in = robot_bus.subscriber::<BeatTopic>().unwrap();
+    // The stage bridge's subscription and the robot bridge's publisher connect on their own
+    // time: send until one arrives.
+    let mut sent: Vec<BeatEvent> = Vec::new();
+    let got = recv_within("a beat across the bridge", || {
+        let beat = beat_at(monotonic_ns(), 300_000_000, sent.len() as u64 + 1);
+        beats_out.send(&beat).unwrap();
+        sent.push(beat);
+        std::thread::sleep(Duration::from_millis(20));
+        beats_in.next().unwrap()
+    });
+    let sent = sent[got.index as usize - 1];
+    // The stage's bridge put its 5 s ahead on every time; the robot's took it off again, to
+    // within the offset's error bound (re-read: the estimate may have improved since).
+    let bound_ns = (bound_ms * 1e6) as i64 + 1_000_000;
+    for k in 0..MAX_BEATS {
+        let err = got.beats_ns[k] as i64 - sent.beats_ns[k] as i64;
+        assert!(err.abs() <= bound_ns, "beat {k}: {err} ns off");
+    }
+    assert!((got.stamp.monotonic_ns as i64 - sent.stamp.monotonic_ns as i64).abs() <= bound_ns);
+    assert!((got.audio_origin_ns as i64 - sent.audio_origin_ns as i64).abs() <= bound_ns);
+    assert_eq!(
+        (got.index, got.period_ns, got.count, got.confidence),
+        (sent.index, sent.period_ns, sent.count, sent.confidence)
+    );
+    while beats_in.next().unwrap().is_some() {}
+
+    // A beat whose committed beat is already past when it arrives is never acted on.
+    let stale_before = wait_status(&robot_status, "a status", |_| true)["routes"][0]["stale"]
+        .as_u64()
+        .unwrap();
+    beats_out
+        .send(&beat_at(monotonic_ns() - 50_000_000, 10_000_000, 2))
+        .unwrap();
+    wait_status(&robot_status, "the stale beat", |s| {
+        s["routes"][0]["stale"].as_u64() > Some(stale_before)
+    });
+    assert!(
+        beats_in.next().unwrap().is_none(),
+        "a stale beat was forwarded"
+    );
+
+    // Another program on the stage's key: a payload of the wrong schema, and one of another
+    // message version, are refused by name.
+    let session = client_session(stage_port);
+    let key = format!("tactus/{stage}/beats/predicted");
+    let mut old = beat_at(monotonic_ns() + 5_000_000_000, 400_000_000, 3);
+    old.version = MESSAGE_VERSION + 1;
+    let status = recv_within("the refusals", || {
+        session
+            .put(&key, b"{\"bpm\": 120}".to_vec())
+            .encoding(Encoding::APPLICATION_JSON)
+            .wait()
+            .unwrap();
+        session
+            .put(&key, wire::encode(&old).to_vec())
+            .encoding(Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<BeatEvent>()))
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let s = wait_status(&robot_status, "a status", |_| true);
+        (s["routes"][0]["refused"].as_u64() >= Some(2)).then_some(s)
+    });
+    let why = status["routes"][0]["last_refusal"].as_str().unwrap();
+    assert!(
+        why.contains("message version") || why.contains("schema"),
+        "{why}"
+    );
+    assert!(
+        beats_in.next().unwrap().is_none(),
+        "a refused beat was forwarded"
+    );
+    session.close().wait().unwrap();
+}
+
+#[test]
+fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
+    let (mut driver, _up) = paused_stack("bridged", 3000, &[]);
+    let prefix = driver.bus.prefix().to_string();
+    let port = free_port();
+    let _bridge = start_bridge(&[
+        "--prefix",
+        &prefix,
+        "--in",
+        "goals",
+        "--out",
+        "statuses",
+        "--out",
+        "samples@100",
+        "--listen",
+        &endpoint(port),
+    ]);
+    let session = client_session(port);
+    let statuses = session
+        .declare_subscriber(format!("tactus/{prefix}/interp/status"))
+        .wait()
+        .unwrap();
+    let samples = session
+        .declare_subscriber(format!("tactus/{prefix}/sampler/joints"))
+        .wait()
+        .unwrap();
+    let goals = session
+        .declare_publisher(format!("tactus/{prefix}/interp/goal"))
+        .encoding(Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<TrajectoryGoal>()))
+        .wait()
+        .unwrap();
+    recv_within("the bridge's goal subscription", || {
+        goals
+            .matching_status()
+            .wait()
+            .unwrap()
+            .matching()
+            .then_some(())
+    });
+    // The test watches the goal topic too, to hold the stack until the goal is there.
+    let local_goals = driver.bus.subscriber::<GoalTopic>().unwrap();
+    let at = driver.run.commands.last().unwrap().stamp.tick;
+    let target = named_pose("arms-up", Side::Left).unwrap();
+    let mut goal = TrajectoryGoal::target(41, Side::Left, target, at + 1500);
+    goal.apply_tick = at + 1;
+    goals.put(wire::encode(&goal).to_vec()).wait().unwrap();
+    let arrived = recv_within("the goal on the stack", || local_goals.next().unwrap());
+    assert_eq!(arrived.target, goal.target);
+    assert_eq!(arrived.goal_id, 41);
+    driver.advance(at + 2000, &mut Vec::new());
+    driver.drain();
+
+    // Every status of the stack went out as it was; the move reached its pose.
+    let local: Vec<GoalStatus> = driver.run.statuses.clone();
+    let remote: Vec<GoalStatus> = recv_within("the statuses", || {
+        let got: Vec<GoalStatus> = std::iter::from_fn(|| statuses.try_recv().unwrap())
+            .map(|s| wire::decode(&s.payload().to_bytes(), schema_of(&s).as_deref()).unwrap())
+            .collect();
+        (!got.is_empty()).then_some(got)
+    });
+    let mut remote = remote;
+    let start = Instant::now();
+    while remote.len() < local.len() && start.elapsed() < Duration::from_secs(20) {
+        while let Some(s) = statuses.try_recv().unwrap() {
+            remote.push(wire::decode(&s.payload().to_bytes(), schema_of(&s).as_deref()).unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let ours: Vec<&GoalStatus> = local.iter().filter(|s| s.goal_id == 41).collect();
+    assert!(
+        ours.iter().any(|s| s.goal_state() == GoalState::Reached),
+        "{:?}",
+        ours.iter().map(|s| s.text()).collect::<Vec<_>>()
+    );
+    let tail = &local[local.len() - remote.len().min(local.len())..];
+    assert_eq!(remote.as_slice(), tail, "statuses changed on the way");
+
+    // Samples at 100 Hz: every tenth tick, each equal to the sampler's sample of that tick.
+    let by_tick: std::collections::HashMap<u64, JointSample> = driver
+        .run
+        .samples
+        .iter()
+        .map(|s| (s.robot.tick, *s))
+        .collect();
+    let mut remote_samples: Vec<JointSample> = Vec::new();
+    let start = Instant::now();
+    while remote_samples
+        .last()
+        .is_none_or(|s| s.robot.tick < at + 2000)
+        && start.elapsed() < Duration::from_secs(20)
+    {
+        while let Some(s) = samples.try_recv().unwrap() {
+            remote_samples
+                .push(wire::decode(&s.payload().to_bytes(), schema_of(&s).as_deref()).unwrap());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(
+        remote_samples.len() >= 150,
+        "{} samples",
+        remote_samples.len()
+    );
+    for pair in remote_samples.windows(2) {
+        assert_eq!(
+            pair[1].robot.tick,
+            pair[0].robot.tick + 10,
+            "the 10-tick grid"
+        );
+    }
+    for s in &remote_samples {
+        assert_eq!(s.robot.tick % 10, 0);
+        assert_eq!(Some(s), by_tick.get(&s.robot.tick), "tick {}", s.robot.tick);
+    }
+    session.close().wait().unwrap();
+}
+
+fn schema_of(sample: &zenoh::sample::Sample) -> Option<String> {
+    sample
+        .encoding()
+        .to_string()
+        .strip_prefix("application/octet-stream;")
+        .map(str::to_string)
+}
+
+#[test]
+fn the_robots_own_services_never_cross_and_a_bridge_needs_a_route() {
+    for (args, says) in [
+        (vec!["--in", "robot/command"], "never crosses a bridge"),
+        (vec!["--out", "robot/state"], "never crosses a bridge"),
+        (vec!["--in", "beats"], "beats:STACK"),
+        (vec!["--out", "samples@0"], "above 0"),
+        (vec![], "nothing to forward"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tactus"))
+            .arg("bridge")
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}
+
+/// A TCP forwarder standing in for the network between two machines: while open it accepts on
+/// `port` and relays to `target`; closed, it drops every connection and refuses new ones (the
+/// cable pulled), until opened again on the same port.
+struct Link {
+    open: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    quit: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    port: u16,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Link {
+    fn new(target: u16) -> Link {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let port = free_port();
+        let open = std::sync::Arc::new(AtomicBool::new(true));
+        let quit = std::sync::Arc::new(AtomicBool::new(false));
+        let (o, q) = (open.clone(), quit.clone());
+        let thread = std::thread::spawn(move || {
+            let mut listener: Option<std::net::TcpListener> = None;
+            let mut conns: Vec<std::net::TcpStream> = Vec::new();
+            while !q.load(Ordering::Relaxed) {
+                if o.load(Ordering::Relaxed) {
+                    if listener.is_none() {
+                        listener = std::net::TcpListener::bind(("127.0.0.1", port)).ok();
+                        if let Some(l) = &listener {
+                            l.set_nonblocking(true).unwrap();
+                        }
+                    }
+                    if let Some(l) = &listener
+                        && let Ok((inbound, _)) = l.accept()
+                        && let Ok(outbound) = std::net::TcpStream::connect(("127.0.0.1", target))
+                    {
+                        inbound.set_nonblocking(false).unwrap();
+                        for (from, to) in [(&inbound, &outbound), (&outbound, &inbound)] {
+                            let (mut from, mut to) =
+                                (from.try_clone().unwrap(), to.try_clone().unwrap());
+                            std::thread::spawn(move || {
+                                let _ = std::io::copy(&mut from, &mut to);
+                                let _ = to.shutdown(std::net::Shutdown::Both);
+                            });
+                        }
+                        conns.push(inbound);
+                        conns.push(outbound);
+                    }
+                } else {
+                    listener = None;
+                    for c in conns.drain(..) {
+                        let _ = c.shutdown(std::net::Shutdown::Both);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            for c in conns {
+                let _ = c.shutdown(std::net::Shutdown::Both);
+            }
+        });
+        Link {
+            open,
+            quit,
+            port,
+            thread: Some(thread),
+        }
+    }
+
+    fn set(&self, open: bool) {
+        self.open.store(open, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.quit.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+const CLIP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/music/funk_100-108.wav");
+const CLIP_BEATS: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/assets/music/funk_100-108.beats"
+);
+
+/// The audio time (emit time) of a `tactus listen` beat line.
+fn listen_line_emit_s(line: &str) -> Option<f64> {
+    // "beat     6.012 s  (committed 0.231 s ahead) …"
+    let rest = line.strip_prefix("beat")?;
+    let mut words = rest.split_whitespace();
+    let beat: f64 = words.next()?.parse().ok()?;
+    let ahead: f64 = rest
+        .split("committed")
+        .nth(1)?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    Some(beat - ahead)
+}
+
+#[test]
+fn a_robot_dances_to_a_tracker_over_zenoh_holds_when_the_link_drops_and_resumes_when_it_is_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let stage = unique_prefix("tracker");
+    let stage_port = free_port();
+    let link = Link::new(stage_port);
+    let report = dir.path().join("robot.json");
+    // The robot: its own stack and bridge, reaching the stage through the link.
+    let mut dance = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args([
+            "dance",
+            "--beats",
+            "zenoh",
+            "--from",
+            &stage,
+            "--duration",
+            "23",
+        ])
+        .args(["--truth", CLIP_BEATS, "--report", report.to_str().unwrap()])
+        .args(["--no-record", "--no-plot"])
+        .args(["--prefix", &unique_prefix("dancer")])
+        .args(["--zenoh-listen", &endpoint(free_port())])
+        .args(["--zenoh-connect", &endpoint(link.port)])
+        .stdout(std::fs::File::create(dir.path().join("moves.txt")).unwrap())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (err_tx, err_rx) = std::sync::mpsc::channel::<String>();
+    let stderr = dance.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = err_tx.send(line.clone());
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    recv_within("the dance's bridge", || {
+        err_rx
+            .try_recv()
+            .ok()
+            .filter(|l| l.contains("zenoh: beats in"))
+    });
+    // The stage: the bundled clip at real speed, as heard by a microphone there.
+    let mut listen = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args(["listen", "--file", CLIP, "--prefix", &stage, "--zenoh"])
+        .args(["--zenoh-listen", &endpoint(stage_port)])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut cut_at = None;
+    let mut restored_at = None;
+    for line in BufReader::new(listen.stdout.take().unwrap())
+        .lines()
+        .map_while(Result::ok)
+    {
+        let Some(emit) = listen_line_emit_s(&line) else {
+            continue;
+        };
+        if cut_at.is_none() && emit >= 8.0 {
+            link.set(false);
+            cut_at = Some(emit);
+        } else if restored_at.is_none() && emit >= 10.5 {
+            link.set(true);
+            restored_at = Some(emit);
+        }
+    }
+    assert!(listen.wait().unwrap().success());
+    let status = dance.wait().unwrap();
+    let stderr =
+        reader.join().unwrap() + &std::fs::read_to_string(dir.path().join("moves.txt")).unwrap();
+    assert!(status.success(), "the dance failed:\n{stderr}");
+    let (cut_at, restored_at) = (cut_at.unwrap(), restored_at.unwrap());
+    eprintln!("link cut at {cut_at:.2} s, restored at {restored_at:.2} s of audio:\n{stderr}");
+    for says in [
+        "LOST",
+        "no beats for",
+        "beats again",
+        "dancing resumes",
+        "music ended",
+    ] {
+        assert!(
+            stderr.contains(says),
+            "the dance never said {says:?}:\n{stderr}"
+        );
+    }
+    let r: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["rejected_goals"], 0, "{r:#}\n{stderr}");
+    assert_eq!(r["moves_not_landed"], 0, "{r:#}\n{stderr}");
+    let chosen: Vec<f64> = r["per_move"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["chosen_s"].as_f64().unwrap())
+        .collect();
+    // Nothing is aimed on predictions older than the conductor's 2.5 s, nor before the tempo
+    // has held 2 s after they return.
+    let quiet = (cut_at + 2.6)..(restored_at + 2.0);
+    assert!(
+        chosen.iter().all(|t| !quiet.contains(t)),
+        "moves chosen at {chosen:?} s, quiet {quiet:?}:\n{stderr}"
+    );
+    assert!(
+        chosen.iter().any(|t| *t < cut_at),
+        "danced before the cut: {chosen:?}"
+    );
+    assert!(
+        chosen.iter().any(|t| *t > restored_at),
+        "danced after: {chosen:?}\n{stderr}"
+    );
+    // A move aimed before the cut lands on a beat predicted before it (no retiming without
+    // beats: on this accelerating clip it may land off the truth). Those aimed once the
+    // beats were back land on them.
+    for m in r["per_move"].as_array().unwrap() {
+        let (chosen, late) = (m["chosen_s"].as_f64().unwrap(), m["late"] == true);
+        if chosen > restored_at && !late {
+            let error = m["error_ms"].as_f64().unwrap();
+            assert!(error.abs() <= 40.0, "{m:#}\n{stderr}");
+        }
+    }
+}

@@ -1,0 +1,158 @@
+//! `tactus bridge`: a stack's chosen services over Zenoh, to and from stacks on other
+//! machines (the listening on one, the robots on others, a laptop watching).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use tactus_bridge::route::{Direction, Route};
+use tactus_bridge::{Bridge, BridgeConfig, ZenohSettings};
+use tactus_rt::os;
+
+/// Forward chosen services of a local stack over Zenoh, and others' services into it.
+///
+/// Each service travels on the Zenoh key `tactus/<stack>/<service>` of the stack that owns
+/// it: the one that produces beats, samples and statuses, the one that takes goals. The
+/// messages go as they are (fixed-size, with their version; a receiver refuses another
+/// version by name). Beats from another host are moved onto this host's clock with an
+/// offset measured over the link itself (NTP-style exchanges every second, the fastest of
+/// the last 8 kept; its error is at most half that exchange's round trip); a beat that
+/// arrives after its time, or before the offset is known, is dropped, never acted on. The
+/// robot's own command and state services never cross a bridge.
+#[derive(clap::Args, Debug, Clone)]
+#[command(
+    after_help = "Routes are SERVICE[:STACK][@HZ]; services: beats, samples, statuses, goals.\n\
+    STACK names the other stack where it owns the key (beats, samples, statuses in; goals out).\n\n\
+    Examples (the stage's tracker and a robot on two machines):\n  \
+    stage$  tactus listen --prefix stage &\n  \
+    stage$  tactus bridge --stack stage --out beats --listen tcp/0.0.0.0:7447\n  \
+    robot1$ tactus bridge --stack robot1 --in beats:stage --out samples@100 --out statuses --in goals \\\n  \
+    \x20         --connect tcp/stage.local:7447\n\n\
+    Zenoh's own configuration (--zenoh-config FILE, JSON5) sets TLS (tls/… endpoints), user and \
+    password authentication and access control; --listen and --connect replace its endpoints. \
+    Without a file: peer mode, multicast scouting off, listening on tcp/127.0.0.1:7447 only."
+)]
+pub struct BridgeCmd {
+    /// This stack's name in Zenoh keys [default: the prefix].
+    #[arg(long, value_name = "NAME")]
+    pub stack: Option<String>,
+    /// Name prefix of the stack's iceoryx2 services.
+    #[arg(long, env = "TACTUS_PREFIX", default_value = tactus_ipc::bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// A service to send out (repeatable): beats, samples[@HZ], statuses, goals:STACK.
+    #[arg(long = "out", value_name = "ROUTE", value_parser = |s: &str| Route::parse(s, Direction::Out).map_err(|e| e.to_string()))]
+    pub outs: Vec<Route>,
+    /// A service to take in (repeatable): beats:STACK, samples:STACK, statuses:STACK, goals.
+    #[arg(long = "in", value_name = "ROUTE", value_parser = |s: &str| Route::parse(s, Direction::In).map_err(|e| e.to_string()))]
+    pub ins: Vec<Route>,
+    /// Zenoh endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint of another bridge to connect to (repeatable; retried until it answers).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh configuration file (JSON5): TLS, authentication, access control, anything Zenoh
+    /// offers.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Write the bridge's figures (per route: forwarded, refused, stale; per peer: link,
+    /// clock offset and its error bound) to this JSON file four times a second and at the end.
+    #[arg(long, value_name = "FILE")]
+    pub status: Option<PathBuf>,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
+    pub duration: Option<f64>,
+    /// Test only: this host's clock reads this many milliseconds ahead (as another machine's
+    /// would), on everything the bridge sends and answers.
+    #[arg(
+        long,
+        value_name = "MS",
+        hide = true,
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub clock_shift_ms: f64,
+}
+
+impl BridgeCmd {
+    /// Runs the bridge until Ctrl-C or `--duration`.
+    pub fn run(&self) -> Result<()> {
+        os::install_termination_handler();
+        if self.outs.is_empty() && self.ins.is_empty() {
+            anyhow::bail!("nothing to forward: give at least one --out or --in route (see --help)");
+        }
+        let stack = self.stack.clone().unwrap_or_else(|| self.prefix.clone());
+        let config = BridgeConfig {
+            stack: stack.clone(),
+            prefix: self.prefix.clone(),
+            routes: self.outs.iter().chain(&self.ins).cloned().collect(),
+            zenoh: ZenohSettings {
+                config_file: self.zenoh_config.clone(),
+                listen: self.listen.clone(),
+                connect: self.connect.clone(),
+            },
+            clock_shift_ns: (self.clock_shift_ms * 1e6).round() as i64,
+            clock_refresh: Duration::from_secs(1),
+        };
+        let mut bridge = Bridge::start(config.clone())
+            .with_context(|| format!("starting the bridge of stack {stack:?}"))?;
+        for route in &config.routes {
+            eprintln!("tactus bridge: {}", route.describe(&stack));
+        }
+        // The line scripts wait for: every route is declared.
+        println!("bridge {stack} ready");
+        let started = os::monotonic_ns();
+        let end = self
+            .duration
+            .map(|d| started + (d * 1e9) as u64)
+            .unwrap_or(u64::MAX);
+        let mut next_status = started;
+        let result = loop {
+            if os::termination_requested() || os::monotonic_ns() >= end {
+                break Ok(());
+            }
+            let moved = match bridge.poll() {
+                Ok(n) => n,
+                Err(e) => break Err(e),
+            };
+            for event in bridge.take_events() {
+                crate::zenoh_link::say("bridge", &event);
+            }
+            let now = os::monotonic_ns();
+            if now >= next_status {
+                next_status = now + 250_000_000;
+                self.write_status(&bridge)?;
+            }
+            if moved == 0 {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        };
+        self.write_status(&bridge)?;
+        let stats = bridge.stats();
+        for r in &stats.routes {
+            eprintln!(
+                "tactus bridge: {}: {} forwarded, {} left out by rate, {} refused, {} stale{}",
+                r.route,
+                r.forwarded,
+                r.rate_skipped,
+                r.refused,
+                r.stale,
+                r.last_refusal
+                    .as_ref()
+                    .map(|w| format!(" (last: {w})"))
+                    .unwrap_or_default()
+            );
+        }
+        bridge.close().context("closing the Zenoh session")?;
+        result.context("bridging")
+    }
+
+    fn write_status(&self, bridge: &Bridge) -> Result<()> {
+        if let Some(path) = &self.status {
+            let text = serde_json::to_string_pretty(&bridge.stats())?;
+            tactus_rt::fsutil::write_atomically(path, text.as_bytes())
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,162 @@
+//! The `--zenoh` options of `listen`, `dance` and `capture`: a bridge (the `tactus bridge`
+//! driver) on a thread of the command itself, for the one route the command needs.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow};
+use tactus_bridge::route::Route;
+use tactus_bridge::{Bridge, BridgeConfig, BridgeEvent, BridgeStats, ZenohSettings};
+
+/// How a command joins Zenoh (as `tactus bridge --listen/--connect/--zenoh-config`).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ZenohArgs {
+    /// Zenoh endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
+    /// Zenoh endpoint of another bridge to connect to (repeatable; retried until it answers).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_connect: Vec<String>,
+    /// Zenoh configuration file (JSON5): TLS, authentication, access control.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl ZenohArgs {
+    /// The bridge's Zenoh settings.
+    pub fn settings(&self) -> ZenohSettings {
+        ZenohSettings {
+            config_file: self.zenoh_config.clone(),
+            listen: self.zenoh_listen.clone(),
+            connect: self.zenoh_connect.clone(),
+        }
+    }
+}
+
+/// A bridge running on its own thread until dropped (or [`BridgeThread::stop`]).
+pub struct BridgeThread {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<Result<BridgeStats>>>,
+}
+
+impl BridgeThread {
+    /// Starts a bridge of `stack` on iceoryx2 prefix `prefix` with `routes`; returns once every
+    /// route is declared (or with the error that stopped it). `who` names the command in its
+    /// messages.
+    pub fn start(
+        who: &'static str,
+        stack: &str,
+        prefix: &str,
+        routes: Vec<Route>,
+        zenoh: &ZenohArgs,
+    ) -> Result<BridgeThread> {
+        let config = BridgeConfig {
+            stack: stack.to_string(),
+            prefix: prefix.to_string(),
+            routes,
+            zenoh: zenoh.settings(),
+            clock_shift_ns: 0,
+            clock_refresh: Duration::from_secs(1),
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
+        let flag = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("bridge".into())
+            .spawn(move || -> Result<BridgeStats> {
+                let mut bridge = match Bridge::start(config.clone()) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(anyhow!(e).context(format!(
+                            "starting the Zenoh bridge of stack {:?}",
+                            config.stack
+                        ))));
+                        return Ok(BridgeStats::default());
+                    }
+                };
+                for route in &config.routes {
+                    eprintln!("tactus {who}: zenoh: {}", route.describe(&config.stack));
+                }
+                let _ = ready_tx.send(Ok(()));
+                while !flag.load(Ordering::Relaxed) {
+                    let moved = bridge.poll()?;
+                    for event in bridge.take_events() {
+                        say(who, &event);
+                    }
+                    if moved == 0 {
+                        std::thread::sleep(Duration::from_micros(200));
+                    }
+                }
+                // What the command sent last (the end of the stream) still goes out.
+                bridge.poll()?;
+                let stats = bridge.stats();
+                bridge.close()?;
+                Ok(stats)
+            })
+            .context("starting the bridge thread")?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(BridgeThread {
+                stop,
+                handle: Some(handle),
+            }),
+            Ok(Err(e)) => {
+                let _ = handle.join();
+                Err(e)
+            }
+            Err(_) => Err(match handle.join() {
+                Ok(Err(e)) => e,
+                _ => anyhow!("the bridge thread ended before it started"),
+            }),
+        }
+    }
+
+    /// Stops the bridge and says what each route did.
+    pub fn finish(mut self, who: &str) -> Result<BridgeStats> {
+        let stats = self.stop_now()?;
+        for r in &stats.routes {
+            eprintln!(
+                "tactus {who}: zenoh: {}: {} forwarded, {} refused, {} stale (never acted on)",
+                r.route, r.forwarded, r.refused, r.stale
+            );
+        }
+        Ok(stats)
+    }
+
+    fn stop_now(&mut self) -> Result<BridgeStats> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.handle.take() {
+            Some(h) => h
+                .join()
+                .map_err(|_| anyhow!("the bridge thread panicked"))?,
+            None => Ok(BridgeStats::default()),
+        }
+    }
+}
+
+impl Drop for BridgeThread {
+    fn drop(&mut self) {
+        let _ = self.stop_now();
+    }
+}
+
+/// Prints a bridge event as `tactus WHO: …`.
+pub fn say(who: &str, event: &BridgeEvent) {
+    match event {
+        BridgeEvent::PeerUp(peer) => eprintln!("tactus {who}: zenoh: link to {peer}: up"),
+        BridgeEvent::PeerLost(peer) => eprintln!(
+            "tactus {who}: zenoh: link to {peer}: LOST (its bridge stopped or the network \
+             dropped); nothing from it is forwarded until it is back"
+        ),
+        BridgeEvent::ClockKnown(peer, e) => eprintln!(
+            "tactus {who}: zenoh: clock of {peer}: {:+.3} ms from ours, ± {:.3} ms (round trip \
+             {:.3} ms)",
+            e.offset_ns as f64 / 1e6,
+            e.error_bound_ns() as f64 / 1e6,
+            e.round_trip_ns as f64 / 1e6
+        ),
+    }
+}
