@@ -22,6 +22,13 @@ use zenoh::bytes::Encoding;
 mod common;
 use common::lockstep::{Proc, paused_stack, unique_prefix};
 
+/// The tests that run real-time stacks take turns: on a 2-core machine two of them at once
+/// would miss their own deadlines.
+fn real_time_turn() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A port nobody listens on now.
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -491,6 +498,7 @@ fn listen_line_emit_s(line: &str) -> Option<f64> {
 
 #[test]
 fn a_robot_dances_to_a_tracker_over_zenoh_holds_when_the_link_drops_and_resumes_when_it_is_back() {
+    let _turn = real_time_turn();
     let dir = tempfile::tempdir().unwrap();
     let stage = unique_prefix("tracker");
     let stage_port = free_port();
@@ -611,4 +619,105 @@ fn a_robot_dances_to_a_tracker_over_zenoh_holds_when_the_link_drops_and_resumes_
             assert!(error.abs() <= 40.0, "{m:#}\n{stderr}");
         }
     }
+}
+
+#[test]
+fn a_troupe_of_two_robots_dances_together_even_with_one_hosts_clock_three_seconds_ahead() {
+    let _turn = real_time_turn();
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("troupe.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args([
+            "troupe",
+            "--robots",
+            "2",
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .args(["--clock-shift", "2:3000"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let r: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    eprintln!("{r:#}\n{stdout}");
+    let robots = r["robots"].as_array().unwrap();
+    assert_eq!(robots.len(), 2);
+    for (k, robot) in robots.iter().enumerate() {
+        // Robot 2's host clock reads 3 s ahead: the stage's clock is 3 s behind it.
+        let injected = if k == 1 { -3000.0 } else { 0.0 };
+        let offset = robot["clock_offset_ms"].as_f64().unwrap();
+        let bound = robot["clock_error_bound_ms"].as_f64().unwrap();
+        assert!(
+            (offset - injected).abs() <= bound,
+            "robot {}: offset {offset} ± {bound} ms, injected {injected}",
+            k + 1
+        );
+        assert!(robot["moves"].as_u64().unwrap() >= 4, "{robot:#}");
+        assert_eq!(robot["rejected_goals"], 0);
+        let median = robot["median_ms"].as_f64().unwrap();
+        assert!(
+            median <= 15.0,
+            "robot {}: landing median {median} ms",
+            k + 1
+        );
+    }
+    assert!(r["sync"]["shared_beats"].as_u64().unwrap() >= 3, "{r:#}");
+    let sync = r["sync_p95_ms"].as_f64().unwrap();
+    assert!(
+        sync <= 10.0,
+        "arrivals at the same beat apart by p95 {sync} ms"
+    );
+    assert_eq!(r["clock_offset_ms"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn capture_records_a_remote_robots_samples_and_counts_what_the_link_lost() {
+    let _turn = real_time_turn();
+    let dir = tempfile::tempdir().unwrap();
+    let robot = unique_prefix("remote");
+    let port = free_port();
+    let _up = common::lockstep::spawn(&["up", "--realtime", "--prefix", &robot]);
+    let _bridge = start_bridge(&[
+        "--prefix",
+        &robot,
+        "--out",
+        "samples",
+        "--listen",
+        &endpoint(port),
+    ]);
+    let (out, stats) = (
+        dir.path().join("remote.mcap"),
+        dir.path().join("stats.json"),
+    );
+    let capture = Command::new(env!("CARGO_BIN_EXE_tactus"))
+        .args(["capture", "--zenoh", &robot, "--duration", "3"])
+        .args([
+            "--zenoh-connect",
+            &endpoint(port),
+            "--zenoh-listen",
+            &endpoint(free_port()),
+        ])
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--stats",
+            stats.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&capture.stderr);
+    assert!(capture.status.success(), "{stderr}");
+    let s: Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    eprintln!("{s:#}\n{stderr}");
+    let (samples, lost) = (s["samples"].as_u64().unwrap(), s["lost"].as_u64().unwrap());
+    let missed = s["robot_ticks_missed"].as_u64().unwrap();
+    // Every robot tick of the 3 s is accounted for: recorded, lost on the way (counted by its
+    // sequence number; Zenoh drops samples rather than stall when the link is congested), or
+    // never sampled by the (busy) stack itself.
+    let span = s["last_tick"].as_u64().unwrap() - s["first_tick"].as_u64().unwrap() + 1;
+    assert_eq!(samples + lost + missed, span, "{s:#}");
+    assert!(span >= 2990, "{s:#}");
+    assert!(stderr.contains("over Zenoh"), "{stderr}");
 }

@@ -270,6 +270,58 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
     }
 }
 
+/// How closely several robots dancing to one tracker arrive together.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SyncFigures {
+    /// Beats that at least two robots aimed a move at.
+    pub shared_beats: usize,
+    /// Per shared beat, the latest arrival minus the earliest [ms]: median.
+    pub median_ms: f64,
+    /// … 95th percentile.
+    pub p95_ms: f64,
+    /// … largest.
+    pub max_ms: f64,
+}
+
+/// The spread of arrivals at the same beat across robots. Each robot gives its moves as
+/// (aimed beat, arrival) [s of audio, on the music's own time line]; two moves aim at the same
+/// beat when their aimed beats lie within `same_beat_s` of each other (the robots hear the
+/// same predictions, each on its own host's clock).
+pub fn arrival_sync(robots: &[Vec<(f64, f64)>], same_beat_s: f64) -> SyncFigures {
+    let mut spreads = Vec::new();
+    let mut seen: Vec<f64> = Vec::new();
+    for (k, moves) in robots.iter().enumerate() {
+        for &(aim, _) in moves {
+            if seen.iter().any(|s| (s - aim).abs() < same_beat_s) {
+                continue;
+            }
+            seen.push(aim);
+            let arrivals: Vec<f64> = robots[k..]
+                .iter()
+                .filter_map(|other| {
+                    other
+                        .iter()
+                        .filter(|(a, _)| (a - aim).abs() < same_beat_s)
+                        .min_by(|x, y| (x.0 - aim).abs().total_cmp(&(y.0 - aim).abs()))
+                        .map(|m| m.1)
+                })
+                .collect();
+            if arrivals.len() >= 2 {
+                let lo = arrivals.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = arrivals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                spreads.push((hi - lo) * 1000.0);
+            }
+        }
+    }
+    let s = Spread::of(&mut spreads);
+    SyncFigures {
+        shared_beats: spreads.len(),
+        median_ms: s.median_ms,
+        p95_ms: s.p95_ms,
+        max_ms: s.max_ms,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -345,5 +397,18 @@ mod tests {
                 proptest::prop_assert!(beats.windows(2).all(|w| w[1] > w[0]));
             }
         }
+    }
+
+    #[test]
+    fn arrivals_at_the_same_beat_are_compared_across_robots_only() {
+        let a = vec![(1.0, 1.004), (2.0, 2.010), (3.0, 3.000)];
+        let b = vec![(1.0005, 1.001), (2.0, 2.002), (5.0, 5.0)];
+        let c = vec![(2.001, 2.020)];
+        let sync = arrival_sync(&[a, b, c], 0.1);
+        // Beats 1 (a, b: 3 ms) and 2 (a, b, c: 18 ms); beats 3 and 5 have one robot each.
+        assert_eq!(sync.shared_beats, 2);
+        assert!((sync.max_ms - 18.0).abs() < 1e-9, "{sync:?}");
+        assert!((sync.median_ms - 10.5).abs() < 1e-9, "{sync:?}");
+        assert_eq!(arrival_sync(&[vec![(1.0, 1.0)]], 0.1).shared_beats, 0);
     }
 }

@@ -92,6 +92,13 @@ pub struct CaptureCmd {
     /// Write the capture's figures (samples, lost, robot ticks missed) as JSON here.
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
+    /// Record the robot stack ROBOT on another machine over Zenoh instead: its bridge must
+    /// send every sample (`tactus bridge --stack ROBOT --out samples`); times are moved onto
+    /// this machine's clock, and lost samples are counted by sequence number as here.
+    #[arg(long, value_name = "ROBOT", conflicts_with_all = ["lockstep", "teacher"])]
+    pub zenoh: Option<String>,
+    #[command(flatten)]
+    pub zenoh_args: crate::zenoh_link::ZenohArgs,
     #[command(flatten)]
     pub model: ModelArgs,
 }
@@ -144,9 +151,31 @@ impl CaptureCmd {
         if let Some(task) = self.teacher {
             return self.capture_teacher(&model, task);
         }
+        let (prefix, bridge) = match &self.zenoh {
+            None => (self.prefix.clone(), None),
+            Some(robot) => {
+                let local = format!("tactus-capture-{}", std::process::id());
+                let route = tactus_bridge::Route::parse(
+                    &format!("samples:{robot}"),
+                    tactus_bridge::Direction::In,
+                )?;
+                let bridge = crate::zenoh_link::BridgeThread::start(
+                    "capture",
+                    &local,
+                    &local,
+                    vec![route],
+                    &self.zenoh_args,
+                )?;
+                (local, Some(bridge))
+            }
+        };
+        let source = match &self.zenoh {
+            None => format!("stack {:?}", self.prefix),
+            Some(robot) => format!("stack {robot:?} over Zenoh"),
+        };
         let info = BTreeMap::from([
             ("arm".to_string(), self.arm.name().to_string()),
-            ("source".to_string(), format!("stack {:?}", self.prefix)),
+            ("source".to_string(), source),
             ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ]);
         let mut recorder = Recorder::create(
@@ -162,7 +191,7 @@ impl CaptureCmd {
         let stop = Arc::new(AtomicBool::new(false));
         let reader = {
             let stop = stop.clone();
-            let prefix = self.prefix.clone();
+            let prefix = prefix.clone();
             let lockstep = self.lockstep;
             let ticks = self.duration.map(|d| (d * 1000.0).round() as u64);
             std::thread::Builder::new()
@@ -174,8 +203,8 @@ impl CaptureCmd {
         let mut counts = Counts::default();
         let mut last_report = os::monotonic_ns();
         eprintln!(
-            "tactus capture: recording stack {:?} to {}; Ctrl-C ends",
-            self.prefix,
+            "tactus capture: recording {} to {}; Ctrl-C ends",
+            info["source"],
             self.out.display()
         );
         loop {
@@ -233,6 +262,9 @@ impl CaptureCmd {
             .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
         recorder.finish()?;
         read?;
+        if let Some(bridge) = bridge {
+            bridge.finish("capture", self.zenoh_args.zenoh_status.as_deref())?;
+        }
         eprintln!(
             "tactus capture: {} samples (ticks {}–{}), {} lost, {} robot ticks the sampler missed, \
              most queued {}; written to {}",
@@ -249,8 +281,13 @@ impl CaptureCmd {
         }
         if counts.samples == 0 {
             bail!(
-                "no samples arrived from stack {:?}: is `tactus up` running?",
-                self.prefix
+                "no samples arrived from {}: is `tactus up` running{}?",
+                info["source"],
+                if self.zenoh.is_some() {
+                    ", with a bridge sending its samples (`tactus bridge --out samples`)"
+                } else {
+                    ""
+                }
             );
         }
         Ok(())

@@ -129,7 +129,7 @@ impl ListenCmd {
             p.send(&end).context("publishing the end of the stream")?;
         }
         if let Some(bridge) = bridge {
-            bridge.finish("listen")?;
+            bridge.finish("listen", self.zenoh_args.zenoh_status.as_deref())?;
         }
         for warning in &run.warnings {
             eprintln!("tactus listen: warning: {warning}");

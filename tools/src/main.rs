@@ -24,6 +24,7 @@ mod robots;
 mod stack;
 mod teach;
 mod teach_sim;
+mod troupe;
 mod view;
 mod zenoh_link;
 
@@ -92,6 +93,8 @@ enum Command {
     View(view::ViewCmd),
     /// Forward chosen services of the stack over Zenoh, to and from other machines.
     Bridge(bridge::BridgeCmd),
+    /// Rehearse a troupe on this machine: one tracker and N robots dancing over Zenoh.
+    Troupe(troupe::TroupeCmd),
 }
 
 fn main() -> ExitCode {
@@ -124,6 +127,7 @@ fn main() -> ExitCode {
         Command::Chaos(cmd) => cmd.run(),
         Command::View(cmd) => cmd.run(),
         Command::Bridge(cmd) => cmd.run(),
+        Command::Troupe(cmd) => cmd.run(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

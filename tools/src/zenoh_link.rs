@@ -24,6 +24,20 @@ pub struct ZenohArgs {
     /// Zenoh configuration file (JSON5): TLS, authentication, access control.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Write the bridge's figures (routes; the peers' links and clock offsets) to this JSON
+    /// file when the command ends.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_status: Option<PathBuf>,
+    /// Test only: this host's clock reads this many milliseconds ahead, on everything its
+    /// bridge sends and answers (as another machine's clock would).
+    #[arg(
+        long,
+        value_name = "MS",
+        hide = true,
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub zenoh_clock_shift_ms: f64,
 }
 
 impl ZenohArgs {
@@ -59,7 +73,7 @@ impl BridgeThread {
             prefix: prefix.to_string(),
             routes,
             zenoh: zenoh.settings(),
-            clock_shift_ns: 0,
+            clock_shift_ns: (zenoh.zenoh_clock_shift_ms * 1e6).round() as i64,
             clock_refresh: Duration::from_secs(1),
         };
         let stop = Arc::new(AtomicBool::new(false));
@@ -114,9 +128,16 @@ impl BridgeThread {
         }
     }
 
-    /// Stops the bridge and says what each route did.
-    pub fn finish(mut self, who: &str) -> Result<BridgeStats> {
+    /// Stops the bridge, says what each route did and writes `status` (JSON) if given.
+    pub fn finish(mut self, who: &str, status: Option<&std::path::Path>) -> Result<BridgeStats> {
         let stats = self.stop_now()?;
+        if let Some(path) = status {
+            tactus_rt::fsutil::write_atomically(
+                path,
+                serde_json::to_string_pretty(&stats)?.as_bytes(),
+            )
+            .with_context(|| format!("writing {}", path.display()))?;
+        }
         for r in &stats.routes {
             eprintln!(
                 "tactus {who}: zenoh: {}: {} forwarded, {} refused, {} stale (never acted on)",

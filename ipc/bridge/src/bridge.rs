@@ -162,8 +162,8 @@ pub struct RouteStats {
     pub refused: u64,
     /// Why the last one was refused.
     pub last_refusal: Option<String>,
-    /// Beats whose committed beat was already past when they arrived, or that came before
-    /// the peer's clock offset was known: never acted on.
+    /// Messages that came before the peer's clock offset was known, and beats whose
+    /// committed beat was already past when they arrived: dropped, never acted on.
     pub stale: u64,
 }
 
@@ -629,7 +629,6 @@ struct InRoute<T: Topic>
 where
     T::Msg: WireMessage,
 {
-    service: Service,
     peer: Option<String>,
     remote: Subscriber<FifoChannelHandler<Sample>>,
     local: Pub<T>,
@@ -654,7 +653,6 @@ where
         .wait()
         .map_err(zenoh_err(format!("subscribing to {key}")))?;
     Ok(Box::new(InRoute::<T> {
-        service: route.service,
         peer: route.peer.clone(),
         remote,
         local,
@@ -690,14 +688,8 @@ where
             if self.peer.is_some() {
                 // Times of the peer's clock, onto this host's.
                 let Some(clock) = clock else {
-                    if self.service == Service::Beats {
-                        self.stats.stale += 1;
-                        continue;
-                    }
-                    // Samples and statuses before the first estimate keep the peer's times.
-                    self.local.send(&msg)?;
-                    self.stats.forwarded += 1;
-                    moved += 1;
+                    // Until the offset is known its times mean nothing here: dropped, counted.
+                    self.stats.stale += 1;
                     continue;
                 };
                 msg.map_times(&|t| ctx.host.to_monotonic(clock.to_local(t)));

@@ -22,9 +22,9 @@ use crate::mic::MicSource;
 use crate::pacing::PacedSource;
 
 /// The clip `tactus dance` plays when given no audio (generated; see `tools/assets/music`).
-const BUNDLED_CLIP: &[u8] = include_bytes!("../../assets/music/funk_100-108.wav");
+pub const BUNDLED_CLIP: &[u8] = include_bytes!("../../assets/music/funk_100-108.wav");
 /// Its ground-truth beats.
-const BUNDLED_BEATS: &str = include_str!("../../assets/music/funk_100-108.beats");
+pub const BUNDLED_BEATS: &str = include_str!("../../assets/music/funk_100-108.beats");
 /// Its name in messages.
 const BUNDLED_NAME: &str = "funk_100-108.wav (bundled)";
 
@@ -255,7 +255,7 @@ impl DanceCmd {
             ),
         })?;
         if let Some(bridge) = bridge {
-            bridge.finish("dance")?;
+            bridge.finish("dance", self.zenoh.zenoh_status.as_deref())?;
         }
         if let Some(messages) = outcome.recorded_messages {
             eprintln!(
