@@ -20,6 +20,7 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 
 mod common;
+use common::free_port;
 use common::lockstep::{Proc, paused_stack, unique_prefix};
 
 /// The tests that run real-time stacks take turns: on a 2-core machine two of them at once
@@ -27,15 +28,6 @@ use common::lockstep::{Proc, paused_stack, unique_prefix};
 fn real_time_turn() -> std::sync::MutexGuard<'static, ()> {
     static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
     TURN.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// A port nobody listens on now.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn endpoint(port: u16) -> String {
@@ -139,11 +131,11 @@ fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused()
         &stage,
         "--out",
         "beats",
-        "--listen",
+        "--zenoh-listen",
         &endpoint(stage_port),
-        "--clock-shift-ms",
+        "--zenoh-clock-shift-ms",
         "5000",
-        "--status",
+        "--zenoh-status",
         stage_status.to_str().unwrap(),
     ]);
     let from_stage = format!("beats:{stage}");
@@ -152,11 +144,11 @@ fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused()
         &robot,
         "--in",
         &from_stage,
-        "--listen",
+        "--zenoh-listen",
         &endpoint(robot_port),
-        "--connect",
+        "--zenoh-connect",
         &endpoint(stage_port),
-        "--status",
+        "--zenoh-status",
         robot_status.to_str().unwrap(),
     ]);
     let status = wait_status(&robot_status, "the stage's clock", |s| {
@@ -266,7 +258,7 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
         "statuses",
         "--out",
         "samples@100",
-        "--listen",
+        "--zenoh-listen",
         &endpoint(port),
     ]);
     let session = client_session(port);
@@ -684,7 +676,7 @@ fn capture_records_a_remote_robots_samples_and_counts_what_the_link_lost() {
         &robot,
         "--out",
         "samples",
-        "--listen",
+        "--zenoh-listen",
         &endpoint(port),
     ]);
     let (out, stats) = (

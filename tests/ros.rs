@@ -6,6 +6,7 @@
 //! each other.
 
 mod common;
+use common::free_port;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -149,14 +150,6 @@ impl Drop for World {
         let logs = format!("__log:={}/", self.dir.join("ros_home").display());
         let _ = Command::new("pkill").args(["-f", &logs]).status();
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 impl World {

@@ -6,6 +6,15 @@ pub mod lockstep;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// A loopback TCP port nobody listens on now (for a server a test starts).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// Runs `tactus ARGS` in `dir` and waits for it.
 pub fn tactus_in(dir: &Path, args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_tactus"))

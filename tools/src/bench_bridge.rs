@@ -148,7 +148,7 @@ fn bridged(args: &BridgeBenchArgs, round: u32) -> Result<PathFigures> {
         a.clone(),
         "--out".into(),
         "samples".into(),
-        "--listen".into(),
+        "--zenoh-listen".into(),
         format!("tcp/127.0.0.1:{pa}"),
     ])?);
     children.0.push(start_bridge(&[
@@ -156,9 +156,9 @@ fn bridged(args: &BridgeBenchArgs, round: u32) -> Result<PathFigures> {
         b.clone(),
         "--in".into(),
         format!("samples:{a}"),
-        "--listen".into(),
+        "--zenoh-listen".into(),
         format!("tcp/127.0.0.1:{pb}"),
-        "--connect".into(),
+        "--zenoh-connect".into(),
         format!("tcp/127.0.0.1:{pa}"),
     ])?);
     let bus_a = Bus::new(&a, "bench-pub")?;

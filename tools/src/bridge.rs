@@ -1,12 +1,11 @@
 //! `tactus bridge`: a stack's chosen services over Zenoh, to and from stacks on other
 //! machines (the listening on one, the robots on others, a laptop watching).
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use tactus_bridge::route::{Direction, Route};
-use tactus_bridge::{Bridge, BridgeConfig, ZenohSettings};
+use tactus_bridge::{Bridge, BridgeConfig};
 use tactus_rt::os;
 
 /// Forward chosen services of a local stack over Zenoh, and others' services into it.
@@ -25,11 +24,11 @@ use tactus_rt::os;
     STACK names the other stack where it owns the key (beats, samples, statuses in; goals out).\n\n\
     Examples (the stage's tracker and a robot on two machines):\n  \
     stage$  tactus listen --prefix stage &\n  \
-    stage$  tactus bridge --stack stage --out beats --listen tcp/0.0.0.0:7447\n  \
+    stage$  tactus bridge --stack stage --out beats --zenoh-listen tcp/0.0.0.0:7447\n  \
     robot1$ tactus bridge --stack robot1 --in beats:stage --out samples@100 --out statuses --in goals \\\n  \
-    \x20         --connect tcp/stage.local:7447\n\n\
+    \x20         --zenoh-connect tcp/stage.local:7447\n\n\
     Zenoh's own configuration (--zenoh-config FILE, JSON5) sets TLS (tls/… endpoints), user and \
-    password authentication and access control; --listen and --connect replace its endpoints. \
+    password authentication and access control; --zenoh-listen and --zenoh-connect replace its endpoints. \
     Without a file: peer mode, multicast scouting off, listening on tcp/127.0.0.1:7447 only."
 )]
 pub struct BridgeCmd {
@@ -45,33 +44,14 @@ pub struct BridgeCmd {
     /// A service to take in (repeatable): beats:STACK, samples:STACK, statuses:STACK, goals.
     #[arg(long = "in", value_name = "ROUTE", value_parser = |s: &str| Route::parse(s, Direction::In).map_err(|e| e.to_string()))]
     pub ins: Vec<Route>,
-    /// Zenoh endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].
-    #[arg(long, value_name = "ENDPOINT")]
-    pub listen: Vec<String>,
-    /// Zenoh endpoint of another bridge to connect to (repeatable; retried until it answers).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Vec<String>,
-    /// Zenoh configuration file (JSON5): TLS, authentication, access control, anything Zenoh
-    /// offers.
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<PathBuf>,
-    /// Write the bridge's figures (per route: forwarded, refused, stale; per peer: link,
-    /// clock offset and its error bound) to this JSON file four times a second and at the end.
-    #[arg(long, value_name = "FILE")]
-    pub status: Option<PathBuf>,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
-    /// Test only: this host's clock reads this many milliseconds ahead (as another machine's
-    /// would), on everything the bridge sends and answers.
-    #[arg(
-        long,
-        value_name = "MS",
-        hide = true,
-        default_value_t = 0.0,
-        allow_negative_numbers = true
-    )]
-    pub clock_shift_ms: f64,
+    /// How it joins Zenoh (`--zenoh-listen`, `--zenoh-connect`, `--zenoh-config`), and
+    /// `--zenoh-status FILE`: its figures (per route: forwarded, refused, stale; per peer: link,
+    /// clock offset and its error bound), written four times a second and at the end.
+    #[command(flatten)]
+    pub zenoh: crate::zenoh_link::ZenohArgs,
 }
 
 impl BridgeCmd {
@@ -86,12 +66,8 @@ impl BridgeCmd {
             stack: stack.clone(),
             prefix: self.prefix.clone(),
             routes: self.outs.iter().chain(&self.ins).cloned().collect(),
-            zenoh: ZenohSettings {
-                config_file: self.zenoh_config.clone(),
-                listen: self.listen.clone(),
-                connect: self.connect.clone(),
-            },
-            clock_shift_ns: (self.clock_shift_ms * 1e6).round() as i64,
+            zenoh: self.zenoh.settings(),
+            clock_shift_ns: (self.zenoh.zenoh_clock_shift_ms * 1e6).round() as i64,
             clock_refresh: Duration::from_secs(1),
         };
         let mut bridge = Bridge::start(config.clone())
@@ -148,7 +124,7 @@ impl BridgeCmd {
     }
 
     fn write_status(&self, bridge: &Bridge) -> Result<()> {
-        if let Some(path) = &self.status {
+        if let Some(path) = &self.zenoh.zenoh_status {
             let text = serde_json::to_string_pretty(&bridge.stats())?;
             tactus_rt::fsutil::write_atomically(path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;

@@ -15,7 +15,8 @@ use tactus_bridge::{Bridge, BridgeConfig, BridgeEvent, BridgeStats, ZenohSetting
 /// How a command joins Zenoh (as `tactus bridge --listen/--connect/--zenoh-config`).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ZenohArgs {
-    /// Zenoh endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447].
+    /// Zenoh endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447, this machine
+    /// only].
     #[arg(long, value_name = "ENDPOINT")]
     pub zenoh_listen: Vec<String>,
     /// Zenoh endpoint of another bridge to connect to (repeatable; retried until it answers).
