@@ -77,7 +77,8 @@ pub struct DanceRun {
     pub audio_zero_tick: f64,
     /// Seconds of audio played.
     pub duration_s: f64,
-    /// Goals the interpolator rejected, with its reason.
+    /// Goals the interpolator rejected or gave up (not counting the conductor's own
+    /// replacements), with its reason.
     pub rejections: Vec<String>,
     /// Poses of the policy, for labels.
     pub pose_names: Vec<String>,
@@ -165,7 +166,8 @@ pub struct LandingReport {
     pub vs_aimed_beat: Spread,
     /// What the conductor ended up taking off each aim [ms].
     pub correction_ms: f64,
-    /// Goals the interpolator rejected.
+    /// Goals the interpolator rejected or gave up (a lease that ran out: the conductor's loop
+    /// stalled), not counting replacements by re-timed goals.
     pub rejected_goals: usize,
     /// Every landed move.
     pub per_move: Vec<MoveLanding>,

@@ -20,8 +20,8 @@ use tactus_beat::track::{Keep, track};
 use tactus_beat::{Beat, BeatError, BeatTracker, TrackerConfig, TrackerEvent};
 use tactus_ipc::bus::{BeatTopic, ClockTopic, GoalTopic, SampleTopic, StatusTopic};
 use tactus_ipc::{
-    BeatEvent, Bus, ClockGrant, GoalState, IpcError, JointSample, MAX_BEATS, MESSAGE_VERSION, Pub,
-    Stamp, Sub, TrajectoryGoal,
+    BeatEvent, Bus, ClockGrant, GoalReason, GoalState, IpcError, JointSample, MAX_BEATS,
+    MESSAGE_VERSION, Pub, Stamp, Sub, TrajectoryGoal,
 };
 use tactus_learners::conductor::{BeatGrid, Conductor, MoveRecord};
 use tactus_learners::landing::DanceRun;
@@ -405,7 +405,7 @@ fn new_log<'a>(
     }
 }
 
-/// Notes the rejections among the statuses of the goals `goals` sent (other clients' goals
+/// Notes the rejections and aborts among the statuses of the goals `goals` sent (other clients' goals
 /// are theirs).
 fn drain_statuses(
     statuses: &Sub<StatusTopic>,
@@ -420,8 +420,15 @@ fn drain_statuses(
             continue;
         }
         log.answered = true;
-        if s.goal_state() == GoalState::Rejected {
-            log.run.rejections.push(s.text().to_string());
+        // A goal the interpolator refused, or gave up (its lease ran out: the dance's loop
+        // stalled); replacing a goal by a re-timed one is the conductor's own doing.
+        let replaced = s.reason == GoalReason::Replaced as u16;
+        if s.goal_state() == GoalState::Rejected
+            || (s.goal_state() == GoalState::Aborted && !replaced)
+        {
+            log.run
+                .rejections
+                .push(format!("goal {}: {}", s.goal_id, s.text()));
         }
     }
     Ok(())

@@ -265,7 +265,7 @@ impl DanceCmd {
         }
         let run = outcome.run;
         for r in &run.rejections {
-            eprintln!("tactus dance: warning: the interpolator rejected a goal: {r}");
+            eprintln!("tactus dance: warning: the interpolator rejected or gave up a goal: {r}");
         }
         let report = landing_report(&run, truth.as_deref(), &name);
         print_summary(&report, &config);
