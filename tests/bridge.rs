@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use tactus_bridge::wire;
+use tactus_bridge::{schema_of, wire};
 use tactus_ipc::bus::{BeatTopic, GoalTopic};
 use tactus_ipc::clock::monotonic_ns;
 use tactus_ipc::{
@@ -225,7 +225,7 @@ fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused()
             .unwrap();
         session
             .put(&key, wire::encode(&old).to_vec())
-            .encoding(Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<BeatEvent>()))
+            .encoding(tactus_bridge::encoding::<BeatEvent>())
             .wait()
             .unwrap();
         std::thread::sleep(Duration::from_millis(50));
@@ -272,7 +272,7 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
         .unwrap();
     let goals = session
         .declare_publisher(format!("tactus/{prefix}/interp/goal"))
-        .encoding(Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<TrajectoryGoal>()))
+        .encoding(tactus_bridge::encoding::<TrajectoryGoal>())
         .wait()
         .unwrap();
     recv_within("the bridge's goal subscription", || {
@@ -358,14 +358,6 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
         assert_eq!(Some(s), by_tick.get(&s.robot.tick), "tick {}", s.robot.tick);
     }
     session.close().wait().unwrap();
-}
-
-fn schema_of(sample: &zenoh::sample::Sample) -> Option<String> {
-    sample
-        .encoding()
-        .to_string()
-        .strip_prefix("application/octet-stream;")
-        .map(str::to_string)
 }
 
 #[test]

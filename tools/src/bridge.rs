@@ -82,53 +82,30 @@ impl BridgeCmd {
             .duration
             .map(|d| started + (d * 1e9) as u64)
             .unwrap_or(u64::MAX);
+        let status = self.zenoh.zenoh_status.as_deref();
         let mut next_status = started;
-        let result = loop {
-            if os::termination_requested() || os::monotonic_ns() >= end {
-                break Ok(());
-            }
-            let moved = match bridge.poll() {
-                Ok(n) => n,
-                Err(e) => break Err(e),
-            };
-            for event in bridge.take_events() {
-                crate::zenoh_link::say("bridge", &event);
+        let mut status_error = None;
+        let result = bridge.run(|bridge, events| {
+            for event in &events {
+                crate::zenoh_link::say("bridge", event);
             }
             let now = os::monotonic_ns();
             if now >= next_status {
                 next_status = now + 250_000_000;
-                self.write_status(&bridge)?;
+                if let Err(e) = crate::zenoh_link::write_status(status, &bridge.stats()) {
+                    status_error = Some(e);
+                    return false;
+                }
             }
-            if moved == 0 {
-                std::thread::sleep(Duration::from_micros(200));
-            }
-        };
-        self.write_status(&bridge)?;
-        let stats = bridge.stats();
-        for r in &stats.routes {
-            eprintln!(
-                "tactus bridge: {}: {} forwarded, {} left out by rate, {} refused, {} stale{}",
-                r.route,
-                r.forwarded,
-                r.rate_skipped,
-                r.refused,
-                r.stale,
-                r.last_refusal
-                    .as_ref()
-                    .map(|w| format!(" (last: {w})"))
-                    .unwrap_or_default()
-            );
+            !os::termination_requested() && now < end
+        });
+        if let Some(e) = status_error {
+            return Err(e);
         }
+        let stats = bridge.stats();
+        crate::zenoh_link::write_status(status, &stats)?;
+        crate::zenoh_link::say_stats("bridge", &stats);
         bridge.close().context("closing the Zenoh session")?;
         result.context("bridging")
-    }
-
-    fn write_status(&self, bridge: &Bridge) -> Result<()> {
-        if let Some(path) = &self.zenoh.zenoh_status {
-            let text = serde_json::to_string_pretty(&bridge.stats())?;
-            tactus_rt::fsutil::write_atomically(path, text.as_bytes())
-                .with_context(|| format!("writing {}", path.display()))?;
-        }
-        Ok(())
     }
 }

@@ -97,17 +97,12 @@ impl BridgeThread {
                     eprintln!("tactus {who}: zenoh: {}", route.describe(&config.stack));
                 }
                 let _ = ready_tx.send(Ok(()));
-                while !flag.load(Ordering::Relaxed) {
-                    let moved = bridge.poll()?;
-                    for event in bridge.take_events() {
-                        say(who, &event);
+                bridge.run(|_, events| {
+                    for event in &events {
+                        say(who, event);
                     }
-                    if moved == 0 {
-                        std::thread::sleep(Duration::from_micros(200));
-                    }
-                }
-                // What the command sent last (the end of the stream) still goes out.
-                bridge.poll()?;
+                    !flag.load(Ordering::Relaxed)
+                })?;
                 let stats = bridge.stats();
                 bridge.close()?;
                 Ok(stats)
@@ -132,19 +127,8 @@ impl BridgeThread {
     /// Stops the bridge, says what each route did and writes `status` (JSON) if given.
     pub fn finish(mut self, who: &str, status: Option<&std::path::Path>) -> Result<BridgeStats> {
         let stats = self.stop_now()?;
-        if let Some(path) = status {
-            tactus_rt::fsutil::write_atomically(
-                path,
-                serde_json::to_string_pretty(&stats)?.as_bytes(),
-            )
-            .with_context(|| format!("writing {}", path.display()))?;
-        }
-        for r in &stats.routes {
-            eprintln!(
-                "tactus {who}: zenoh: {}: {} forwarded, {} refused, {} stale (never acted on)",
-                r.route, r.forwarded, r.refused, r.stale
-            );
-        }
+        write_status(status, &stats)?;
+        say_stats(who, &stats);
         Ok(stats)
     }
 
@@ -162,6 +146,34 @@ impl BridgeThread {
 impl Drop for BridgeThread {
     fn drop(&mut self) {
         let _ = self.stop_now();
+    }
+}
+
+/// Writes a bridge's figures as JSON to `path`, if given (atomically: never half a file).
+pub fn write_status(path: Option<&std::path::Path>, stats: &BridgeStats) -> Result<()> {
+    if let Some(path) = path {
+        tactus_rt::fsutil::write_atomically(path, serde_json::to_string_pretty(stats)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Prints what each route of a bridge did, as `tactus WHO: zenoh: …`.
+pub fn say_stats(who: &str, stats: &BridgeStats) {
+    for r in &stats.routes {
+        eprintln!(
+            "tactus {who}: zenoh: {}: {} forwarded, {} left out by rate, {} refused, {} stale \
+             (never acted on){}",
+            r.route,
+            r.forwarded,
+            r.rate_skipped,
+            r.refused,
+            r.stale,
+            r.last_refusal
+                .as_ref()
+                .map(|w| format!(" (last: {w})"))
+                .unwrap_or_default()
+        );
     }
 }
 

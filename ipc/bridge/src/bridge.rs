@@ -167,6 +167,16 @@ pub struct RouteStats {
     pub stale: u64,
 }
 
+impl RouteStats {
+    /// Nothing done yet by the route `route`.
+    fn named(route: String) -> RouteStats {
+        RouteStats {
+            route,
+            ..RouteStats::default()
+        }
+    }
+}
+
 /// What is known of one peer stack.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct PeerStats {
@@ -395,24 +405,24 @@ impl Bridge {
         Ok(moved)
     }
 
-    /// Runs until `stop()` says so; polls every 200 µs when idle.
-    pub fn run(&mut self, stop: impl Fn() -> bool) -> Result<(), BridgeError> {
-        while !stop() {
+    /// Forwards until `between` says stop (it is called before every poll with the bridge
+    /// and the events since the last call); polls every 200 µs when idle. A last poll after
+    /// the stop still sends what the command published just before it (the end of a stream).
+    pub fn run(
+        &mut self,
+        mut between: impl FnMut(&Bridge, Vec<BridgeEvent>) -> bool,
+    ) -> Result<(), BridgeError> {
+        loop {
+            let events = std::mem::take(&mut self.events);
+            if !between(self, events) {
+                break;
+            }
             if self.poll()? == 0 {
                 std::thread::sleep(Duration::from_micros(200));
             }
         }
+        self.poll()?;
         Ok(())
-    }
-
-    /// Takes the events since the last call.
-    pub fn take_events(&mut self) -> Vec<BridgeEvent> {
-        std::mem::take(&mut self.events)
-    }
-
-    /// The newest clock estimate of `peer`.
-    pub fn clock(&self, peer: &str) -> Option<ClockEstimate> {
-        self.clocks.get(peer).and_then(|c| c.estimator.best())
     }
 
     /// A snapshot of what every route and peer has done.
@@ -536,12 +546,15 @@ fn qos(service: Service) -> (CongestionControl, Priority) {
     }
 }
 
-fn encoding<T: WireMessage>() -> Encoding {
+/// The Zenoh encoding every `T` travels with (`application/octet-stream;<wire schema>`): for
+/// any program that sends to a bridge.
+pub fn encoding<T: WireMessage>() -> Encoding {
     Encoding::APPLICATION_OCTET_STREAM.with_schema(wire::schema::<T>())
 }
 
-/// The schema a sample carries, if it is one of ours in form (`application/octet-stream;S`).
-fn schema_of(sample: &Sample) -> Option<String> {
+/// The schema a sample carries, if it is one of ours in form (`application/octet-stream;S`):
+/// what [`wire::decode`] checks.
+pub fn schema_of(sample: &Sample) -> Option<String> {
     let text = sample.encoding().to_string();
     text.strip_prefix("application/octet-stream;")
         .map(str::to_string)
@@ -580,10 +593,7 @@ where
         local: bus.subscriber::<T>()?,
         publisher,
         gate: RateGate::new(route.max_rate_hz),
-        stats: RouteStats {
-            route: describe,
-            ..RouteStats::default()
-        },
+        stats: RouteStats::named(describe),
     }))
 }
 
@@ -657,10 +667,7 @@ where
         remote,
         local,
         gate: RateGate::new(route.max_rate_hz),
-        stats: RouteStats {
-            route: describe,
-            ..RouteStats::default()
-        },
+        stats: RouteStats::named(describe),
     }))
 }
 

@@ -15,6 +15,8 @@ pub mod clock;
 pub mod route;
 pub mod wire;
 
-pub use bridge::{Bridge, BridgeConfig, BridgeError, BridgeEvent, BridgeStats, ZenohSettings};
+pub use bridge::{
+    Bridge, BridgeConfig, BridgeError, BridgeEvent, BridgeStats, ZenohSettings, encoding, schema_of,
+};
 pub use clock::{ClockEstimate, ClockEstimator};
 pub use route::{Direction, Route, RouteError, Service};
