@@ -84,6 +84,28 @@ pub struct DanceRun {
     pub pose_names: Vec<String>,
     /// Correction the conductor ended with [ms].
     pub correction_ms: f64,
+    /// In real time, the longest the conductor's loop went between two turns [ms] (none in
+    /// lockstep, where wall time changes nothing): a loop held off the CPU for longer than a
+    /// goal's lease has its goal given up, and it tells an overloaded host from a fault.
+    pub longest_loop_gap_ms: Option<f64>,
+    /// In real time, how the robot stack's own loops kept their 1 kHz deadlines.
+    pub stack_loops: Vec<LoopLoad>,
+}
+
+/// How one real-time loop of the robot stack kept its deadlines over a dance: a host too
+/// loaded to run it on time makes the arms arrive late whatever the beats said.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopLoad {
+    /// Which process (`sim`, `sampler`, `interp`).
+    pub process: String,
+    /// Cycles run.
+    pub cycles: u64,
+    /// Deadlines missed.
+    pub overruns: u64,
+    /// Wake-up lateness past the deadline, 99th percentile [ms].
+    pub late_p99_ms: f64,
+    /// … largest [ms].
+    pub late_max_ms: f64,
 }
 
 /// Median, 95th percentile and maximum of a set of errors [ms] (NaN, written `null`, when
@@ -141,6 +163,9 @@ pub struct MoveLanding {
     pub arrival_s: f64,
     /// Arrival minus the nearest true beat [ms] (with ground truth).
     pub error_ms: Option<f64>,
+    /// The aimed beat minus the nearest true beat [ms] (with ground truth): what the tracker
+    /// and any link between gave the conductor, before the robot's own part.
+    pub aim_error_ms: Option<f64>,
     /// How often the goal was re-timed.
     pub retimed: u32,
     /// Whether the arms could not make the beat in time.
@@ -169,6 +194,12 @@ pub struct LandingReport {
     /// Goals the interpolator rejected or gave up (a lease that ran out: the conductor's loop
     /// stalled), not counting replacements by re-timed goals.
     pub rejected_goals: usize,
+    /// Why, per rejected goal (`goal N: the interpolator's reason`).
+    pub rejections: Vec<String>,
+    /// In real time, the longest the conductor's loop went between two turns [ms].
+    pub longest_loop_gap_ms: Option<f64>,
+    /// In real time, how the robot stack's loops kept their deadlines.
+    pub stack_loops: Vec<LoopLoad>,
     /// Every landed move.
     pub per_move: Vec<MoveLanding>,
     /// Against the true beats (with ground truth).
@@ -189,6 +220,12 @@ pub struct TruthFigures {
     pub within_50ms: f64,
     /// Mean signed error [ms] (positive: late).
     pub mean_signed_ms: f64,
+    /// The aimed beats against the true ones, median absolute [ms]: the tracker's (and a
+    /// link's) share of the error. On a loaded machine the arrivals lag their aims while this
+    /// stays put, which tells a slow host from a wrong beat.
+    pub aim_median_ms: f64,
+    /// … 95th percentile [ms].
+    pub aim_p95_ms: f64,
 }
 
 /// The landing report: per move, the arrival against the nearest true beat (with `truth`,
@@ -198,6 +235,7 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
     let mut to_truth = Vec::new();
     let mut to_aim = Vec::new();
     let mut signed = Vec::new();
+    let mut aim_to_truth = Vec::new();
     let mut per_move = Vec::new();
     let mut missed = 0;
     let mut after_music = 0;
@@ -219,17 +257,14 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
         }
         let aim = (m.beat_tick - zero) / 1000.0;
         to_aim.push((t - aim).abs() * 1000.0);
-        let truth_error = truth.map(|beats| {
-            let nearest = beats
-                .iter()
-                .copied()
-                .min_by(|a, b| (a - t).abs().total_cmp(&(b - t).abs()))
-                .unwrap_or(f64::NAN);
-            (t - nearest) * 1000.0
-        });
+        let truth_error = truth.map(|beats| to_nearest_ms(beats, t));
+        let aim_error = truth.map(|beats| to_nearest_ms(beats, aim));
         if let Some(e) = truth_error {
             to_truth.push(e.abs());
             signed.push(e);
+        }
+        if let Some(e) = aim_error {
+            aim_to_truth.push(e.abs());
         }
         per_move.push(MoveLanding {
             from: run.pose_names[m.from].clone(),
@@ -240,6 +275,7 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
             planned_entry_s: (m.planned_entry_tick - zero) / 1000.0,
             arrival_s: t,
             error_ms: truth_error,
+            aim_error_ms: aim_error,
             retimed: m.retimed,
             late: m.late,
         });
@@ -249,7 +285,10 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
         let within = to_truth.iter().filter(|e| **e <= 50.0).count() as f64 / landed.max(1) as f64;
         let mean_signed_ms = signed.iter().sum::<f64>() / signed.len().max(1) as f64;
         let s = Spread::of(&mut to_truth);
+        let aims = Spread::of(&mut aim_to_truth);
         TruthFigures {
+            aim_median_ms: aims.median_ms,
+            aim_p95_ms: aims.p95_ms,
             median_ms: s.median_ms,
             p95_ms: s.p95_ms,
             max_ms: s.max_ms,
@@ -267,9 +306,22 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
         vs_aimed_beat: Spread::of(&mut to_aim),
         correction_ms: run.correction_ms,
         rejected_goals: run.rejections.len(),
+        rejections: run.rejections.clone(),
+        longest_loop_gap_ms: run.longest_loop_gap_ms,
+        stack_loops: run.stack_loops.clone(),
         per_move,
         vs_truth,
     }
+}
+
+/// `t` minus the beat of `beats` nearest to it [ms] (NaN without beats).
+fn to_nearest_ms(beats: &[f64], t: f64) -> f64 {
+    let nearest = beats
+        .iter()
+        .copied()
+        .min_by(|a, b| (a - t).abs().total_cmp(&(b - t).abs()))
+        .unwrap_or(f64::NAN);
+    (t - nearest) * 1000.0
 }
 
 /// How closely several robots dancing to one tracker arrive together.
@@ -350,7 +402,8 @@ mod tests {
             // Zero at tick 1000; beats every 0.5 s of audio.
             moves: vec![
                 record(3000.0, Some(3010)),
-                record(5000.0, Some(4990)),
+                // Aimed 20 ms after a true beat, landing 10 ms before it.
+                record(5020.0, Some(4990)),
                 record(7000.0, None),
                 // After the music (5 s of audio): not counted.
                 record(9000.0, Some(9000)),
@@ -362,6 +415,8 @@ mod tests {
             rejections: vec!["late".into()],
             pose_names: vec!["a".into(), "b".into()],
             correction_ms: 2.0,
+            longest_loop_gap_ms: Some(3.5),
+            stack_loops: Vec::new(),
         };
         let truth: Vec<f64> = (1..=10).map(|k| k as f64 * 0.5).collect();
         let r = landing_report(&run, Some(&truth), "clip");
@@ -373,12 +428,18 @@ mod tests {
         assert!((t.median_ms - 10.0).abs() < 1e-9 && (t.max_ms - 10.0).abs() < 1e-9);
         assert_eq!(t.within_50ms, 1.0);
         assert!(t.mean_signed_ms.abs() < 1e-9, "+10 and −10 ms");
-        assert!((r.vs_aimed_beat.max_ms - 10.0).abs() < 1e-9);
+        assert!((r.vs_aimed_beat.max_ms - 30.0).abs() < 1e-9);
         assert!((r.per_move[1].error_ms.unwrap() + 10.0).abs() < 1e-9);
+        assert!((r.per_move[1].aim_error_ms.unwrap() - 20.0).abs() < 1e-9);
+        assert!(r.per_move[0].aim_error_ms.unwrap().abs() < 1e-9);
+        assert!((t.aim_median_ms - 10.0).abs() < 1e-9 && (t.aim_p95_ms - 19.0).abs() < 1e-9);
         assert_eq!(r.rejected_goals, 1);
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["within_50ms"], 1.0);
-        assert!((json["vs_aimed_beat"]["median_ms"].as_f64().unwrap() - 10.0).abs() < 1e-9);
+        assert_eq!(json["rejections"][0], "late");
+        assert_eq!(json["longest_loop_gap_ms"], 3.5);
+        assert!((json["vs_aimed_beat"]["median_ms"].as_f64().unwrap() - 20.0).abs() < 1e-9);
+        assert!((json["aim_median_ms"].as_f64().unwrap() - 10.0).abs() < 1e-9);
         let no_truth = serde_json::to_value(landing_report(&run, None, "clip")).unwrap();
         assert!(no_truth.get("median_ms").is_none());
     }

@@ -13,8 +13,9 @@
 //! hold); when robot samples stop for more than `sample_timeout_ticks` the interpolator stops
 //! commanding and reports the fault. A stall (no sample for more than `max_tick_gap` ticks:
 //! the clock jumping between two steps, or ticks counted without one) stops the commands
-//! until samples are back; then a short stall goes on from the last command, later by the
-//! stall, and a long one, or a robot that says it held a moving arm or refused a command, has
+//! until samples are back; then after a short stall the motion goes on from the last
+//! command (a target planned again to its own arrival tick, a path's points later by the
+//! stall), and a long one, or a robot that says it held a moving arm or refused a command, has
 //! the motion planned again from its measured state and velocity; after a fault the arm
 //! starts from its measured position and velocity. Goals that go on are told [`GoalReason::Resumed`]; none of this makes
 //! the command jump. The step allocates nothing, takes no lock and makes no system call
@@ -783,10 +784,10 @@ impl Interpolator {
     /// The robot held the arms in `held` (their commands timed out on the way, or it refused
     /// one, or commands stopped for a stall), `why` says which: the trajectory ran on without
     /// the arm. Each starts again from its measured state (or, with `measured` false, from the
-    /// last command sent), and its goal is planned again from there, its times `shift` ticks
-    /// later (a stall's length): a target to its arrival (late
-    /// if it must be), waypoints from the segment in progress; an arm without a goal stops
-    /// from how it moves.
+    /// last command sent), and its goal is planned again from there: a target to its
+    /// requested arrival (late if it must be), waypoints from the segment in progress, their
+    /// times `shift` ticks later (a stall's length); an arm without a goal stops from how it
+    /// moves.
     fn resume(&mut self, s: &JointSample, held: [bool; 2], why: &str, shift: u64, measured: bool) {
         let now = self.now;
         for a in 0..2 {
@@ -805,11 +806,12 @@ impl Interpolator {
                     target: Some((target, requested_arrival)),
                     ..
                 }) => {
-                    // A stall costs its own length, not a rush to catch up.
-                    let arrival = requested_arrival.saturating_add(shift);
-                    if let Some(g) = self.arms[a].goal.as_mut() {
-                        g.target = Some((target, arrival));
-                    }
+                    // One motion to one pose at one tick (a dance's move on its beat): planned
+                    // again to that tick, within every limit, as a new goal would be; late
+                    // only by what the limits cannot make up. (Shifted by each stall, as a
+                    // path's points are, the many short stalls of a loaded host added up to
+                    // tens of ms off the beat.)
+                    let arrival = requested_arrival;
                     let arm = &mut self.arms[a];
                     let zero = [0.0; ARM_JOINTS];
                     let requested = arrival.saturating_sub(now) as f64 * TICK_S;
@@ -870,13 +872,23 @@ impl Interpolator {
                 continue;
             }
             let mut text = Text::new();
-            if measured {
-                let _ = write!(text, "{why}: planned again from where it is");
-            } else {
-                let _ = write!(
-                    text,
-                    "{why}: goes on from the last command, {shift} ms later"
-                );
+            let target = goal.is_some_and(|g| g.target.is_some());
+            match (measured, target) {
+                (true, _) => {
+                    let _ = write!(text, "{why}: planned again from where it is");
+                }
+                (false, true) => {
+                    let _ = write!(
+                        text,
+                        "{why}: planned again from the last command to its arrival"
+                    );
+                }
+                (false, false) => {
+                    let _ = write!(
+                        text,
+                        "{why}: goes on from the last command, {shift} ms later"
+                    );
+                }
             }
             let (state, late_ms) = if late_ticks > 0 {
                 let _ = write!(text, ", {late_ticks} ms late");

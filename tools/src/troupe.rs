@@ -254,7 +254,15 @@ impl TroupeCmd {
                 "moves": report["moves"],
                 "median_ms": report["median_ms"],
                 "p95_ms": report["p95_ms"],
+                "aim_median_ms": report["aim_median_ms"],
+                "vs_aimed_beat": report["vs_aimed_beat"],
                 "rejected_goals": report["rejected_goals"],
+                "rejections": report["rejections"],
+                "longest_loop_gap_ms": report["longest_loop_gap_ms"],
+                "stack_loops": report["stack_loops"],
+                "stack_late_max_ms": report["stack_loops"]
+                    .as_array()
+                    .and_then(|loops| loops.iter().filter_map(|l| l["late_max_ms"].as_f64()).reduce(f64::max)),
                 "clock_offset_ms": peer["clock_offset_ms"],
                 "clock_error_bound_ms": peer["clock_error_bound_ms"],
                 "clock_shift_injected_ms": shifts[per_robot.len()],
@@ -262,27 +270,39 @@ impl TroupeCmd {
             }));
         }
         let sync = arrival_sync(&arrivals, 0.1);
+        // The same figure for where the robots were sent: the clocks' share of any spread.
+        let aims: Vec<Vec<(f64, f64)>> = arrivals
+            .iter()
+            .map(|moves| moves.iter().map(|&(aim, _)| (aim, aim)).collect())
+            .collect();
+        let aim_sync = arrival_sync(&aims, 0.1);
         let out = json!({
             "audio": audio.display().to_string(),
             "robots": per_robot,
             "sync": sync,
+            "aim_sync": aim_sync,
             "sync_p95_ms": sync.p95_ms,
             "clock_offset_ms": per_robot.iter().map(|r| r["clock_offset_ms"].clone()).collect::<Vec<_>>(),
         });
         for r in &per_robot {
             println!(
-                "{}: {} moves, landing median {} ms, p95 {} ms; stage clock {} ms ± {} ms",
+                "{}: {} moves, landing median {} ms, p95 {} ms (aims {} ms; loops late by up to \
+                 {} ms, the dance's {} ms); stage clock {} ms ± {} ms",
                 r["name"].as_str().unwrap_or("?"),
                 r["moves"],
                 fmt_ms(&r["median_ms"]),
                 fmt_ms(&r["p95_ms"]),
+                fmt_ms(&r["aim_median_ms"]),
+                fmt_ms(&r["stack_late_max_ms"]),
+                fmt_ms(&r["longest_loop_gap_ms"]),
                 fmt_ms(&r["clock_offset_ms"]),
                 fmt_ms(&r["clock_error_bound_ms"])
             );
         }
         println!(
-            "together: {} beats shared, arrivals apart by median {:.1} ms, p95 {:.1} ms, max {:.1} ms",
-            sync.shared_beats, sync.median_ms, sync.p95_ms, sync.max_ms
+            "together: {} beats shared, arrivals apart by median {:.1} ms, p95 {:.1} ms, max {:.1} ms \
+             (the beats aimed at apart by p95 {:.1} ms)",
+            sync.shared_beats, sync.median_ms, sync.p95_ms, sync.max_ms, aim_sync.p95_ms
         );
         if let Some(path) = &self.report {
             tactus_rt::fsutil::write_atomically(

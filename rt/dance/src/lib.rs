@@ -24,11 +24,13 @@ use tactus_ipc::{
     MESSAGE_VERSION, Pub, Stamp, Sub, TrajectoryGoal,
 };
 use tactus_learners::conductor::{BeatGrid, Conductor, MoveRecord};
-use tactus_learners::landing::DanceRun;
+use tactus_learners::landing::{DanceRun, LoopLoad};
 use tactus_record::{RecordError, Recorder};
 use tactus_rt::driver::{WaitError, wait_for};
 use tactus_rt::os;
-use tactus_rt::stack::{ChildOutput, StackClock, StackConfig, StackError, Supervisor};
+use tactus_rt::stack::{
+    ChildOutput, ProcessStats, Role, StackClock, StackConfig, StackError, Supervisor,
+};
 
 /// What can end a dance early.
 #[derive(Debug, thiserror::Error)]
@@ -204,8 +206,12 @@ pub fn dance(
         ),
         Music::Remote => run_realtime(setup, None, conductor, &stack, recorder.as_mut(), on_event),
     };
-    // Stopping the stack (its Drop) before finishing the file: the robot's part is over.
-    drop(stack);
+    // Stopping the stack before finishing the file: the robot's part is over.
+    let stack_loops = stack.finish();
+    let result = result.map(|mut run| {
+        run.stack_loops = stack_loops;
+        run
+    });
     // Interrupted (Ctrl-C, SIGTERM, SIGHUP): what was recorded until then is finished as a
     // complete recording, not left partial.
     if matches!(result, Err(DanceError::Interrupted))
@@ -267,6 +273,8 @@ fn remote_beat(event: &BeatEvent) -> Beat {
 struct Stack {
     supervisor: Supervisor,
     bus: Bus,
+    /// In real time, where the stack's processes write their loop statistics as they stop.
+    stats_dir: Option<(PathBuf, Vec<PathBuf>)>,
 }
 
 impl Stack {
@@ -278,14 +286,52 @@ impl Stack {
             robot: setup.robot.clone(),
             ..StackConfig::default()
         };
+        let mut stats_dir = None;
         if realtime {
             config.clock = StackClock::Realtime;
+            let dir = std::env::temp_dir().join(format!(
+                "tactus-dance-{}-{}-stats",
+                std::process::id(),
+                setup.prefix
+            ));
+            config.stats_dir = Some(dir.clone());
+            let files = Role::START_ORDER
+                .iter()
+                .filter_map(|&role| config.stats_file(role))
+                .collect();
+            stats_dir = Some((dir, files));
         } else {
             config.clock = StackClock::Lockstep;
             config.robot.paused = true;
         }
         let supervisor = Supervisor::start(&setup.exe, &config, ChildOutput::Null)?;
-        Ok(Stack { supervisor, bus })
+        Ok(Stack {
+            supervisor,
+            bus,
+            stats_dir,
+        })
+    }
+
+    /// Stops the stack and reads how its loops kept time (in real time; what a process did
+    /// not write, having crashed, is left out).
+    fn finish(mut self) -> Vec<LoopLoad> {
+        self.supervisor.stop();
+        let Some((dir, files)) = self.stats_dir.take() else {
+            return Vec::new();
+        };
+        let loads = files
+            .iter()
+            .filter_map(|file| ProcessStats::read(file).ok())
+            .map(|s| LoopLoad {
+                process: s.process,
+                cycles: s.rt.cycles,
+                overruns: s.rt.overruns,
+                late_p99_ms: s.rt.lateness.p99_us / 1000.0,
+                late_max_ms: s.rt.lateness.max_us / 1000.0,
+            })
+            .collect();
+        let _ = std::fs::remove_dir_all(&dir);
+        loads
     }
 }
 
@@ -294,6 +340,9 @@ impl Drop for Stack {
     fn drop(&mut self) {
         self.supervisor.stop();
         self.bus.cleanup_dead_nodes();
+        if let Some((dir, _)) = &self.stats_dir {
+            let _ = std::fs::remove_dir_all(dir);
+        }
     }
 }
 
@@ -396,6 +445,8 @@ fn new_log<'a>(
                 .map(|k| conductor.pose_name(k).to_string())
                 .collect(),
             correction_ms: 0.0,
+            longest_loop_gap_ms: None,
+            stack_loops: Vec::new(),
         },
         recorder,
         on_event,
@@ -613,7 +664,12 @@ fn run_realtime(
     let mut ended_at: Option<u64> = None;
     let mut duration_s = 0.0;
     let mut listener = listener;
+    let mut last_turn_ns = os::monotonic_ns();
+    let mut longest_gap_ns = 0u64;
     loop {
+        let turn_ns = os::monotonic_ns();
+        longest_gap_ns = longest_gap_ns.max(turn_ns - last_turn_ns);
+        last_turn_ns = turn_ns;
         if os::termination_requested() {
             conductor.stop();
             if ended_at.is_none() {
@@ -708,5 +764,6 @@ fn run_realtime(
     log.run.duration_s = duration_s;
     log.run.moves = conductor.moves().to_vec();
     log.run.correction_ms = conductor.correction();
+    log.run.longest_loop_gap_ms = Some(longest_gap_ns as f64 / 1e6);
     Ok(log.run)
 }

@@ -730,6 +730,58 @@ fn a_stall_while_moving_plans_again_from_where_the_robot_held_instead_of_jumping
     }
 }
 
+/// A move to one pose at one tick (a dance's, on its beat) on a loaded machine: the loop
+/// stalls for 15 ms every 150 ms and the robot stands meanwhile. Each stall plans the move
+/// again to its own tick, within every limit: it lands on time while there is room (it once
+/// took a stall's length on, and landed late).
+#[test]
+fn short_stalls_leave_a_target_goal_on_its_arrival_tick() {
+    let mut interp = Interpolator::new(baxter_config());
+    let mut robot = Follower::new();
+    let mut statuses = Vec::new();
+    let arrival = 2500;
+    let goal = TrajectoryGoal::target(52, Side::Left, target(Side::Left), arrival);
+    robot.step(&mut interp, 0, &[goal], &mut statuses);
+    let (mut t, mut stalls) = (1u64, 0);
+    let mut runs = vec![Vec::new()];
+    while t < arrival + 500 {
+        if t % 150 == 0 && t < 1800 {
+            robot.hold();
+            t += 15;
+            stalls += 1;
+            runs.push(Vec::new());
+        }
+        if let Some(c) = robot.step(&mut interp, t, &[], &mut statuses) {
+            runs.last_mut().unwrap().push(c);
+        }
+        t += 1;
+    }
+    assert!(stalls >= 10);
+    let reached = statuses
+        .iter()
+        .find(|s| s.goal_id == 52 && s.goal_state() == GoalState::Reached)
+        .expect("reached");
+    assert!(
+        reached.arrival_tick <= arrival + 2,
+        "reached at tick {} for {arrival}: {:?}",
+        reached.arrival_tick,
+        statuses
+            .iter()
+            .map(|s| s.text().to_string())
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        statuses.iter().all(|s| s.goal_state() != GoalState::Late),
+        "never late"
+    );
+    for run in &runs {
+        assert_within_limits(run);
+    }
+    for j in 0..7 {
+        assert!((robot.position[j] - target(Side::Left)[j]).abs() < 1e-6);
+    }
+}
+
 #[test]
 fn a_robot_that_held_a_moving_arm_is_followed_from_where_it_stands() {
     let mut interp = Interpolator::new(baxter_config());

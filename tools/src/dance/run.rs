@@ -267,6 +267,26 @@ impl DanceCmd {
         for r in &run.rejections {
             eprintln!("tactus dance: warning: the interpolator rejected or gave up a goal: {r}");
         }
+        if let Some(gap) = run.longest_loop_gap_ms
+            && gap > LOOP_GAP_WARNING_MS
+        {
+            eprintln!(
+                "tactus dance: warning: the dance's loop was kept off the CPU for up to {gap:.0} ms \
+                 (an overloaded host): goals went late, arrivals lag their aims, and past {} ms \
+                 the interpolator gives a goal up",
+                2 * config.lease_ticks / 3
+            );
+        }
+        for l in &run.stack_loops {
+            // More than 1 % of the deadlines missed: the host is short of CPU for the stack.
+            if l.late_max_ms > LOOP_GAP_WARNING_MS || l.overruns * 100 > l.cycles {
+                eprintln!(
+                    "tactus dance: warning: the robot stack's {} loop woke up to {:.0} ms late \
+                     ({} of {} deadlines missed; an overloaded host): the arms lag their plan",
+                    l.process, l.late_max_ms, l.overruns, l.cycles
+                );
+            }
+        }
         let report = landing_report(&run, truth.as_deref(), &name);
         print_summary(&report, &config);
         if let Some(path) = &self.report {
@@ -340,11 +360,23 @@ pub fn read_beats(path: &Path) -> Result<Vec<f64>> {
     Ok(parse_beat_times(&text, &path.display().to_string())?)
 }
 
+/// A gap in the dance's loop worth a warning [ms]: a healthy loop turns every half
+/// millisecond, and a landing is judged in tens of milliseconds.
+const LOOP_GAP_WARNING_MS: f64 = 50.0;
+
 fn print_summary(r: &LandingReport, config: &ConductorConfig) {
     println!(
         "danced {} moves to {} ({:.1} s, {} beats committed)",
         r.moves, r.audio, r.duration_s, r.beats_committed
     );
+    if r.moves == 0 && r.moves_not_landed > 0 {
+        println!(
+            "{} moves were aimed but none arrived before the next began: the arms lagged their \
+             plan (see the warnings above about this host's load)",
+            r.moves_not_landed
+        );
+        return;
+    }
     if r.moves == 0 {
         println!(
             "no move was aimed: the tempo never held for {:.1} s with the tracker sure of the \
@@ -361,6 +393,10 @@ fn print_summary(r: &LandingReport, config: &ConductorConfig) {
             t.p95_ms,
             t.max_ms,
             100.0 * t.within_50ms
+        );
+        println!(
+            "the beats aimed at vs the true beats: median {:.1} ms, p95 {:.1} ms (the tracker's share)",
+            t.aim_median_ms, t.aim_p95_ms
         );
     }
     println!(
