@@ -597,15 +597,43 @@ fn a_robot_dances_to_a_tracker_over_zenoh_holds_when_the_link_drops_and_resumes_
     // A move aimed before the cut aims at a beat predicted before it (no retiming without
     // beats: on this accelerating clip it may be off the truth). Those chosen once the beats
     // were back aim at them: the predictions held from before the cut are 100 BPM ones, on a
-    // clip at 104 BPM by then, 23 ms off per beat and several beats behind. The aim is
-    // judged, not the arrival: how late a loaded host's arms arrive is the robot's part
-    // (measured by `tactus troupe`), not the link's.
+    // clip at 104 BPM by then, 23 ms off per beat and several beats behind. And they land
+    // there, unless this host could not keep the stack's time (then how late the arms came is
+    // the host's part, said in the report, not the link's).
+    let kept_time = host_kept_time(&r);
     for m in r["per_move"].as_array().unwrap() {
         if m["chosen_s"].as_f64().unwrap() > restored_at {
             let aim_error = m["aim_error_ms"].as_f64().unwrap();
             assert!(aim_error.abs() <= 40.0, "{m:#}\n{stderr}");
+            if kept_time && m["late"] != true {
+                let error = m["error_ms"].as_f64().unwrap();
+                assert!(error.abs() <= 40.0, "{m:#}\n{stderr}");
+            }
         }
     }
+}
+
+/// Whether the host kept the dance's time, by its report (or a troupe's robot entry): every
+/// loop of the robot stack woke within 6 ms of its deadline (2–6 ms on this VM when quiet)
+/// and the dance's loop never went 15 ms without a turn. Only then do arrivals tell about the
+/// link: a stall delays an arrival by up to its length. Otherwise they tell how loaded the
+/// host was (a VM whose neighbours took its CPU, say), and it is said.
+fn host_kept_time(report: &Value) -> bool {
+    let worst = report["stack_loops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["late_max_ms"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    let gap = report["longest_loop_gap_ms"].as_f64().unwrap();
+    let kept = worst <= 6.0 && gap <= 15.0;
+    if !kept {
+        eprintln!(
+            "this host did not keep the stack's time (loops up to {worst:.1} ms late, the \
+             dance's loop {gap:.1} ms without a turn): arrivals are not judged"
+        );
+    }
+    kept
 }
 
 /// No goal of the dance in `report` was rejected, or given up but for a lease that ran out
@@ -664,19 +692,32 @@ fn a_troupe_of_two_robots_dances_together_even_with_one_hosts_clock_three_second
     assert!(r["sync"]["shared_beats"].as_u64().unwrap() >= 3, "{r:#}");
     // The same beat's aims on both robots, 3 s of clock apart, agree to the clock estimate,
     // the prediction each was last re-timed on and how late each host's sampler stamped the
-    // sample that maps its clock to ticks (0.1 ms here unloaded; a few ms loaded).
+    // sample that maps its clock to ticks (0.1 ms here unloaded).
     let aim_sync = r["aim_sync"]["p95_ms"].as_f64().unwrap();
     assert!(
-        aim_sync <= 15.0,
+        aim_sync <= 10.0,
         "aims at the same beat apart by p95 {aim_sync} ms"
     );
-    // Arrivals carry each host's own lag on top (tens of ms on a loaded machine); a robot on
-    // the wrong clock would be seconds apart, or on stale beats never move.
     let sync = r["sync_p95_ms"].as_f64().unwrap();
-    assert!(
-        sync <= 50.0,
-        "arrivals at the same beat apart by p95 {sync} ms"
-    );
+    if robots.iter().all(host_kept_time) {
+        // Each lands as it would alone (5.7–6.6 ms median here), the two together.
+        for robot in robots {
+            let median = robot["median_ms"].as_f64().unwrap();
+            assert!(median <= 15.0, "landing median {median} ms: {robot:#}");
+        }
+        assert!(
+            sync <= 10.0,
+            "arrivals at the same beat apart by p95 {sync} ms"
+        );
+    } else {
+        // Arrivals carry each host's own lag (tens of ms on a machine too loaded to keep the
+        // stack's time); a robot on the wrong clock would still be seconds apart, or on stale
+        // beats never move.
+        assert!(
+            sync <= 50.0,
+            "arrivals at the same beat apart by p95 {sync} ms"
+        );
+    }
     assert_eq!(r["clock_offset_ms"].as_array().unwrap().len(), 2);
 }
 

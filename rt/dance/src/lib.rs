@@ -356,6 +356,55 @@ fn first_sample(samples: &Sub<SampleTopic>) -> Result<JointSample, DanceError> {
     })
 }
 
+/// The monotonic clock on the robot's ticks, from the samples' stamps. A sample is stamped
+/// when the sampler runs, which a loaded host delays (by 10 ms and more) but never advances:
+/// the least stamp-minus-tick of the recent samples is the tick's own time, and beats mapped
+/// with it do not move with the sampler's lateness (the newest sample's alone put two robots'
+/// aims at one beat 8 ms apart on a busy VM). Samples of the last 1–2 s count, so a robot that
+/// restarts its ticks is followed within 2 s.
+#[derive(Debug, Clone, Copy)]
+struct TickClock {
+    /// Least (stamp − tick·1 ms) [ns] in the window under way, and in the one before.
+    current: i64,
+    previous: i64,
+    /// Samples seen in the window under way.
+    seen: u32,
+}
+
+impl TickClock {
+    /// Samples per window.
+    const WINDOW: u32 = 1000;
+
+    fn new(tick: u64, monotonic_ns: u64) -> TickClock {
+        let offset = Self::offset(tick, monotonic_ns);
+        TickClock {
+            current: offset,
+            previous: offset,
+            seen: 1,
+        }
+    }
+
+    fn offset(tick: u64, monotonic_ns: u64) -> i64 {
+        monotonic_ns as i64 - (tick as i64).saturating_mul(1_000_000)
+    }
+
+    /// Takes a sample's tick and stamp.
+    fn observe(&mut self, tick: u64, monotonic_ns: u64) {
+        if self.seen >= Self::WINDOW {
+            self.previous = self.current;
+            self.current = i64::MAX;
+            self.seen = 0;
+        }
+        self.current = self.current.min(Self::offset(tick, monotonic_ns));
+        self.seen += 1;
+    }
+
+    /// The tick (fractional) at monotonic time `ns`.
+    fn tick_at(&self, ns: u64) -> f64 {
+        (ns as i64 - self.current.min(self.previous)) as f64 / 1e6
+    }
+}
+
 /// Records what the conductor hears and decides, for the report, the MCAP file and the plot.
 struct Log<'a> {
     run: DanceRun,
@@ -655,9 +704,10 @@ fn run_realtime(
     let mut last_beat_ns: Option<u64> = None;
     let mut beats_lost = false;
     let mut last_index: Option<u64> = None;
-    // Ticks and the monotonic clock, from the newest sample (1 tick = 1 ms).
+    // The newest sample's tick and stamp (1 tick = 1 ms); the monotonic clock mapped to
+    // ticks by the earliest-stamped of the recent samples.
     let mut clock = (first.robot.tick, first.sampled.monotonic_ns);
-    let to_tick = |c: (u64, u64), ns: u64| c.0 as f64 + (ns as f64 - c.1 as f64) / 1e6;
+    let mut ticks = TickClock::new(first.robot.tick, first.sampled.monotonic_ns);
     let stale_ns = conductor.stale_ticks() * 1e6;
     let mut log = new_log(recorder, on_event, &conductor, f64::NAN);
     let realtime_offset = tactus_ipc::clock::unix_minus_monotonic_ns();
@@ -686,9 +736,9 @@ fn run_realtime(
                 continue;
             }
             if log.run.audio_zero_tick.is_nan() && event.audio_origin_ns > 0 {
-                log.run.audio_zero_tick = to_tick(clock, event.audio_origin_ns);
+                log.run.audio_zero_tick = ticks.tick_at(event.audio_origin_ns);
             }
-            if let Some(grid) = BeatGrid::from_event(&event, |ns| to_tick(clock, ns)) {
+            if let Some(grid) = BeatGrid::from_event(&event, |ns| ticks.tick_at(ns)) {
                 conductor.on_beats(grid);
             }
             let now_ns = os::monotonic_ns();
@@ -724,6 +774,7 @@ fn run_realtime(
         }
         while let Some(s) = samples.next()? {
             clock = (s.robot.tick, s.sampled.monotonic_ns);
+            ticks.observe(s.robot.tick, s.sampled.monotonic_ns);
             // Three ticks of headroom for the goal to reach the interpolator on time.
             if let Some(goal) = conductor.on_sample(&s, s.robot.tick + 3) {
                 goals.send(&goal)?;
@@ -766,4 +817,40 @@ fn run_realtime(
     log.run.correction_ms = conductor.correction();
     log.run.longest_loop_gap_ms = Some(longest_gap_ns as f64 / 1e6);
     Ok(log.run)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tick_clock_takes_the_least_late_stamp_and_follows_a_restart() {
+        // Tick N is due at 5 s + N ms; the sampler stamps 0.2 ms late, every 7th 12 ms late.
+        let due = |tick: u64| 5_000_000_000 + tick * 1_000_000;
+        let late = |tick: u64| {
+            if tick.is_multiple_of(7) {
+                12_000_000
+            } else {
+                200_000
+            }
+        };
+        let mut clock = TickClock::new(100, due(100) + late(100));
+        for tick in 101..3000 {
+            clock.observe(tick, due(tick) + late(tick));
+            // Beats 1 s ahead map to their tick within the least lateness.
+            let t = clock.tick_at(due(tick + 1000));
+            assert!(
+                (t - (tick + 1000) as f64 + 0.2).abs() < 1e-9,
+                "{t} at {tick}"
+            );
+        }
+        // Ticks start again from 0 (the robot restarted) 60 s on: within two windows the
+        // old ticks' offset is forgotten.
+        let due2 = |tick: u64| 65_000_000_000 + tick * 1_000_000;
+        for tick in 0..2 * u64::from(TickClock::WINDOW) {
+            clock.observe(tick, due2(tick) + 200_000);
+        }
+        let t = clock.tick_at(due2(5000));
+        assert!((t - 5000.0 + 0.2).abs() < 1e-9, "{t}");
+    }
 }
