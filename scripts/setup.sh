@@ -7,11 +7,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # Debian packages the build links against (ALSA for live audio input, found through pkg-config),
-# and tmux, which the BLInK terminal-UI test drives `tactus teach` through.
+# tmux, which the BLInK terminal-UI test drives `tactus teach` through, and openssl, which makes
+# the certificates of the bridge's TLS test.
 # The ROS 1 tests' partners (tactus itself needs no ROS): a real master (ros-core: roscore),
 # rospy and rostopic for the SDK-style client and `rostopic hz`, the standard messages' Python
 # classes, and genpy to make Python classes of Baxter's messages from rt/ros/msg.
-packages=(build-essential pkg-config libasound2-dev tmux
+packages=(build-essential pkg-config libasound2-dev tmux openssl
   ros-core python3-rospy python3-rostopic python3-genpy python3-sensor-msgs python3-geometry-msgs)
 missing=()
 for p in "${packages[@]}"; do

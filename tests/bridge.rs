@@ -244,6 +244,195 @@ fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused()
     session.close().wait().unwrap();
 }
 
+/// Makes, with Debian's `openssl`, a certificate authority `NAME-ca.pem` and (with `server`) a
+/// server certificate it signed for `localhost` and 127.0.0.1 (`NAME.pem`, `NAME.key`).
+fn make_certificates(dir: &Path, name: &str, server: bool) {
+    let openssl = |args: &[&str]| {
+        let out = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl (Debian's `openssl` package; scripts/setup.sh --deps installs it)");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let (ca_key, ca) = (format!("{name}-ca.key"), format!("{name}-ca.pem"));
+    let p256 = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    let subject = format!("/CN=tactus test CA {name}");
+    openssl(
+        &[
+            &["req", "-x509"][..],
+            &p256,
+            &[
+                "-keyout", &ca_key, "-out", &ca, "-days", "2", "-subj", &subject,
+            ],
+        ]
+        .concat(),
+    );
+    if server {
+        let (key, csr, cert) = (
+            format!("{name}.key"),
+            format!("{name}.csr"),
+            format!("{name}.pem"),
+        );
+        openssl(
+            &[
+                &["req"][..],
+                &p256,
+                &["-keyout", &key, "-out", &csr, "-subj", "/CN=localhost"],
+            ]
+            .concat(),
+        );
+        let ext = dir.join(format!("{name}.ext"));
+        std::fs::write(
+            &ext,
+            "subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth\n",
+        )
+        .unwrap();
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            &csr,
+            "-CA",
+            &ca,
+            "-CAkey",
+            &ca_key,
+            "-CAcreateserial",
+            "-out",
+            &cert,
+            "-days",
+            "2",
+            "-extfile",
+            ext.to_str().unwrap(),
+        ]);
+    }
+}
+
+/// A Zenoh configuration (JSON5) of a bridge on a TLS link: no scouting, `tls` Zenoh's own
+/// `transport/link/tls` section.
+fn tls_config(path: &Path, tls: &str) {
+    std::fs::write(
+        path,
+        format!(
+            "{{ mode: \"peer\", scouting: {{ multicast: {{ enabled: false }} }},\n  \
+             transport: {{ link: {{ tls: {{ {tls} }} }} }} }}\n"
+        ),
+    )
+    .unwrap();
+}
+
+#[test]
+fn a_tls_link_carries_beats_to_a_bridge_that_trusts_the_stage_and_none_to_one_that_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    make_certificates(d, "stage", true);
+    make_certificates(d, "other", false);
+    let file = |name: &str| d.join(name).display().to_string();
+    let (stage, trusting, doubting) = (
+        unique_prefix("tls-stage"),
+        unique_prefix("tls-robot"),
+        unique_prefix("tls-stranger"),
+    );
+    let stage_port = free_port();
+    tls_config(
+        &d.join("stage.json5"),
+        &format!(
+            "listen_certificate: {:?}, listen_private_key: {:?}",
+            file("stage.pem"),
+            file("stage.key")
+        ),
+    );
+    tls_config(
+        &d.join("trusting.json5"),
+        &format!("root_ca_certificate: {:?}", file("stage-ca.pem")),
+    );
+    tls_config(
+        &d.join("doubting.json5"),
+        &format!("root_ca_certificate: {:?}", file("other-ca.pem")),
+    );
+    let tls = |port: u16| format!("tls/localhost:{port}");
+    let _stage_bridge = start_bridge(&[
+        "--prefix",
+        &stage,
+        "--out",
+        "beats",
+        "--zenoh-config",
+        &file("stage.json5"),
+        "--zenoh-listen",
+        &format!("tls/127.0.0.1:{stage_port}"),
+    ]);
+    let from_stage = format!("beats:{stage}");
+    let bridge_in = |prefix: &str, config: &str, status: &str| {
+        start_bridge(&[
+            "--prefix",
+            prefix,
+            "--in",
+            &from_stage,
+            "--zenoh-config",
+            &file(config),
+            "--zenoh-listen",
+            &endpoint(free_port()),
+            "--zenoh-connect",
+            &tls(stage_port),
+            "--zenoh-status",
+            &file(status),
+        ])
+    };
+    let _trusting_bridge = bridge_in(&trusting, "trusting.json5", "trusting.json");
+    let _doubting_bridge = bridge_in(&doubting, "doubting.json5", "doubting.json");
+    wait_status(&d.join("trusting.json"), "the stage over TLS", |s| {
+        s["peers"][&stage]["alive"] == true && s["peers"][&stage]["exchanges"].as_u64() >= Some(1)
+    });
+    let stage_bus = Bus::new(&stage, "test-tracker").unwrap();
+    let beats_out = stage_bus.publisher::<BeatTopic>().unwrap();
+    let robot_bus = Bus::new(&trusting, "test-conductor").unwrap();
+    let beats_in = robot_bus.subscriber::<BeatTopic>().unwrap();
+    let stranger_bus = Bus::new(&doubting, "test-stranger").unwrap();
+    let stranger_in = stranger_bus.subscriber::<BeatTopic>().unwrap();
+    let mut index = 0;
+    recv_within("a beat over TLS", || {
+        index += 1;
+        beats_out
+            .send(&beat_at(monotonic_ns(), 300_000_000, index))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        beats_in.next().unwrap()
+    });
+    // The bridge that does not trust the stage's certificate authority has tried all along
+    // (every 250 ms to 1 s): by now, 3 s on, it would have got through; it must not have.
+    let started = std::time::Instant::now();
+    while started.elapsed() < Duration::from_secs(3) {
+        index += 1;
+        beats_out
+            .send(&beat_at(monotonic_ns(), 300_000_000, index))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let stranger = wait_status(&d.join("doubting.json"), "the stranger's status", |_| true);
+    assert_ne!(
+        stranger["peers"][&stage]["alive"], true,
+        "a bridge that does not trust the stage's certificate reached it: {stranger:#}"
+    );
+    assert!(
+        stranger_in.next().unwrap().is_none(),
+        "beats reached the stranger"
+    );
+    assert!(
+        beats_in.next().unwrap().is_some(),
+        "the trusting bridge still gets beats"
+    );
+}
+
 #[test]
 fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
     let (mut driver, _up) = paused_stack("bridged", 3000, &[]);

@@ -71,8 +71,8 @@ pub struct ZenohSettings {
     /// A Zenoh configuration file (JSON5) to start from: endpoints, TLS, access control and
     /// everything else Zenoh offers. Without one: peer mode, multicast scouting off.
     pub config_file: Option<PathBuf>,
-    /// Endpoints to listen on (`tcp/127.0.0.1:7447`); they replace the file's. Without a file
-    /// and without these: `tcp/127.0.0.1:7447`, loopback only.
+    /// Endpoints to listen on (`tcp/127.0.0.1:7447`); they replace the file's. Without these
+    /// and without a file naming its own: `tcp/127.0.0.1:7447`, loopback only.
     pub listen: Vec<String>,
     /// Endpoints of other bridges to connect to (retried until they answer); they replace
     /// the file's.
@@ -104,9 +104,14 @@ impl ZenohSettings {
                 c
             }
         };
+        // A file that names no listening endpoints would leave Zenoh's own default, which for
+        // a peer is every interface (`tcp/[::]:0`): this machine only, then, as without a file.
+        let key = "listen/endpoints";
+        let file_listens = self.config_file.is_some()
+            && config.get_json(key).ok() != zenoh::Config::default().get_json(key).ok();
         let listen: Vec<String> = if !self.listen.is_empty() {
             self.listen.clone()
-        } else if self.config_file.is_none() {
+        } else if !file_listens {
             vec![DEFAULT_LISTEN.to_string()]
         } else {
             Vec::new()
@@ -747,12 +752,28 @@ mod tests {
             "{ mode: 'peer', scouting: { multicast: { enabled: false } } }",
         )
         .unwrap();
-        ZenohSettings {
+        let listens = |c: zenoh::Config| c.get_json("listen/endpoints").unwrap();
+        // A file naming no endpoints listens on this machine only, not Zenoh's every interface.
+        let from_good = ZenohSettings {
             config_file: Some(good),
             ..ZenohSettings::default()
         }
         .config()
         .unwrap();
+        assert_eq!(listens(from_good), format!("[\"{DEFAULT_LISTEN}\"]"));
+        let own = dir.join("own.json5");
+        std::fs::write(
+            &own,
+            "{ mode: 'peer', listen: { endpoints: ['tcp/127.0.0.1:7460'] } }",
+        )
+        .unwrap();
+        let from_own = ZenohSettings {
+            config_file: Some(own),
+            ..ZenohSettings::default()
+        }
+        .config()
+        .unwrap();
+        assert_eq!(listens(from_own), "[\"tcp/127.0.0.1:7460\"]");
         let bad = dir.join("bad.json5");
         std::fs::write(&bad, "{ mode: 'peer', nonsense: [ }").unwrap();
         let err = ZenohSettings {
