@@ -15,6 +15,15 @@ use crate::frame::Frame;
 /// The Baxter URDF shipped with tactus (BSD 3-Clause, Rethink Robotics; see `data/`).
 pub const BUILTIN_URDF: &str = include_str!("../data/baxter.urdf");
 
+/// The URDF text of the robot: the file `urdf` names, or the built-in Baxter's without one
+/// (what recordings and the live view carry as the robot's description).
+pub fn urdf_text(urdf: Option<&Path>) -> std::io::Result<String> {
+    match urdf {
+        Some(path) => std::fs::read_to_string(path),
+        None => Ok(BUILTIN_URDF.to_string()),
+    }
+}
+
 /// Why a URDF could not be turned into a Baxter model.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {

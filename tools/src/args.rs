@@ -35,11 +35,14 @@ impl ModelArgs {
 
     /// The URDF's text: the file named on the command line, or the built-in model's.
     pub fn urdf_text(&self) -> Result<String> {
-        match &self.urdf {
-            Some(path) => std::fs::read_to_string(path)
-                .with_context(|| format!("reading the URDF {}", path.display())),
-            None => Ok(tactus_sim::model::BUILTIN_URDF.to_string()),
-        }
+        // Only a file can fail to read.
+        let file = self.urdf.as_deref();
+        tactus_sim::model::urdf_text(file).with_context(|| {
+            format!(
+                "reading the URDF {}",
+                file.map_or(String::new(), |p| p.display().to_string())
+            )
+        })
     }
 
     /// Loads the configuration named on the command line, or the defaults.

@@ -12,7 +12,7 @@
 //! when asked, as an MCAP recording (joint states, beats, moves).
 
 use std::collections::VecDeque;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use tactus_beat::source::{AudioError, AudioSource};
@@ -166,13 +166,11 @@ pub fn dance(
 ) -> Result<DanceOutcome, DanceError> {
     let mut recorder = match &setup.recording {
         Some(path) => {
-            let urdf = match &setup.model.urdf {
-                Some(file) => std::fs::read_to_string(file).map_err(|source| DanceError::Urdf {
-                    path: file.clone(),
-                    source,
-                })?,
-                None => tactus_sim::model::BUILTIN_URDF.to_string(),
-            };
+            let file = setup.model.urdf.as_deref();
+            let urdf = tactus_sim::model::urdf_text(file).map_err(|source| DanceError::Urdf {
+                path: file.map(Path::to_path_buf).unwrap_or_default(),
+                source,
+            })?;
             Some(
                 Recorder::create(
                     path,
