@@ -811,10 +811,9 @@ impl Interpolator {
                     // only by what the limits cannot make up. (Shifted by each stall, as a
                     // path's points are, the many short stalls of a loaded host added up to
                     // tens of ms off the beat.)
-                    let arrival = requested_arrival;
                     let arm = &mut self.arms[a];
                     let zero = [0.0; ARM_JOINTS];
-                    let requested = arrival.saturating_sub(now) as f64 * TICK_S;
+                    let requested = requested_arrival.saturating_sub(now) as f64 * TICK_S;
                     let planned = arm
                         .plan(&target, &zero, &zero, None, true)
                         .and_then(|optimal| {

@@ -271,8 +271,9 @@ fn remote_beat(event: &BeatEvent) -> Beat {
 struct Stack {
     supervisor: Supervisor,
     bus: Bus,
-    /// In real time, where the stack's processes write their loop statistics as they stop.
-    stats_dir: Option<(PathBuf, Vec<PathBuf>)>,
+    /// What the stack was started with: in real time, its `stats_dir` is where its processes
+    /// write their loop statistics as they stop.
+    config: StackConfig,
 }
 
 impl Stack {
@@ -284,20 +285,13 @@ impl Stack {
             robot: setup.robot.clone(),
             ..StackConfig::default()
         };
-        let mut stats_dir = None;
         if realtime {
             config.clock = StackClock::Realtime;
-            let dir = std::env::temp_dir().join(format!(
+            config.stats_dir = Some(std::env::temp_dir().join(format!(
                 "tactus-dance-{}-{}-stats",
                 std::process::id(),
                 setup.prefix
-            ));
-            config.stats_dir = Some(dir.clone());
-            let files = Role::START_ORDER
-                .iter()
-                .filter_map(|&role| config.stats_file(role))
-                .collect();
-            stats_dir = Some((dir, files));
+            )));
         } else {
             config.clock = StackClock::Lockstep;
             config.robot.paused = true;
@@ -306,7 +300,7 @@ impl Stack {
         Ok(Stack {
             supervisor,
             bus,
-            stats_dir,
+            config,
         })
     }
 
@@ -314,12 +308,10 @@ impl Stack {
     /// not write, having crashed, is left out).
     fn finish(mut self) -> Vec<LoopLoad> {
         self.supervisor.stop();
-        let Some((dir, files)) = self.stats_dir.take() else {
-            return Vec::new();
-        };
-        let loads = files
+        let loads = Role::START_ORDER
             .iter()
-            .filter_map(|file| ProcessStats::read(file).ok())
+            .filter_map(|&role| self.config.stats_file(role))
+            .filter_map(|file| ProcessStats::read(&file).ok())
             .map(|s| LoopLoad {
                 process: s.process,
                 cycles: s.rt.cycles,
@@ -328,7 +320,7 @@ impl Stack {
                 late_max_ms: s.rt.lateness.max_us / 1000.0,
             })
             .collect();
-        let _ = std::fs::remove_dir_all(&dir);
+        // The folder goes with the stack (its Drop).
         loads
     }
 }
@@ -338,7 +330,7 @@ impl Drop for Stack {
     fn drop(&mut self) {
         self.supervisor.stop();
         self.bus.cleanup_dead_nodes();
-        if let Some((dir, _)) = &self.stats_dir {
+        if let Some(dir) = &self.config.stats_dir {
             let _ = std::fs::remove_dir_all(dir);
         }
     }

@@ -268,7 +268,7 @@ impl DanceCmd {
             eprintln!("tactus dance: warning: the interpolator rejected or gave up a goal: {r}");
         }
         if let Some(gap) = run.longest_loop_gap_ms
-            && gap > LOOP_GAP_WARNING_MS
+            && gap > LATE_WARNING_MS
         {
             eprintln!(
                 "tactus dance: warning: the dance's loop was kept off the CPU for up to {gap:.0} ms \
@@ -279,7 +279,7 @@ impl DanceCmd {
         }
         for l in &run.stack_loops {
             // More than 1 % of the deadlines missed: the host is short of CPU for the stack.
-            if l.late_max_ms > LOOP_GAP_WARNING_MS || l.overruns * 100 > l.cycles {
+            if l.late_max_ms > LATE_WARNING_MS || l.overruns * 100 > l.cycles {
                 eprintln!(
                     "tactus dance: warning: the robot stack's {} loop woke up to {:.0} ms late \
                      ({} of {} deadlines missed; an overloaded host): the arms lag their plan",
@@ -360,9 +360,10 @@ pub fn read_beats(path: &Path) -> Result<Vec<f64>> {
     Ok(parse_beat_times(&text, &path.display().to_string())?)
 }
 
-/// A gap in the dance's loop worth a warning [ms]: a healthy loop turns every half
-/// millisecond, and a landing is judged in tens of milliseconds.
-const LOOP_GAP_WARNING_MS: f64 = 50.0;
+/// How long the dance's loop may go without a turn, or a stack loop wake after its deadline,
+/// before the host is said to be overloaded [ms]: a healthy loop turns every half
+/// millisecond (the stack's every millisecond), and a landing is judged in tens of them.
+const LATE_WARNING_MS: f64 = 50.0;
 
 fn print_summary(r: &LandingReport, config: &ConductorConfig) {
     println!(
