@@ -153,7 +153,8 @@ fn numbers(v: &Value) -> Vec<f64> {
         .collect()
 }
 
-/// Equal up to the last bits a JSON print and parse of a float64 may change.
+/// Equal up to the last bits a JSON print and parse of a float64 may change (serde_json's
+/// default parser is not exact to the last bit: CI saw 2.0300000000000002 read as 2.03).
 fn assert_close(got: &[f64], want: &[f64], tick: u64) {
     assert_eq!(got.len(), want.len(), "tick {tick}");
     for (g, w) in got.iter().zip(want) {
@@ -202,6 +203,41 @@ fn beat(index: u64, beat_tick: u64, emit_tick: u64, period_ms: u64, confidence: 
     }
 }
 
+/// Grants ticks up to `until` in steps the view keeps up with: a free-running lockstep stack
+/// outruns a reader the host deschedules for a few ms, and the interpolator's commands (buffer
+/// 64) would be overwritten before the view read them (CI saw 52 lost). After each step it
+/// waits until the client has the joint state of the step's last tick on the 100 Hz grid, so
+/// the view has read that far and no more than a step and a poll of commands wait for it.
+fn advance_with_view(
+    driver: &mut common::lockstep::Driver,
+    client: &mut Client,
+    until: u64,
+    goals: &mut Vec<(u64, TrajectoryGoal)>,
+) {
+    const STEP: u64 = 20;
+    let origin: u64 = client
+        .seen
+        .iter()
+        .find(|v| v["kind"] == "server")
+        .expect("the client saw the server's info")["metadata"]["tactus.lockstep_origin_unix_ns"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let mut at = driver.run.commands.last().map_or(0, |c| c.stamp.tick);
+    while at < until {
+        let next = (at + STEP).min(until);
+        driver.advance(next, goals);
+        let read_to = next - next % 10;
+        client.wait_for("the joint state of the step's end", |v| {
+            v["kind"] == "message"
+                && v["topic"] == "/joint_states"
+                && (stamp_ns(&v["value"]["header"]) - origin) / 1_000_000 >= read_to
+        });
+        at = next;
+    }
+}
+
 #[test]
 fn foxglove_reads_the_stack_as_the_stack_sent_it() {
     let (mut driver, _up) = paused_stack("view", 4000, &[]);
@@ -238,9 +274,9 @@ fn foxglove_reads_the_stack_as_the_stack_sent_it() {
     goal.apply_tick = 0;
     goals.push((start + 1, goal));
     beats_pub.send(&sent_beats[0]).unwrap();
-    driver.advance(start + 500, &mut goals);
+    advance_with_view(&mut driver, &mut client, start + 500, &mut goals);
     beats_pub.send(&sent_beats[1]).unwrap();
-    driver.advance(end_tick, &mut goals);
+    advance_with_view(&mut driver, &mut client, end_tick, &mut goals);
     driver.drain();
     let seen = client.finish();
 
@@ -360,15 +396,22 @@ fn foxglove_reads_the_stack_as_the_stack_sent_it() {
     assert_eq!(beats.len(), 2, "{beats:?}");
     for (got, sent) in beats.iter().zip(&sent_beats) {
         assert_eq!(got["index"].as_u64().unwrap(), sent.index);
-        assert_eq!(
-            got["beat_s"].as_f64().unwrap(),
-            sent.beats_ns[0] as f64 * 1e-9
+        let tick = sent.stamp.tick;
+        assert_close(
+            &[got["beat_s"].as_f64().unwrap()],
+            &[sent.beats_ns[0] as f64 * 1e-9],
+            tick,
         );
-        assert_eq!(
-            got["emit_s"].as_f64().unwrap(),
-            sent.stamp.tick as f64 * 1e-3
+        assert_close(
+            &[got["emit_s"].as_f64().unwrap()],
+            &[tick as f64 * tactus_ipc::TICK_S],
+            tick,
         );
-        assert_eq!(got["confidence"].as_f64().unwrap(), sent.confidence as f64);
+        assert_close(
+            &[got["confidence"].as_f64().unwrap()],
+            &[sent.confidence as f64],
+            tick,
+        );
         assert!((got["bpm"].as_f64().unwrap() - 60e9 / sent.period_ns as f64).abs() < 1e-9);
     }
 
@@ -383,14 +426,21 @@ fn foxglove_reads_the_stack_as_the_stack_sent_it() {
     assert_eq!(moves.len(), 1, "{moves:?}");
     let m = moves[0];
     assert_eq!(m["goal_id"], 77);
-    assert_eq!(m["beat_s"].as_f64().unwrap(), (start + 1800) as f64 * 1e-3);
-    assert_eq!(
-        m["arrival_s"].as_f64().unwrap(),
-        reached.arrival_tick as f64 * 1e-3
+    let arrival = reached.arrival_tick;
+    assert_close(
+        &[m["beat_s"].as_f64().unwrap()],
+        &[(start + 1800) as f64 * tactus_ipc::TICK_S],
+        arrival,
     );
-    assert_eq!(
-        m["landing_error_ms"].as_f64().unwrap(),
-        reached.arrival_tick as f64 - (start + 1800) as f64
+    assert_close(
+        &[m["arrival_s"].as_f64().unwrap()],
+        &[arrival as f64 * tactus_ipc::TICK_S],
+        arrival,
+    );
+    assert_close(
+        &[m["landing_error_ms"].as_f64().unwrap()],
+        &[arrival as f64 - (start + 1800) as f64],
+        arrival,
     );
     assert_eq!(numbers(&m["target"])[..7], target[..]);
 
