@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use tactus_bridge::{schema_of, wire};
-use tactus_ipc::bus::{BeatTopic, GoalTopic};
+use tactus_ipc::bus::{BeatTopic, GoalTopic, StatusTopic};
 use tactus_ipc::clock::monotonic_ns;
 use tactus_ipc::{
     BeatEvent, Bus, GoalState, GoalStatus, JointSample, MAX_BEATS, MESSAGE_VERSION, Side, Stamp,
@@ -547,6 +547,153 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
         assert_eq!(Some(s), by_tick.get(&s.robot.tick), "tick {}", s.robot.tick);
     }
     session.close().wait().unwrap();
+}
+
+/// Waits up to 2 s for a goal on the stack's own goal topic.
+fn goal_within_2_s(local: &tactus_ipc::Sub<GoalTopic>) -> Option<(u128, TrajectoryGoal)> {
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(2) {
+        if let Some(g) = local.next_with_sender().unwrap() {
+            return Some(g);
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    None
+}
+
+#[test]
+fn goals_sent_to_another_stack_keep_their_senders_and_their_statuses_come_back_to_them() {
+    // A robot's stack (lockstep, held by the test) and a conductor's host without a robot: two
+    // senders there send their own goal 5 each, one per arm, over the conductor's bridge.
+    let (mut driver, _up) = paused_stack("goals-to", 3000, &[]);
+    let robot = driver.bus.prefix().to_string();
+    let conductor = unique_prefix("conductor");
+    let dir = tempfile::tempdir().unwrap();
+    let status_path = dir.path().join("conductor.json");
+    let robot_port = free_port();
+    let _robot_bridge = start_bridge(&[
+        "--prefix",
+        &robot,
+        "--in",
+        "goals",
+        "--out",
+        "statuses",
+        "--zenoh-listen",
+        &endpoint(robot_port),
+    ]);
+    let (goals_to, statuses_from) = (format!("goals:{robot}"), format!("statuses:{robot}"));
+    let _conductor_bridge = start_bridge(&[
+        "--prefix",
+        &conductor,
+        "--out",
+        &goals_to,
+        "--in",
+        &statuses_from,
+        "--zenoh-listen",
+        &endpoint(free_port()),
+        "--zenoh-connect",
+        &endpoint(robot_port),
+        "--zenoh-status",
+        status_path.to_str().unwrap(),
+    ]);
+    // Statuses in wait for the robot's clock.
+    wait_status(&status_path, "the robot's clock", |s| {
+        s["peers"][&robot]["alive"] == true && s["peers"][&robot]["exchanges"].as_u64() >= Some(2)
+    });
+    let bus = Bus::new(&conductor, "test-conductor").unwrap();
+    let senders = [
+        bus.publisher::<GoalTopic>().unwrap(),
+        bus.publisher::<GoalTopic>().unwrap(),
+    ];
+    let statuses = bus.subscriber::<StatusTopic>().unwrap();
+    let robot_goals = driver.bus.subscriber::<GoalTopic>().unwrap();
+
+    let at = driver.run.commands.last().unwrap().stamp.tick;
+    let mut wire_ids = Vec::new();
+    for (sender, side) in senders.iter().zip([Side::Left, Side::Right]) {
+        let mut goal =
+            TrajectoryGoal::target(5, side, named_pose("arms-up", side).unwrap(), at + 1500);
+        goal.apply_tick = at + 1;
+        // The routes connect on their own time: sent again until one arrives (each waits 2 s,
+        // so a copy in flight is all but impossible).
+        let (from, arrived) = (0..10)
+            .find_map(|_| {
+                sender.send(&goal).unwrap();
+                goal_within_2_s(&robot_goals)
+            })
+            .expect("the goal reached the robot's stack");
+        assert_eq!(arrived.target, goal.target);
+        assert_ne!(arrived.goal_id, 5, "the wire id, not the sender's own");
+        assert_ne!(from, sender.id(), "from the robot's bridge");
+        wire_ids.push(arrived.goal_id);
+    }
+    assert_ne!(
+        wire_ids[0], wire_ids[1],
+        "two senders' goal 5 stay two goals"
+    );
+    driver.advance(at + 2000, &mut Vec::new());
+    driver.drain();
+
+    // On the robot both were reached, each as a goal of its own.
+    let at_robot = |wire: u64| -> Vec<GoalStatus> {
+        driver
+            .run
+            .statuses
+            .iter()
+            .filter(|s| s.goal_id == wire)
+            .copied()
+            .collect()
+    };
+    for &wire in &wire_ids {
+        let states: Vec<GoalState> = at_robot(wire).iter().map(|s| s.goal_state()).collect();
+        assert_eq!(states.last(), Some(&GoalState::Reached), "{states:?}");
+        assert!(!states.contains(&GoalState::Aborted), "{states:?}");
+    }
+    // Back on the conductor's host each sender hears its own goal 5, as the robot said it.
+    let mut heard: Vec<GoalStatus> = Vec::new();
+    let start = Instant::now();
+    while heard
+        .iter()
+        .filter(|s| s.goal_state() == GoalState::Reached)
+        .count()
+        < 2
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "statuses heard: {:?}",
+            heard.iter().map(|s| s.text()).collect::<Vec<_>>()
+        );
+        while let Some(s) = statuses.next().unwrap() {
+            heard.push(s);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    for (sender, &wire) in senders.iter().zip(&wire_ids) {
+        let mine: Vec<&GoalStatus> = heard.iter().filter(|s| s.sender == sender.id()).collect();
+        let theirs = at_robot(wire);
+        assert_eq!(
+            mine.len(),
+            theirs.len(),
+            "every status of the goal came back"
+        );
+        for (got, said) in mine.iter().zip(&theirs) {
+            assert_eq!(got.goal_id, 5);
+            assert_eq!(
+                (
+                    got.goal_state(),
+                    got.arrival_tick,
+                    got.text(),
+                    got.stamp.tick
+                ),
+                (
+                    said.goal_state(),
+                    said.arrival_tick,
+                    said.text(),
+                    said.stamp.tick
+                )
+            );
+        }
+    }
 }
 
 #[test]

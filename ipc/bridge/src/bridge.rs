@@ -8,7 +8,9 @@
 //! offset (see [`crate::clock`]) and watches that stack's token, so it can say when the link
 //! is lost and back.
 
+use std::cell::RefCell;
 use std::collections::BTreeMap;
+use std::num::NonZeroUsize;
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::Duration;
@@ -24,6 +26,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::clock::{ClockEstimate, ClockEstimator};
+use crate::identity::{GOAL_IDS_KEPT, GoalIds, Identity};
 use crate::route::{
     Direction, RateGate, Route, RouteError, Service, alive_key, check_routes, check_stack_name,
     clock_key,
@@ -273,6 +276,7 @@ pub struct Bridge {
     peers: BTreeMap<String, PeerStats>,
     events: Vec<BridgeEvent>,
     own_publishers: Vec<u128>,
+    goal_ids: RefCell<GoalIds>,
     _bus: Bus,
     _clock_server: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -374,8 +378,13 @@ impl Bridge {
             }
         }
         let own_publishers = ins.iter().filter_map(|r| r.local_publisher()).collect();
+        let goal_ids = GoalIds::new(
+            session.zid().to_le_bytes(),
+            NonZeroUsize::new(GOAL_IDS_KEPT).expect("a positive count"),
+        );
         Ok(Bridge {
             own_publishers,
+            goal_ids: RefCell::new(goal_ids),
             config,
             session,
             host,
@@ -403,6 +412,7 @@ impl Bridge {
             host,
             clocks: &self.clocks,
             own_publishers: &self.own_publishers,
+            goal_ids: &self.goal_ids,
         };
         for route in self.outs.iter_mut().chain(self.ins.iter_mut()) {
             moved += route.poll(&ctx)?;
@@ -528,6 +538,8 @@ struct Context<'a> {
     clocks: &'a BTreeMap<String, PeerClock>,
     /// The bridge's own iceoryx2 publishers (its in-routes).
     own_publishers: &'a [u128],
+    /// The wire ids of the goals it sent out, for their statuses coming back.
+    goal_ids: &'a RefCell<GoalIds>,
 }
 
 /// One route's forwarding, whatever its message type.
@@ -567,7 +579,7 @@ pub fn schema_of(sample: &Sample) -> Option<String> {
 
 struct OutRoute<T: Topic>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     local: Sub<T>,
     publisher: Publisher<'static>,
@@ -583,7 +595,7 @@ fn out_route<T: Topic + 'static>(
     describe: String,
 ) -> Result<Box<dyn Forward>, BridgeError>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     let (congestion, priority) = qos(route.service);
     let publisher = session
@@ -604,7 +616,7 @@ where
 
 impl<T: Topic> Forward for OutRoute<T>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError> {
         let mut moved = 0;
@@ -621,6 +633,7 @@ where
                 self.stats.rate_skipped += 1;
                 continue;
             }
+            msg.leaving(sender, &mut ctx.goal_ids.borrow_mut());
             msg.map_times(&|t| ctx.host.to_host(t));
             self.publisher
                 .put(wire::encode(&msg).to_vec())
@@ -642,7 +655,7 @@ where
 
 struct InRoute<T: Topic>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     peer: Option<String>,
     remote: Subscriber<FifoChannelHandler<Sample>>,
@@ -659,7 +672,7 @@ fn in_route<T: Topic + 'static>(
     describe: String,
 ) -> Result<Box<dyn Forward>, BridgeError>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     let local = bus.publisher::<T>()?;
     let remote = session
@@ -678,7 +691,7 @@ where
 
 impl<T: Topic> Forward for InRoute<T>
 where
-    T::Msg: WireMessage,
+    T::Msg: WireMessage + Identity,
 {
     fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError> {
         let mut moved = 0;
@@ -714,6 +727,7 @@ where
                 self.stats.rate_skipped += 1;
                 continue;
             }
+            msg.arriving(&ctx.goal_ids.borrow());
             self.local.send(&msg)?;
             self.stats.forwarded += 1;
             moved += 1;
