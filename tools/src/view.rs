@@ -132,6 +132,36 @@ pub struct ViewOption {
     pub view: Option<SocketAddr>,
 }
 
+/// How long a `--view` waits for its view to say where it listens (it takes well under a
+/// second: the URDF read and a socket bound).
+const VIEW_START_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What a child process printed first.
+#[derive(Debug, PartialEq)]
+enum FirstLine {
+    /// Its first line.
+    Line(String),
+    /// It closed its output (ended) before a whole line.
+    Ended,
+    /// Nothing within the time allowed.
+    Silent,
+}
+
+/// The first line `out` gives within `timeout` (read on a thread of its own, which a silent
+/// writer leaves blocked until the writer ends: the caller then stops the writer).
+fn first_line_within(out: impl std::io::Read + Send + 'static, timeout: Duration) -> FirstLine {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let read = BufReader::new(out).read_line(&mut line);
+        let _ = tx.send(match read {
+            Ok(n) if n > 0 && line.ends_with('\n') => FirstLine::Line(line),
+            _ => FirstLine::Ended,
+        });
+    });
+    rx.recv_timeout(timeout).unwrap_or(FirstLine::Silent)
+}
+
 /// A `tactus view` process beside a stack; stopped (SIGTERM, then waited for) when dropped.
 pub struct ViewProcess(Child);
 
@@ -168,16 +198,26 @@ impl ViewOption {
             .context("starting tactus view for --view")?;
         // It prints its address once the server listens; a view that cannot listen (the
         // port is taken) ends instead, having said why.
-        let mut line = String::new();
         let stdout = child.stdout.take().expect("stdout is piped");
-        let read = BufReader::new(stdout).read_line(&mut line);
-        if !matches!(read, Ok(n) if n > 0) {
-            let status = child.wait()?;
-            bail!(
-                "tactus view for --view {listen} did not start ({status}): is the port in use? \
-                 (`tactus view --listen {listen}` says why)"
-            );
-        }
+        let line = match first_line_within(stdout, VIEW_START_TIMEOUT) {
+            FirstLine::Line(line) => line,
+            FirstLine::Ended => {
+                let status = child.wait()?;
+                bail!(
+                    "tactus view for --view {listen} did not start ({status}): is the port in \
+                     use? (`tactus view --listen {listen}` says why)"
+                );
+            }
+            FirstLine::Silent => {
+                let _ = child.kill();
+                let _ = child.wait();
+                bail!(
+                    "tactus view for --view {listen} said nothing in {} s (it prints its \
+                     address once it listens): stopped it; is the machine overloaded?",
+                    VIEW_START_TIMEOUT.as_secs()
+                );
+            }
+        };
         if !quiet {
             eprintln!(
                 "tactus: live view of stack {prefix:?} at {} (Foxglove: open connection)",
@@ -193,5 +233,47 @@ impl Drop for ViewProcess {
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
         let _ = self.0.wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    #[test]
+    fn a_views_first_line_its_end_or_its_silence() {
+        let (reader, mut writer) = std::io::pipe().unwrap();
+        writer
+            .write_all(b"listening on ws://127.0.0.1:8765\nmore\n")
+            .unwrap();
+        assert_eq!(
+            first_line_within(reader, Duration::from_secs(10)),
+            FirstLine::Line("listening on ws://127.0.0.1:8765\n".into())
+        );
+
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(writer);
+        assert_eq!(
+            first_line_within(reader, Duration::from_secs(10)),
+            FirstLine::Ended
+        );
+
+        // Half a line and the end: not an address.
+        let (reader, mut writer) = std::io::pipe().unwrap();
+        writer.write_all(b"listen").unwrap();
+        drop(writer);
+        assert_eq!(
+            first_line_within(reader, Duration::from_secs(10)),
+            FirstLine::Ended
+        );
+
+        // A writer that holds its end open and says nothing.
+        let (reader, writer) = std::io::pipe().unwrap();
+        assert_eq!(
+            first_line_within(reader, Duration::from_millis(50)),
+            FirstLine::Silent
+        );
+        drop(writer);
     }
 }
