@@ -41,6 +41,25 @@ pub enum AudioError {
     Device(String),
 }
 
+/// Runs `f`, turning a panic inside it into an error about `path` while `doing` (the audio
+/// decoders are a library's code on untrusted bytes: its bugs must not end the process).
+fn contained<T>(path: &str, doing: &str, f: impl FnOnce() -> T) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+        .map_err(|panic| decoder_failed(path, doing, &*panic))
+}
+
+/// The error for a decoder's panic (its payload: the panic's message, if it has one).
+fn decoder_failed(path: &str, doing: &str, panic: &(dyn std::any::Any + Send)) -> AudioError {
+    let why = panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".to_string());
+    AudioError::Format(format!(
+        "{path}: the audio decoder failed {doing} ({why}); the file is likely damaged"
+    ))
+}
+
 /// Results of audio sources.
 pub type Result<T, E = AudioError> = std::result::Result<T, E>;
 
@@ -132,18 +151,19 @@ impl FileSource {
         if let Some(ext) = extension {
             hint.with_extension(ext);
         }
-        let format = symphonia::default::get_probe()
-            .probe(
+        let format = contained(&shown, "reading its header", || {
+            symphonia::default::get_probe().probe(
                 &hint,
                 mss,
                 FormatOptions::default(),
                 MetadataOptions::default(),
             )
-            .map_err(|e| {
-                AudioError::Format(format!(
-                    "{shown} is not an audio file tactus can read (WAV, FLAC, MP3, OGG): {e}"
-                ))
-            })?;
+        })?
+        .map_err(|e| {
+            AudioError::Format(format!(
+                "{shown} is not an audio file tactus can read (WAV, FLAC, MP3, OGG): {e}"
+            ))
+        })?;
         let track = format
             .default_track(TrackType::Audio)
             .ok_or_else(|| AudioError::Format(format!("{shown} has no audio track")))?;
@@ -188,8 +208,29 @@ impl FileSource {
         })
     }
 
-    /// Decodes packets until at least one block is pending or the stream ends.
+    /// Decodes packets until at least one block is pending or the stream ends. A panic in the
+    /// decoder (a bug of the decoding library on this input) ends the stream with an error
+    /// naming the file and where, instead of ending the process.
     fn refill(&mut self) -> Result<()> {
+        if self.finished {
+            return Ok(());
+        }
+        let at_s = self.decoded_s();
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.refill_unguarded())) {
+            Ok(result) => result,
+            Err(panic) => {
+                // The decoder's state is unknown after it: nothing more is read.
+                self.finished = true;
+                Err(decoder_failed(
+                    &self.path,
+                    &format!("decoding at {at_s:.2} s"),
+                    &*panic,
+                ))
+            }
+        }
+    }
+
+    fn refill_unguarded(&mut self) -> Result<()> {
         let channels = self.spec.channels;
         while !self.finished && self.pending.len() - self.pending_pos < BLOCK_FRAMES * channels {
             let packet = match self.format.next_packet() {
@@ -504,6 +545,20 @@ mod tests {
             }
         }
         let _ = source.warnings();
+    }
+
+    #[test]
+    fn a_panic_in_the_decoder_is_an_error_naming_the_file() {
+        let err = contained("song.mp3", "decoding at 1.50 s", || -> u32 {
+            panic!("index out of bounds")
+        })
+        .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "song.mp3: the audio decoder failed decoding at 1.50 s (index out of bounds); the \
+             file is likely damaged"
+        );
+        assert_eq!(contained("song.mp3", "x", || 7).unwrap(), 7);
     }
 
     #[test]
