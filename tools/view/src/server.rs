@@ -325,6 +325,9 @@ impl View {
             self.state.on_beat(&b, &mut self.out);
             read += 1;
         }
+        self.state.watch_joints(
+            self.channels.joint_states.has_sinks() || self.channels.transforms.has_sinks(),
+        );
         while let Some(s) = self.samples.next().map_err(ipc)? {
             self.state.on_sample(&s, &mut self.out);
             self.counts.samples += 1;

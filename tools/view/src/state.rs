@@ -267,6 +267,7 @@ pub struct ViewState {
     faults: u32,
     last_sequence: Option<u64>,
     lost: u64,
+    joints_watched: bool,
 }
 
 impl ViewState {
@@ -287,7 +288,15 @@ impl ViewState {
             faults: 0,
             last_sequence: None,
             lost: 0,
+            joints_watched: true,
         }
+    }
+
+    /// Whether anyone takes the joint states and tool frames: while no one does, they are
+    /// not made (the forward kinematics and the encoding are most of the view's work at
+    /// 1000 Hz); the grid goes on, so a client that subscribes gets the next one on it.
+    pub fn watch_joints(&mut self, watched: bool) {
+        self.joints_watched = watched;
     }
 
     /// Samples the view missed (gaps in the sampler's sequence numbers: it fell behind).
@@ -334,6 +343,9 @@ impl ViewState {
             return;
         }
         self.next_joint_tick = s.robot.tick - s.robot.tick % self.every_ticks + self.every_ticks;
+        if !self.joints_watched {
+            return;
+        }
         out.push(Outgoing::Joints {
             joint_state: tactus_record::joint_state_cdr(&self.names, s, unix_ns),
             transforms: tool_frames(&self.model, s, unix_ns),
@@ -519,6 +531,28 @@ mod tests {
         // Tick 20 never came: tick 21 stands in for it; the grid goes on at 30.
         assert_eq!(ms, vec![0, 10, 21, 30]);
         assert_eq!(v.lost(), 1, "the sampler's sequence jumped once");
+    }
+
+    #[test]
+    fn no_joint_states_are_made_while_no_one_watches_and_the_grid_goes_on() {
+        let mut v = ViewState::new(base(), 10, BaxterModel::builtin());
+        let mut out = Vec::new();
+        for tick in 0..15 {
+            v.on_sample(&sample(tick, tick), &mut out);
+        }
+        v.watch_joints(false);
+        for tick in 15..35 {
+            v.on_sample(&sample(tick, tick), &mut out);
+        }
+        v.watch_joints(true);
+        for tick in 35..45 {
+            v.on_sample(&sample(tick, tick), &mut out);
+        }
+        let ms: Vec<u64> = joints(&out)
+            .iter()
+            .map(|ns| (ns - 5_000_000_000) / 1_000_000)
+            .collect();
+        assert_eq!(ms, vec![0, 10, 40]);
     }
 
     #[test]
