@@ -163,12 +163,21 @@ pub fn say_stats(who: &str, stats: &BridgeStats) {
     for r in &stats.routes {
         eprintln!(
             "tactus {who}: zenoh: {}: {} forwarded, {} left out by rate, {} refused, {} stale \
-             (never acted on){}",
+             (never acted on){}{}",
             r.route,
             r.forwarded,
             r.rate_skipped,
             r.refused,
             r.stale,
+            if r.overflowed > 0 {
+                format!(
+                    ", {} dropped unread (the bridge fell {} messages behind)",
+                    r.overflowed,
+                    tactus_bridge::bridge::IN_QUEUE
+                )
+            } else {
+                String::new()
+            },
             r.last_refusal
                 .as_ref()
                 .map(|w| format!(" (last: {w})"))

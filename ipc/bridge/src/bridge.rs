@@ -12,7 +12,11 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::num::NonZeroUsize;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
+use std::sync::{Arc, Condvar, Mutex};
+
+use crossbeam_queue::ArrayQueue;
 use std::time::Duration;
 
 use tactus_ipc::bus::{BeatTopic, GoalTopic, SampleTopic, StatusTopic};
@@ -20,7 +24,6 @@ use tactus_ipc::clock::monotonic_ns;
 use tactus_ipc::{Bus, IpcError, Pub, Sub, Topic};
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::{Sample, SampleKind};
@@ -173,6 +176,10 @@ pub struct RouteStats {
     /// Messages that came before the peer's clock offset was known, and beats whose
     /// committed beat was already past when they arrived: dropped, never acted on.
     pub stale: u64,
+    /// In-routes: the oldest messages dropped because [`IN_QUEUE`] waited unread (the
+    /// bridge's loop stalled); the newest are kept, and Zenoh is never held up by a slow
+    /// bridge.
+    pub overflowed: u64,
 }
 
 impl RouteStats {
@@ -264,6 +271,41 @@ const FIRST_EXCHANGE_GAP_NS: u64 = 25_000_000;
 /// moves the clocks at most 0.4 ms within the window).
 const CLOCK_WINDOW: usize = 8;
 
+/// Messages an in-route holds for the bridge's loop (4 s of samples at 1 kHz).
+pub const IN_QUEUE: usize = 4096;
+
+/// How long the bridge's loop sleeps when nothing moved and nothing rang (for the iceoryx2
+/// side, which has no wake-up of its own).
+const IDLE_POLL: Duration = Duration::from_micros(200);
+
+/// Rung by Zenoh's callbacks when a message arrives for an in-route, so the bridge's loop
+/// takes it at once instead of at its next idle poll.
+#[derive(Default)]
+struct Doorbell {
+    rung: Mutex<bool>,
+    bell: Condvar,
+}
+
+impl Doorbell {
+    fn ring(&self) {
+        *self.rung.lock().unwrap_or_else(|e| e.into_inner()) = true;
+        self.bell.notify_one();
+    }
+
+    /// Waits until rung or `timeout`, whichever comes first (at once if rung meanwhile).
+    fn wait(&self, timeout: Duration) {
+        let mut rung = self.rung.lock().unwrap_or_else(|e| e.into_inner());
+        if !*rung {
+            rung = self
+                .bell
+                .wait_timeout(rung, timeout)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+        *rung = false;
+    }
+}
+
 /// The bridge.
 pub struct Bridge {
     config: BridgeConfig,
@@ -277,6 +319,7 @@ pub struct Bridge {
     events: Vec<BridgeEvent>,
     own_publishers: Vec<u128>,
     goal_ids: RefCell<GoalIds>,
+    doorbell: Arc<Doorbell>,
     _bus: Bus,
     _clock_server: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -313,6 +356,7 @@ impl Bridge {
             .declare_token(alive_key(&config.stack))
             .wait()
             .map_err(zenoh_err("declaring the liveliness token"))?;
+        let doorbell = Arc::new(Doorbell::default());
         let mut outs: Vec<Box<dyn Forward>> = Vec::new();
         let mut ins: Vec<Box<dyn Forward>> = Vec::new();
         let mut clocks = BTreeMap::new();
@@ -334,14 +378,18 @@ impl Bridge {
                     Service::Goals => out_route::<GoalTopic>(&session, &bus, route, key, describe)?,
                 }),
                 Direction::In => ins.push(match route.service {
-                    Service::Beats => in_route::<BeatTopic>(&session, &bus, route, key, describe)?,
+                    Service::Beats => {
+                        in_route::<BeatTopic>(&session, &bus, route, key, describe, &doorbell)?
+                    }
                     Service::Samples => {
-                        in_route::<SampleTopic>(&session, &bus, route, key, describe)?
+                        in_route::<SampleTopic>(&session, &bus, route, key, describe, &doorbell)?
                     }
                     Service::Statuses => {
-                        in_route::<StatusTopic>(&session, &bus, route, key, describe)?
+                        in_route::<StatusTopic>(&session, &bus, route, key, describe, &doorbell)?
                     }
-                    Service::Goals => in_route::<GoalTopic>(&session, &bus, route, key, describe)?,
+                    Service::Goals => {
+                        in_route::<GoalTopic>(&session, &bus, route, key, describe, &doorbell)?
+                    }
                 }),
             }
             if let Some(peer) = &route.peer
@@ -385,6 +433,7 @@ impl Bridge {
         Ok(Bridge {
             own_publishers,
             goal_ids: RefCell::new(goal_ids),
+            doorbell,
             config,
             session,
             host,
@@ -421,7 +470,8 @@ impl Bridge {
     }
 
     /// Forwards until `between` says stop (it is called before every poll with the bridge
-    /// and the events since the last call); polls every 200 µs when idle. A last poll after
+    /// and the events since the last call); when idle it waits for a message from Zenoh, or
+    /// 200 µs at most (the stack's side is polled). A last poll after
     /// the stop still sends what the command published just before it (the end of a stream).
     pub fn run(
         &mut self,
@@ -433,7 +483,7 @@ impl Bridge {
                 break;
             }
             if self.poll()? == 0 {
-                std::thread::sleep(Duration::from_micros(200));
+                self.doorbell.wait(IDLE_POLL);
             }
         }
         self.poll()?;
@@ -458,7 +508,7 @@ impl Bridge {
                 .outs
                 .iter()
                 .chain(&self.ins)
-                .map(|r| r.stats().clone())
+                .map(|r| r.stats())
                 .collect(),
             peers,
         }
@@ -545,7 +595,7 @@ struct Context<'a> {
 /// One route's forwarding, whatever its message type.
 trait Forward {
     fn poll(&mut self, ctx: &Context<'_>) -> Result<usize, BridgeError>;
-    fn stats(&self) -> &RouteStats;
+    fn stats(&self) -> RouteStats;
     /// The iceoryx2 publisher an in-route sends from.
     fn local_publisher(&self) -> Option<u128> {
         None
@@ -648,8 +698,8 @@ where
         Ok(moved)
     }
 
-    fn stats(&self) -> &RouteStats {
-        &self.stats
+    fn stats(&self) -> RouteStats {
+        self.stats.clone()
     }
 }
 
@@ -658,7 +708,9 @@ where
     T::Msg: WireMessage + Identity,
 {
     peer: Option<String>,
-    remote: Subscriber<FifoChannelHandler<Sample>>,
+    inbox: Arc<ArrayQueue<Sample>>,
+    overflowed: Arc<AtomicU64>,
+    _remote: Subscriber<()>,
     local: Pub<T>,
     gate: RateGate,
     stats: RouteStats,
@@ -670,19 +722,30 @@ fn in_route<T: Topic + 'static>(
     route: &Route,
     key: String,
     describe: String,
+    doorbell: &Arc<Doorbell>,
 ) -> Result<Box<dyn Forward>, BridgeError>
 where
     T::Msg: WireMessage + Identity,
 {
     let local = bus.publisher::<T>()?;
+    let inbox = Arc::new(ArrayQueue::new(IN_QUEUE));
+    let overflowed = Arc::new(AtomicU64::new(0));
+    let (queue, dropped, bell) = (inbox.clone(), overflowed.clone(), doorbell.clone());
     let remote = session
         .declare_subscriber(key.clone())
-        .with(zenoh::handlers::FifoChannel::new(4096))
+        .callback(move |sample: Sample| {
+            if queue.force_push(sample).is_some() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            bell.ring();
+        })
         .wait()
         .map_err(zenoh_err(format!("subscribing to {key}")))?;
     Ok(Box::new(InRoute::<T> {
         peer: route.peer.clone(),
-        remote,
+        inbox,
+        overflowed,
+        _remote: remote,
         local,
         gate: RateGate::new(route.max_rate_hz),
         stats: RouteStats::named(describe),
@@ -700,7 +763,7 @@ where
             .as_ref()
             .and_then(|p| ctx.clocks.get(p))
             .and_then(|c| c.estimator.best());
-        while let Ok(Some(sample)) = self.remote.try_recv() {
+        while let Some(sample) = self.inbox.pop() {
             let payload = sample.payload().to_bytes();
             let mut msg: T::Msg = match wire::decode(&payload, schema_of(&sample).as_deref()) {
                 Ok(m) => m,
@@ -735,8 +798,11 @@ where
         Ok(moved)
     }
 
-    fn stats(&self) -> &RouteStats {
-        &self.stats
+    fn stats(&self) -> RouteStats {
+        RouteStats {
+            overflowed: self.overflowed.load(Ordering::Relaxed),
+            ..self.stats.clone()
+        }
     }
 
     fn local_publisher(&self) -> Option<u128> {
@@ -747,6 +813,90 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Instant;
+    use tactus_ipc::{Side, TrajectoryGoal};
+
+    fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    }
+
+    /// A bridge whose loop does not run while messages pour in holds the newest
+    /// [`IN_QUEUE`] and counts the rest, and Zenoh is not held up meanwhile: every put of a
+    /// sender that waits on congestion returns.
+    #[test]
+    fn a_stalled_bridge_keeps_the_newest_messages_and_counts_the_dropped() {
+        let stack = format!("ut-inbox-{}", std::process::id());
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut bridge = Bridge::start(BridgeConfig {
+            stack: stack.clone(),
+            prefix: stack.clone(),
+            routes: vec![Route::parse("goals", Direction::In).unwrap()],
+            zenoh: ZenohSettings {
+                listen: vec![endpoint.clone()],
+                ..ZenohSettings::default()
+            },
+            clock_shift_ns: 0,
+            clock_refresh: Duration::from_secs(1),
+        })
+        .unwrap();
+        let bus = Bus::new(&stack, "ut-interp").unwrap();
+        let arrived = bus.subscriber::<GoalTopic>().unwrap();
+
+        let mut config = zenoh::Config::default();
+        config.insert_json5("mode", "\"peer\"").unwrap();
+        config
+            .insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        config.insert_json5("listen/endpoints", "[]").unwrap();
+        config
+            .insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
+            .unwrap();
+        let sender = zenoh::open(config).wait().unwrap();
+        let publisher = sender
+            .declare_publisher(format!("tactus/{stack}/interp/goal"))
+            .encoding(encoding::<TrajectoryGoal>())
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+        let start = Instant::now();
+        while !publisher.matching_status().wait().unwrap().matching() {
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "no route matched"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let sent = IN_QUEUE as u64 + 1000;
+        for id in 1..=sent {
+            let goal = TrajectoryGoal::target(id, Side::Left, [0.0; 7], 1000);
+            publisher.put(wire::encode(&goal).to_vec()).wait().unwrap();
+        }
+        let dropped = sent - IN_QUEUE as u64;
+        let start = Instant::now();
+        while bridge.stats().routes[0].overflowed < dropped {
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "{:?}",
+                bridge.stats().routes[0]
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert_eq!(bridge.poll().unwrap(), IN_QUEUE);
+        let stats = bridge.stats().routes[0].clone();
+        assert_eq!(
+            (stats.forwarded, stats.overflowed),
+            (IN_QUEUE as u64, dropped)
+        );
+        // The newest came through: the last the stack got is the last sent.
+        assert_eq!(arrived.latest().unwrap().map(|g| g.goal_id), Some(sent));
+        sender.close().wait().unwrap();
+        bridge.close().unwrap();
+    }
 
     #[test]
     fn settings_make_a_config_zenoh_accepts_and_a_bad_file_is_named() {
