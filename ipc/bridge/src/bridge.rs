@@ -847,15 +847,14 @@ mod tests {
         let bus = Bus::new(&stack, "ut-interp").unwrap();
         let arrived = bus.subscriber::<GoalTopic>().unwrap();
 
-        let mut config = zenoh::Config::default();
-        config.insert_json5("mode", "\"peer\"").unwrap();
-        config
-            .insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        config.insert_json5("listen/endpoints", "[]").unwrap();
-        config
-            .insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
-            .unwrap();
+        // A sender of the bridge's own making: peer, no scouting, connected to it.
+        let config = ZenohSettings {
+            listen: vec!["tcp/127.0.0.1:0".to_string()],
+            connect: vec![endpoint],
+            ..ZenohSettings::default()
+        }
+        .config()
+        .unwrap();
         let sender = zenoh::open(config).wait().unwrap();
         let publisher = sender
             .declare_publisher(format!("tactus/{stack}/interp/goal"))
