@@ -145,6 +145,22 @@ fn stamp_ns(header: &Value) -> u64 {
         + header["stamp"]["nanosec"].as_u64().unwrap()
 }
 
+/// The Unix time [ns] of lockstep tick 0, from the server's info the client printed.
+fn lockstep_origin(seen: &[Value]) -> u64 {
+    seen.iter()
+        .find(|v| v["kind"] == "server")
+        .expect("the client saw the server's info")["metadata"]["tactus.lockstep_origin_unix_ns"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// The lockstep tick of a ROS header's stamp.
+fn header_tick(header: &Value, origin: u64) -> u64 {
+    (stamp_ns(header) - origin) / 1_000_000
+}
+
 fn numbers(v: &Value) -> Vec<f64> {
     v.as_array()
         .unwrap_or_else(|| panic!("{v} is not an array"))
@@ -215,15 +231,7 @@ fn advance_with_view(
     goals: &mut Vec<(u64, TrajectoryGoal)>,
 ) {
     const STEP: u64 = 20;
-    let origin: u64 = client
-        .seen
-        .iter()
-        .find(|v| v["kind"] == "server")
-        .expect("the client saw the server's info")["metadata"]["tactus.lockstep_origin_unix_ns"]
-        .as_str()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let origin = lockstep_origin(&client.seen);
     let mut at = driver.run.commands.last().map_or(0, |c| c.stamp.tick);
     while at < until {
         let next = (at + STEP).min(until);
@@ -232,7 +240,7 @@ fn advance_with_view(
         client.wait_for("the joint state of the step's end", |v| {
             v["kind"] == "message"
                 && v["topic"] == "/joint_states"
-                && (stamp_ns(&v["value"]["header"]) - origin) / 1_000_000 >= read_to
+                && header_tick(&v["value"]["header"], origin) >= read_to
         });
         at = next;
     }
@@ -320,12 +328,7 @@ fn foxglove_reads_the_stack_as_the_stack_sent_it() {
 
     // Joint states: every 10th tick, equal to the sampler's samples (CDR carries the float64
     // exactly; the client's JSON print and its parse here may differ in the last bit).
-    let origin: u64 = seen.iter().find(|v| v["kind"] == "server").unwrap()["metadata"]
-        ["tactus.lockstep_origin_unix_ns"]
-        .as_str()
-        .unwrap()
-        .parse()
-        .unwrap();
+    let origin = lockstep_origin(&seen);
     let samples: std::collections::HashMap<u64, _> = driver
         .run
         .samples
@@ -335,7 +338,7 @@ fn foxglove_reads_the_stack_as_the_stack_sent_it() {
     let names = tactus_ipc::joint_names();
     let mut ticks = Vec::new();
     for js in Client::messages(&seen, "/joint_states") {
-        let tick = (stamp_ns(&js["header"]) - origin) / 1_000_000;
+        let tick = header_tick(&js["header"], origin);
         let sample = samples.get(&tick).unwrap_or_else(|| {
             panic!("a joint state of tick {tick}, which the sampler never sent")
         });
