@@ -58,6 +58,17 @@ pub struct TempoConfig {
     /// Scale of the learned log-likelihood per update: successive updates share most of their
     /// audio, so their evidence is not independent and is counted at this fraction.
     pub model_temperature: f64,
+    /// Seconds of tempo updates the metrical-level memory holds (0 = no memory). Once the
+    /// history is full, the estimate stays at the metrical level it holds, following its drift,
+    /// while the belief's best bin sits at another level of it (×2, ×½, ×3, ×⅓, ×3/2, ×2/3):
+    /// a chorus with denser hi-hats does not move the beat to the eighths. It moves to the
+    /// other level when `level_majority` of the updates the memory holds were there (so a level
+    /// held only briefly gives way as easily); a tempo change that is no metrical relative is
+    /// taken at once.
+    pub level_memory_s: f64,
+    /// Share of the level memory's updates at another level that moves the estimate there
+    /// (0..1].
+    pub level_majority: f64,
 }
 
 impl Default for TempoConfig {
@@ -82,6 +93,8 @@ impl Default for TempoConfig {
             low_band_hz: DEFAULT_LOW_BAND_HZ,
             likelihood: Likelihood::Learned,
             model_temperature: 0.15,
+            level_memory_s: 20.0,
+            level_majority: 0.5,
         }
     }
 }
@@ -148,6 +161,8 @@ pub struct TempoEstimator {
     change_margin: f64,
     /// Probability of an abrupt tempo change between two updates.
     jump: f64,
+    /// Which metrical level the estimate holds, and how often the belief preferred others.
+    level: LevelMemory,
 }
 
 impl TempoEstimator {
@@ -237,6 +252,10 @@ impl TempoEstimator {
             change_updates: config.change_updates.max(1),
             change_margin: config.change_margin,
             jump: (config.jump_per_s * interval_s).min(0.5),
+            level: LevelMemory::new(
+                (config.level_memory_s.max(0.0) / interval_s).round() as usize,
+                config.level_majority.clamp(0.0, 1.0),
+            ),
         }
     }
 
@@ -269,7 +288,25 @@ impl TempoEstimator {
         self.fill_features();
         self.combine_evidence();
         self.forward_step();
-        self.estimate()
+        let best = argmax(&self.posterior);
+        let settled = self.filled == self.history.len();
+        let best = match self.level.observe(self.bpms[best], settled) {
+            Some(held_bpm) => self.best_near(held_bpm),
+            None => best,
+        };
+        let estimate = self.estimate_at(best);
+        self.level.follow(estimate.bpm);
+        estimate
+    }
+
+    /// The bin of most belief within the same-level tolerance of `bpm`.
+    fn best_near(&self, bpm: f64) -> usize {
+        let centre = (bpm / self.bpms[0]).log2() * self.bins_per_octave as f64;
+        let reach = SAME_LEVEL_OCTAVES * self.bins_per_octave as f64;
+        let last = self.bpms.len() - 1;
+        let lo = (centre - reach).floor().clamp(0.0, last as f64) as usize;
+        let hi = (centre + reach).ceil().clamp(0.0, last as f64) as usize;
+        lo + argmax(&self.posterior[lo..=hi])
     }
 
     /// The adaptively thresholded onset history of `band` into `detrended`.
@@ -525,12 +562,6 @@ impl TempoEstimator {
     /// `change_updates` updates in a row, [`CHANGE_SHARE`] of the belief moves there: an abrupt
     /// tempo change is taken up without waiting for the long memory to forget.
     fn detect_change(&mut self) {
-        let argmax = |v: &[f64]| {
-            v.iter()
-                .enumerate()
-                .fold((0, f64::MIN), |a, (i, &x)| if x > a.1 { (i, x) } else { a })
-                .0
-        };
         let current = argmax(&self.posterior);
         let short = argmax(&self.short_evidence);
         let ratio = (self.bpms[short] / self.bpms[current]).log2();
@@ -570,15 +601,8 @@ impl TempoEstimator {
         }
     }
 
-    fn estimate(&self) -> TempoEstimate {
-        let (best, _) = self
-            .posterior
-            .iter()
-            .enumerate()
-            .fold(
-                (0, f64::MIN),
-                |acc, (i, &p)| if p > acc.1 { (i, p) } else { acc },
-            );
+    /// The estimate at bin `best` of the belief.
+    fn estimate_at(&self, best: usize) -> TempoEstimate {
         // Refine between bins with a parabola through the log-posterior.
         let refined = if best > 0 && best + 1 < self.posterior.len() {
             let (a, b, c) = (
@@ -609,6 +633,107 @@ impl TempoEstimator {
             bpm,
             confidence: near,
         }
+    }
+}
+
+/// Index of the largest value (the first of equals; 0 for an empty slice).
+fn argmax(values: &[f64]) -> usize {
+    values
+        .iter()
+        .enumerate()
+        .fold((0, f64::MIN), |a, (i, &x)| if x > a.1 { (i, x) } else { a })
+        .0
+}
+
+/// Tempo ratios within this many octaves of each other are one metrical level.
+const SAME_LEVEL_OCTAVES: f64 = 0.11;
+/// A tempo ratio within this many octaves of a metrical ratio is that relative.
+const RELATIVE_OCTAVES: f64 = 0.08;
+/// The metrical relatives of a held level the memory counts: double, half, triple, third,
+/// three halves, two thirds.
+const RELATIVES: [f64; 6] = [2.0, 0.5, 3.0, 1.0 / 3.0, 1.5, 2.0 / 3.0];
+
+/// The metrical level the estimate holds, with a ring of whether each of the last updates'
+/// best bin was at another level of it (one of [`RELATIVES`]).
+struct LevelMemory {
+    /// Tempo of the held level, BPM (`None` until the first estimate).
+    held_bpm: Option<f64>,
+    /// Per update, whether its best bin was at another level; allocated once.
+    elsewhere: Vec<bool>,
+    next: usize,
+    filled: usize,
+    /// Updates in the ring whose best bin was at another level.
+    elsewhere_count: usize,
+    /// Share of the ring's updates at other levels that makes the estimate move.
+    majority: f64,
+}
+
+impl LevelMemory {
+    /// A memory of `updates` tempo updates (0: off) that moves when `majority` of those it
+    /// holds were at another level (so a level held only briefly is given up as easily).
+    fn new(updates: usize, majority: f64) -> Self {
+        Self {
+            held_bpm: None,
+            elsewhere: vec![false; updates],
+            next: 0,
+            filled: 0,
+            elsewhere_count: 0,
+            majority,
+        }
+    }
+
+    /// Takes the best bin's tempo `best_bpm` of an update: `None` when the estimate is to be
+    /// read there, or the held level's tempo when it is to be read near that instead.
+    fn observe(&mut self, best_bpm: f64, settled: bool) -> Option<f64> {
+        let held = match self.held_bpm {
+            Some(held) if settled && !self.elsewhere.is_empty() => held,
+            _ => {
+                self.forget();
+                return None;
+            }
+        };
+        let ratio = (best_bpm / held).log2();
+        if ratio.abs() < SAME_LEVEL_OCTAVES {
+            self.record(false);
+            return None;
+        }
+        if !RELATIVES
+            .iter()
+            .any(|r| (ratio - r.log2()).abs() < RELATIVE_OCTAVES)
+        {
+            // A change of tempo, not of level: the belief's change detector took it up.
+            self.forget();
+            return None;
+        }
+        self.record(true);
+        if self.elsewhere_count as f64 >= self.majority * self.filled as f64 {
+            self.forget();
+            None
+        } else {
+            Some(held)
+        }
+    }
+
+    /// Follows the level's drift: the estimate read is `bpm`.
+    fn follow(&mut self, bpm: f64) {
+        self.held_bpm = Some(bpm);
+    }
+
+    fn record(&mut self, elsewhere: bool) {
+        if self.filled == self.elsewhere.len() {
+            self.elsewhere_count -= usize::from(self.elsewhere[self.next]);
+        } else {
+            self.filled += 1;
+        }
+        self.elsewhere[self.next] = elsewhere;
+        self.elsewhere_count += usize::from(elsewhere);
+        self.next = (self.next + 1) % self.elsewhere.len();
+    }
+
+    fn forget(&mut self) {
+        self.filled = 0;
+        self.next = 0;
+        self.elsewhere_count = 0;
     }
 }
 
@@ -802,16 +927,30 @@ mod tests {
 
     /// An estimator fed a click every `period` frames (bass and treble alike), updated at the end.
     fn clicks(period: usize, config: &TempoConfig) -> (TempoEstimator, TempoEstimate) {
+        let (tempo, estimates) = click_sections(&[(1000, period)], config);
+        (tempo, *estimates.last().unwrap())
+    }
+
+    /// An estimator fed clicks at `sections`' (frames, period) in turn (bass and treble alike),
+    /// with its estimate at every update (every 8 frames from frame 150).
+    fn click_sections(
+        sections: &[(usize, usize)],
+        config: &TempoConfig,
+    ) -> (TempoEstimator, Vec<TempoEstimate>) {
         let mut tempo = TempoEstimator::new(100.0, config, 8);
-        let mut estimate = None;
-        for n in 0..1000 {
-            let click = if n % period == 0 { 1.0 } else { 0.01 };
-            tempo.push(click, 0.5 * click);
-            if n % 8 == 0 && n >= 150 {
-                estimate = Some(tempo.update());
+        let mut estimates = Vec::new();
+        let mut n = 0;
+        for &(frames, period) in sections {
+            for i in 0..frames {
+                let click = if i % period == 0 { 1.0 } else { 0.01 };
+                tempo.push(click, 0.5 * click);
+                if n % 8 == 0 && n >= 150 {
+                    estimates.push(tempo.update());
+                }
+                n += 1;
             }
         }
-        (tempo, estimate.unwrap())
+        (tempo, estimates)
     }
 
     #[test]
@@ -831,6 +970,54 @@ mod tests {
                 assert_eq!(best, 0.0, "{}", FEATURE_NAMES[f]);
             }
         }
+    }
+
+    #[test]
+    fn the_level_memory_holds_the_beat_through_a_passage_at_double_time() {
+        // 100 BPM for 12 s, then 5 s of clicks twice as fast (a chorus in eighths), then 100
+        // BPM again; then 20 s in eighths, long enough for the memory to move.
+        let sections = [(1200, 60), (500, 30), (800, 60), (2000, 30)];
+        let memory = TempoConfig {
+            level_memory_s: 20.0,
+            level_majority: 0.5,
+            ..TempoConfig::default()
+        };
+        let no_memory = TempoConfig {
+            level_memory_s: 0.0,
+            ..memory.clone()
+        };
+        // At the level (the belief wavers by a few per cent as the clicks change).
+        let near = |bpm: f64, target: f64| (bpm / target - 1.0).abs() < 0.06;
+        let bpms = |config| -> Vec<f64> {
+            click_sections(&sections, config)
+                .1
+                .iter()
+                .map(|e| e.bpm)
+                .collect()
+        };
+        let plain = bpms(&no_memory);
+        let held = bpms(&memory);
+        // Updates are every 80 ms from 1.5 s; the passage is 12-17 s, the last section from 25 s.
+        let update = |t: f64| ((t - 1.5) / 0.08) as usize;
+        assert!(
+            plain[update(14.5)..update(17.0)]
+                .iter()
+                .any(|&b| near(b, 200.0)),
+            "without memory the estimate follows the passage to 200 BPM"
+        );
+        let strays: Vec<(f64, f64)> = (update(8.0)..update(25.0))
+            .filter(|&u| !near(held[u], 100.0))
+            .map(|u| (1.5 + 0.08 * u as f64, held[u]))
+            .collect();
+        assert!(
+            strays.is_empty(),
+            "with memory it stays at 100 BPM; (time, BPM) off it: {strays:?}"
+        );
+        assert!(
+            held[update(39.0)..].iter().all(|&b| near(b, 200.0)),
+            "a level that lasts moves it: {:?}",
+            &held[update(39.0)..]
+        );
     }
 
     #[test]

@@ -613,7 +613,7 @@ fn past_grid(beat: f64, period: f64, now: u64) -> (f64, usize) {
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
     let t = &config.tempo;
     let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
-    let checks: [(bool, &str); 13] = [
+    let checks: [(bool, &str); 15] = [
         (
             t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
             "tempo range: need 20 <= min_bpm < max_bpm",
@@ -665,6 +665,14 @@ fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
         (
             config.irregular_intervals.is_finite() && config.irregular_intervals >= 0.0,
             "irregular_intervals must be 0 (off) or more",
+        ),
+        (
+            (0.0..=60.0).contains(&t.level_memory_s),
+            "level_memory_s must be 0 (off) to 60 s",
+        ),
+        (
+            t.level_majority > 0.0 && t.level_majority <= 1.0,
+            "level_majority must lie in (0, 1]",
         ),
     ];
     for (ok, what) in checks {
