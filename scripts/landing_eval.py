@@ -26,7 +26,11 @@ def main():
     ap.add_argument("corpus", help="folder of CLIP.wav + CLIP.beats")
     ap.add_argument("--tactus", default="target/release/tactus")
     ap.add_argument("extra", nargs="*", help="more arguments for tactus dance (after --)")
-    a = ap.parse_args()
+    # Everything after "--" goes to tactus dance as it is (argparse would read its options).
+    args = sys.argv[1:]
+    cut = args.index("--") if "--" in args else len(args)
+    a = ap.parse_args(args[:cut])
+    a.extra += args[cut + 1:]
     clips = sorted(glob.glob(os.path.join(a.corpus, "*.wav")))
     if not clips:
         sys.exit(f"no .wav files in {a.corpus}")
