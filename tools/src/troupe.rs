@@ -37,6 +37,10 @@ pub struct TroupeCmd {
     /// Write the troupe's report (JSON) here.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,
+    /// TOML with any of the stage's tracker settings (`tactus beats --print-config` lists
+    /// them), as `tactus listen --tracker-config` takes it.
+    #[arg(long, value_name = "TOML")]
+    pub tracker_config: Option<PathBuf>,
     /// Keep each robot's files (landing report, bridge status) in this folder [default: a
     /// temporary one].
     #[arg(long, value_name = "DIR")]
@@ -132,6 +136,12 @@ impl TroupeCmd {
             }
             None => temp.path().to_path_buf(),
         };
+        if let Some(path) = &self.tracker_config {
+            // A bad file is said here, before any robot starts, not by the stage later.
+            let config: tactus_beat::TrackerConfig = crate::beats::settings_or_default(Some(path))?;
+            tactus_beat::BeatTracker::new(tactus_beat::ANALYSIS_RATE, config)
+                .with_context(|| format!("the tracker settings in {}", path.display()))?;
+        }
         let mut shifts = vec![0.0; self.robots as usize];
         for s in &self.clock_shift {
             let (k, ms) = s
@@ -201,7 +211,7 @@ impl TroupeCmd {
         for r in &robots {
             wait_for_line(r, "zenoh: beats in")?;
         }
-        let stage_args: Vec<String> = vec![
+        let mut stage_args: Vec<String> = vec![
             "listen".into(),
             "--file".into(),
             audio.display().to_string(),
@@ -211,6 +221,9 @@ impl TroupeCmd {
             "--zenoh-listen".into(),
             stage_endpoint,
         ];
+        if let Some(config) = &self.tracker_config {
+            stage_args.extend(["--tracker-config".into(), config.display().to_string()]);
+        }
         let mut listen = spawn("stage", &stage_args)?;
         eprintln!(
             "tactus troupe: {} robot(s) dancing to {} over Zenoh (stage {stage})",
