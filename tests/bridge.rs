@@ -991,6 +991,11 @@ fn a_troupe_of_two_robots_dances_together_even_with_one_hosts_clock_three_second
     let _turn = real_time_turn();
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("troupe.json");
+    // The bundled clip's true beats are its notes' starts; by default the tracker aims ~12 ms
+    // later, where listeners put the beat (`onset_offset_s`). This judges the troupe's timing,
+    // so its stage aims at the note starts.
+    let tracker = dir.path().join("tracker.toml");
+    std::fs::write(&tracker, "onset_offset_s = -0.005\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_tactus"))
         .args([
             "troupe",
@@ -998,6 +1003,8 @@ fn a_troupe_of_two_robots_dances_together_even_with_one_hosts_clock_three_second
             "2",
             "--report",
             report.to_str().unwrap(),
+            "--tracker-config",
+            tracker.to_str().unwrap(),
         ])
         .args(["--clock-shift", "2:3000"])
         .output()

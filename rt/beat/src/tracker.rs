@@ -30,9 +30,14 @@ pub struct TrackerConfig {
     pub silence_db: f32,
     /// Seconds of silence after which the tracker stops committing beats.
     pub silence_hold_s: f64,
-    /// Constant added to every beat time: where in a frame the onset function peaks relative
-    /// to the sound's start. The default, -5 ms, is the detector's measured delay: committed
-    /// beats fell a median 4.5 ms after the true beats over 100 generated clips and 7 recordings.
+    /// Constant added to every beat time, so that beats fall where listeners put them. The
+    /// detector's peak comes ~5 ms after a note's start, and people who annotate (or tap) beats
+    /// put them later than the start of the notes: with 0 offset, committed beats fell a median
+    /// 4 ms after the notes' starts on generated music, but 16 ms before the annotators' beats
+    /// on the GTZAN excerpts and 4 ms before on `real/` (madmom's offline tracker, trained on
+    /// annotations, is 11 ms after the note starts). The default, +7.5 ms, aims at the
+    /// annotators: the dance's landing median on GTZAN 20 -> 14 ms, F unchanged (0.779 -> 0.783
+    /// GTZAN, 0.888 `real/`, 0.982 -> 0.980 generated).
     pub onset_offset_s: f64,
     /// On an abrupt tempo change (the estimate moving by more than 6 % in one update) rebuild
     /// the beat score at the new period and find the phase afresh, instead of extrapolating the
@@ -70,7 +75,7 @@ impl Default for TrackerConfig {
             tempo_every_frames: 8,
             silence_db: -60.0,
             silence_hold_s: 1.0,
-            onset_offset_s: -0.005,
+            onset_offset_s: 0.0075,
             rephase_on_change: true,
             trend_lead_s: 2.0,
             offbeat_ratio: 1.2,
