@@ -1026,7 +1026,9 @@ fn a_troupe_of_two_robots_dances_together_even_with_one_hosts_clock_three_second
             "robot {}: offset {offset} ± {bound} ms, injected {injected}",
             k + 1
         );
-        assert!(robot["moves"].as_u64().unwrap() >= 4, "{robot:#}");
+        // 20 s of music, the first move once the tracker has been sure for 2 s: four moves on
+        // a quiet host; a loaded one that starts the stage late may lose the last.
+        assert!(robot["moves"].as_u64().unwrap() >= 3, "{robot:#}");
         assert_no_goal_given_up_but_for_a_stall(robot, &stdout);
         // Where each robot was sent: the stage's predictions on its own clock.
         let aims = robot["aim_median_ms"].as_f64().unwrap();

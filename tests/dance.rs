@@ -65,9 +65,10 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
     let (ra, rb) = (report(&a), report(&b));
     assert_eq!(ra, rb, "two lockstep runs differ");
     let moves = ra["moves"].as_u64().unwrap();
-    // 20 s of music, the first move after the tempo has held for 2 s: five or six moves, as
-    // the seeded choice of the first pose (some are far from the start) falls.
-    assert!(moves >= 5, "{ra}");
+    // 20 s of music, the first move once the tempo has held and the tracker has been sure of
+    // the beat for 2 s: four to six moves, as the seeded choice of the first pose (some are
+    // far from the start) falls.
+    assert!(moves >= 4, "{ra}");
     for key in ["median_ms", "p95_ms", "max_ms", "within_50ms"] {
         assert!(ra[key].is_number(), "{key} missing: {ra}");
     }
@@ -162,8 +163,10 @@ fn real_time_dance_runs_to_a_file_played_at_real_speed() {
         &dir,
         &[
             "dance",
+            // The tracker is sure of the bundled clip's beat from 5.6 s; the first move
+            // waits 2 s more.
             "--duration",
-            "7",
+            "9",
             "--report",
             "report.json",
             "--no-plot",

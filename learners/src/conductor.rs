@@ -80,6 +80,12 @@ pub struct ConductorConfig {
     pub correction_gain: f64,
     /// Most correction applied [ticks].
     pub max_correction_ticks: f64,
+    /// The correction before any move has landed [ticks]: what the robot is expected to add
+    /// to a plan (its controller trailing the command into the tolerance), so that the first
+    /// move is aimed that much early; each landing then measures it. The simulated Baxter's
+    /// first moves (out of neutral) entered the tolerance a median 12 ms after their plan did,
+    /// over the dances to `gtzan/` and `real/`; with 0 they landed that much late.
+    pub initial_correction_ticks: f64,
     /// A move is aimed at a beat no sooner than this many times its time-optimal duration.
     pub speed_slack: f64,
     /// After its beat, wait at most this long [ticks] for a move to land before the next.
@@ -96,6 +102,11 @@ pub struct ConductorConfig {
     /// wrong grid lands off the music. The arms finish the move they are in and wait, as a
     /// dancer does, until the confidence returns. 0 dances on every prediction.
     pub min_confidence: f32,
+    /// No new move either until the confidence has stayed at or above `min_confidence` for
+    /// this long [ticks]: a tracker that flickers between sure and unsure is on a grid it may
+    /// leave (on recordings, most moves that landed 40 ms or more off the beat were aimed on
+    /// the first sure prediction after an unsure one). 0 trusts every sure prediction at once.
+    pub sure_ticks: f64,
     /// Seed of the choice among equally good moves.
     pub seed: u64,
 }
@@ -110,11 +121,13 @@ impl Default for ConductorConfig {
             lease_ticks: 300,
             correction_gain: 0.5,
             max_correction_ticks: 60.0,
+            initial_correction_ticks: 12.0,
             settle_ticks: 150.0,
             speed_slack: 1.3,
             steady_ticks: 2000.0,
             stale_ticks: 2500.0,
             min_confidence: 0.5,
+            sure_ticks: 2000.0,
             seed: 1,
         }
     }
@@ -225,6 +238,8 @@ pub struct Conductor {
     fresh_grid: bool,
     /// Since when [ticks] the tempo has held.
     steady_since: f64,
+    /// Since when [ticks] every prediction has been sure (infinite while the newest is not).
+    sure_since: f64,
     /// Predictions came back after a gap (older than `stale_ticks`): no new move until the
     /// tempo has held for `steady_ticks` since then.
     resuming: bool,
@@ -262,11 +277,27 @@ impl Conductor {
                 reason: "must be within 0 ..= 1",
             });
         }
+        if !(config.max_correction_ticks.is_finite()
+            && config.initial_correction_ticks.abs() <= config.max_correction_ticks)
+        {
+            return Err(ConductorError::Setting {
+                name: "initial_correction_ticks",
+                value: config.initial_correction_ticks,
+                reason: "must be within -max_correction_ticks ..= max_correction_ticks",
+            });
+        }
         if !(0.0..=1.0).contains(&config.min_confidence) {
             return Err(ConductorError::Setting {
                 name: "min_confidence",
                 value: f64::from(config.min_confidence),
                 reason: "must be within 0 ..= 1",
+            });
+        }
+        if !(config.sure_ticks.is_finite() && config.sure_ticks >= 0.0) {
+            return Err(ConductorError::Setting {
+                name: "sure_ticks",
+                value: config.sure_ticks,
+                reason: "must be a duration of 0 ticks or more",
             });
         }
         let poses = policy.poses.iter().map(|p| [p.arm(0), p.arm(1)]).collect();
@@ -279,12 +310,13 @@ impl Conductor {
             grid: None,
             fresh_grid: false,
             steady_since: f64::INFINITY,
+            sure_since: f64::INFINITY,
             resuming: false,
             pose: None,
             previous: None,
             plan: None,
             waiting: None,
-            correction: 0.0,
+            correction: config.initial_correction_ticks,
             next_id: 1,
             last_message_tick: 0,
             moves: Vec::new(),
@@ -342,6 +374,11 @@ impl Conductor {
         if after_gap && self.pose.is_some() {
             self.resuming = true;
         }
+        if grid.confidence < self.config.min_confidence {
+            self.sure_since = f64::INFINITY;
+        } else if after_gap || self.sure_since.is_infinite() {
+            self.sure_since = grid.emitted;
+        }
         self.grid = Some(grid);
         self.fresh_grid = true;
     }
@@ -352,7 +389,8 @@ impl Conductor {
         let tick = sample.robot.tick;
         self.detect_arrival(sample, tick);
         let grid = self.grid?;
-        let unsure = grid.confidence < self.config.min_confidence;
+        let unsure = grid.confidence < self.config.min_confidence
+            || (now as f64) < self.sure_since + self.config.sure_ticks;
         if self.pose.is_none() {
             if (now as f64) < self.steady_since + self.config.steady_ticks || unsure {
                 return None;
@@ -401,7 +439,13 @@ impl Conductor {
             self.rng.random::<f64>(),
         );
         let beats = f64::from(self.policy.beats_per_move);
-        let aim = grid.nearest(landed_beat + beats * grid.period);
+        let mut aim = landed_beat + beats * grid.period;
+        // After a pause (the tracker unsure, the predictions stale) that beat is long gone:
+        // the move takes its beats from now.
+        if aim < now as f64 + grid.period {
+            aim = now as f64 + beats * grid.period;
+        }
+        let aim = grid.nearest(aim);
         self.begin(from, to, aim, &grid, now)
     }
 
@@ -743,6 +787,15 @@ mod tests {
         dance_with(ticks, first, period, change, confidence, 0..0, None)
     }
 
+    /// [`dance_with`] under `config` instead of the default settings.
+    fn dance_configured(
+        config: ConductorConfig,
+        confidence: impl Fn(u64) -> f32,
+        ticks: u64,
+    ) -> Outcome {
+        dance_run(config, ticks, 1000.0, 500.0, None, confidence, 0..0, None)
+    }
+
     /// [`dance_unsure`] with no predictions at all during `silent` (a link that dropped).
     fn dance_with(
         ticks: u64,
@@ -753,8 +806,25 @@ mod tests {
         silent: std::ops::Range<u64>,
         stop_at: Option<u64>,
     ) -> Outcome {
+        let config = ConductorConfig::default();
+        dance_run(
+            config, ticks, first, period, change, confidence, silent, stop_at,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn dance_run(
+        config: ConductorConfig,
+        ticks: u64,
+        first: f64,
+        period: f64,
+        change: Option<(f64, f64)>,
+        confidence: impl Fn(u64) -> f32,
+        silent: std::ops::Range<u64>,
+        stop_at: Option<u64>,
+    ) -> Outcome {
         let (policy, limits) = builtin_policy();
-        let mut conductor = Conductor::new(policy, limits, ConductorConfig::default()).unwrap();
+        let mut conductor = Conductor::new(policy, limits, config).unwrap();
         let sim = SimBaxter::new(BaxterModel::builtin(), RobotConfig::default(), 7);
         let mut stack = LockstepStack::new(sim, InterpConfig::new(limits)).unwrap();
         let mut pending: Vec<TrajectoryGoal> = Vec::new();
@@ -844,6 +914,22 @@ mod tests {
         }
     }
 
+    /// When each move of `out` was chosen, checked to hold no rejected goal, some move before
+    /// `pause` and none within it.
+    fn chosen_around_a_pause(out: &Outcome, pause: std::ops::Range<u64>) -> Vec<u64> {
+        assert_eq!(out.rejected, 0);
+        let chosen: Vec<u64> = out.moves.iter().map(|m| m.chosen_tick).collect();
+        assert!(
+            chosen.iter().any(|&t| t < pause.start),
+            "danced before: {chosen:?}"
+        );
+        assert!(
+            chosen.iter().all(|t| !pause.contains(t)),
+            "a move was aimed within {pause:?}: {chosen:?}"
+        );
+        chosen
+    }
+
     #[test]
     fn no_move_is_aimed_while_the_tracker_is_unsure_and_dancing_resumes_when_it_is_sure_again() {
         // Sure, then 6 s unsure (a free-tempo passage), then sure again.
@@ -856,26 +942,23 @@ mod tests {
             }
         };
         let out = dance_unsure(25_000, 1000.0, 500.0, None, confidence);
-        assert_eq!(out.rejected, 0);
-        let chosen: Vec<u64> = out.moves.iter().map(|m| m.chosen_tick).collect();
-        assert!(
-            chosen.iter().any(|&t| t < unsure_from),
-            "danced before: {chosen:?}"
-        );
-        assert!(
-            chosen
-                .iter()
-                .all(|&t| !(unsure_from..unsure_to).contains(&t)),
-            "a move was aimed while unsure: {chosen:?}"
-        );
+        let chosen = chosen_around_a_pause(&out, unsure_from..unsure_to);
         let after: Vec<_> = out
             .moves
             .iter()
             .filter(|m| m.chosen_tick >= unsure_to)
             .collect();
         assert!(after.len() >= 3, "dancing resumed: {chosen:?}");
-        // The first move after the pause is chosen on the first sure prediction.
-        assert!(after[0].chosen_tick < unsure_to + 100, "{:?}", after[0]);
+        // The first move after the pause is chosen once the predictions have been sure for
+        // `sure_ticks`, not before.
+        let sure_again = unsure_to as f64 + ConductorConfig::default().sure_ticks;
+        // (A move is chosen on the sample before the tick it starts at.)
+        let first_after = after[0].chosen_tick as f64 + 1.0;
+        assert!(
+            first_after >= sure_again && first_after < sure_again + 100.0,
+            "{:?}",
+            after[0]
+        );
         for m in after.iter().filter(|m| m.beat_tick < 24_700.0) {
             assert!(m.arrival_tick.is_some(), "{m:?}");
         }
@@ -892,6 +975,39 @@ mod tests {
             sure.moves
                 .iter()
                 .any(|m| (unsure_from..unsure_to).contains(&m.chosen_tick))
+        );
+    }
+
+    #[test]
+    fn no_move_is_aimed_while_the_confidence_flickers_between_sure_and_unsure() {
+        // Sure, then 8 s in which every third prediction is unsure (a grid the tracker keeps
+        // doubting), then sure again.
+        let (flicker_from, flicker_to) = (9_000, 17_000);
+        let confidence = |tick: u64| {
+            if (flicker_from..flicker_to).contains(&tick) && (tick / 50).is_multiple_of(3) {
+                0.1
+            } else {
+                0.9
+            }
+        };
+        let out = dance_unsure(25_000, 1000.0, 500.0, None, confidence);
+        let chosen = chosen_around_a_pause(&out, flicker_from..flicker_to);
+        assert!(
+            chosen.iter().any(|&t| t >= flicker_to),
+            "dancing resumed: {chosen:?}"
+        );
+        // With the hold off, the sure predictions between are trusted at once.
+        let trusting = ConductorConfig {
+            sure_ticks: 0.0,
+            ..ConductorConfig::default()
+        };
+        let out = dance_configured(trusting, confidence, 25_000);
+        assert!(
+            out.moves
+                .iter()
+                .any(|m| (flicker_from..flicker_to).contains(&m.chosen_tick)),
+            "{:?}",
+            out.moves
         );
     }
 
@@ -952,5 +1068,18 @@ mod tests {
         };
         let err = Conductor::new(policy, limits, config).err().unwrap();
         assert!(err.to_string().contains("min_confidence"), "{err}");
+    }
+
+    #[test]
+    fn a_negative_or_endless_sure_hold_is_refused() {
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let (policy, limits) = builtin_policy();
+            let config = ConductorConfig {
+                sure_ticks: bad,
+                ..ConductorConfig::default()
+            };
+            let err = Conductor::new(policy, limits, config).err().unwrap();
+            assert!(err.to_string().contains("sure_ticks"), "{bad}: {err}");
+        }
     }
 }

@@ -114,6 +114,17 @@ pub struct DanceCmd {
     /// their move and wait for the beat to be clear again.
     #[arg(long, value_name = "C", default_value_t = 0.5)]
     pub min_confidence: f32,
+    /// Aim no new move until the tracker's confidence has stayed at or above --min-confidence
+    /// for this many seconds (0 trusts the first sure prediction): a tracker that keeps
+    /// doubting its beat is on a grid it may leave.
+    #[arg(long, value_name = "S", default_value_t = 2.0, value_parser = sure_seconds)]
+    pub sure_for: f64,
+    /// What the robot is expected to add to a plan [ms] (its controller trailing the command)
+    /// until the first landing measures it: the first move is aimed this much early. The
+    /// default is what the simulated Baxter adds; each landing then corrects it.
+    #[arg(long = "robot-lag", value_name = "MS", default_value_t = 12.0,
+          allow_negative_numbers = true, value_parser = robot_lag_ms)]
+    pub robot_lag_ms: f64,
     /// Name prefix of this dance's iceoryx2 services [default: unique per run].
     #[arg(long)]
     pub prefix: Option<String>,
@@ -158,6 +169,8 @@ impl DanceCmd {
             style: self.style,
             seed: self.seed,
             min_confidence: self.min_confidence,
+            sure_ticks: self.sure_for * 1000.0,
+            initial_correction_ticks: self.robot_lag_ms,
             ..ConductorConfig::default()
         };
         let conductor = Conductor::new(policy, model.arm_limits(&robot), config)?;
@@ -381,9 +394,10 @@ fn print_summary(r: &LandingReport, config: &ConductorConfig) {
     if r.moves == 0 {
         println!(
             "no move was aimed: the tempo never held for {:.1} s with the tracker sure of the \
-             beat (confidence {} or more), or the music was too short",
+             beat (confidence {} or more for {:.1} s), or the music was too short",
             config.steady_ticks / 1000.0,
-            config.min_confidence
+            config.min_confidence,
+            config.sure_ticks / 1000.0
         );
         return;
     }
@@ -413,4 +427,24 @@ fn free_recording_name() -> PathBuf {
         .chain((2..).map(|n| PathBuf::from(format!("dance-{n}.mcap"))))
         .find(|p| !p.exists() && !tactus_record::partial_path(p).exists())
         .expect("a free name")
+}
+
+/// `--sure-for`: 0 (no hold) or a number of seconds.
+fn sure_seconds(text: &str) -> Result<f64, String> {
+    if text.trim().parse::<f64>() == Ok(0.0) {
+        Ok(0.0)
+    } else {
+        crate::args::seconds(text)
+    }
+}
+
+/// `--robot-lag`: milliseconds within the conductor's largest correction.
+fn robot_lag_ms(text: &str) -> Result<f64, String> {
+    let most = ConductorConfig::default().max_correction_ticks;
+    match text.trim().parse::<f64>() {
+        Ok(ms) if ms.is_finite() && ms.abs() <= most => Ok(ms),
+        _ => Err(format!(
+            "{text} must be a number of milliseconds from -{most} to {most}"
+        )),
+    }
 }
