@@ -784,10 +784,19 @@ mod tests {
         change: Option<(f64, f64)>,
         confidence: impl Fn(u64) -> f32,
     ) -> Outcome {
-        dance_with(ticks, first, period, change, confidence, 0..0, None)
+        dance_run(
+            ConductorConfig::default(),
+            ticks,
+            first,
+            period,
+            change,
+            confidence,
+            0..0,
+            None,
+        )
     }
 
-    /// [`dance_with`] under `config` instead of the default settings.
+    /// [`dance_run`] of a 120 BPM metronome from tick 1000 under `config`.
     fn dance_configured(
         config: ConductorConfig,
         confidence: impl Fn(u64) -> f32,
@@ -796,22 +805,24 @@ mod tests {
         dance_run(config, ticks, 1000.0, 500.0, None, confidence, 0..0, None)
     }
 
-    /// [`dance_unsure`] with no predictions at all during `silent` (a link that dropped).
-    fn dance_with(
-        ticks: u64,
-        first: f64,
-        period: f64,
-        change: Option<(f64, f64)>,
-        confidence: impl Fn(u64) -> f32,
-        silent: std::ops::Range<u64>,
-        stop_at: Option<u64>,
-    ) -> Outcome {
+    /// 25 s of a sure 120 BPM metronome from tick 1000 with no predictions during `silent`,
+    /// the conductor stopped at `stop_at`.
+    fn dance_silent(silent: std::ops::Range<u64>, stop_at: Option<u64>) -> Outcome {
         let config = ConductorConfig::default();
         dance_run(
-            config, ticks, first, period, change, confidence, silent, stop_at,
+            config,
+            25_000,
+            1000.0,
+            500.0,
+            None,
+            |_| 0.9,
+            silent,
+            stop_at,
         )
     }
 
+    /// [`dance_unsure`] under `config`, with no predictions at all during `silent` (a link
+    /// that dropped) and the conductor stopped at `stop_at`.
     #[allow(clippy::too_many_arguments)]
     fn dance_run(
         config: ConductorConfig,
@@ -1016,7 +1027,7 @@ mod tests {
         // Predictions stop for 6 s (the link to the tracker dropped), then come again.
         let (gap_from, gap_to) = (9_000u64, 15_000u64);
         let config = ConductorConfig::default();
-        let out = dance_with(25_000, 1000.0, 500.0, None, |_| 0.9, gap_from..gap_to, None);
+        let out = dance_silent(gap_from..gap_to, None);
         assert_eq!(out.rejected, 0);
         let chosen: Vec<u64> = out.moves.iter().map(|m| m.chosen_tick).collect();
         // Nothing is aimed on predictions older than `stale_ticks`, nor before the tempo has
@@ -1050,7 +1061,7 @@ mod tests {
         // The music ends (no more predictions, the conductor told to stop) at every point of
         // a move's flight in turn.
         for end in (12_000u64..14_500).step_by(250) {
-            let out = dance_with(25_000, 1000.0, 500.0, None, |_| 0.9, end..25_000, Some(end));
+            let out = dance_silent(end..25_000, Some(end));
             assert!(!out.moves.is_empty());
             for m in &out.moves {
                 assert!(m.arrival_tick.is_some(), "music ended at {end}: {m:?}");
