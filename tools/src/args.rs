@@ -92,9 +92,27 @@ pub fn seconds(text: &str) -> Result<f64, String> {
     }
 }
 
+/// Parses a duration option that 0 turns off [s]: 0, or what [`seconds`] takes.
+pub fn seconds_or_zero(text: &str) -> Result<f64, String> {
+    if text.trim().parse::<f64>() == Ok(0.0) {
+        Ok(0.0)
+    } else {
+        seconds(text)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seconds_or_zero_takes_zero_and_what_seconds_takes() {
+        assert_eq!(seconds_or_zero("0"), Ok(0.0));
+        assert_eq!(seconds_or_zero("1.5"), Ok(1.5));
+        for bad in ["-1", "nan", "1e30"] {
+            assert!(seconds_or_zero(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn seconds_are_finite_positive_and_at_most_a_day() {

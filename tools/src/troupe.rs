@@ -139,7 +139,8 @@ impl TroupeCmd {
         if let Some(path) = &self.tracker_config {
             // A bad file is said here, before any robot starts, not by the stage later.
             let config: tactus_beat::TrackerConfig = crate::beats::settings_or_default(Some(path))?;
-            tactus_beat::BeatTracker::new(tactus_beat::ANALYSIS_RATE, config)
+            config
+                .validate()
                 .with_context(|| format!("the tracker settings in {}", path.display()))?;
         }
         let mut shifts = vec![0.0; self.robots as usize];

@@ -224,6 +224,14 @@ const CLARITY_PHASES: usize = 8;
 /// Committed beats (the newest included) whose intervals the regularity of a beat compares.
 const REGULARITY_BEATS: usize = 7;
 
+impl TrackerConfig {
+    /// Checks every setting as [`BeatTracker::new`] does, without building a tracker: a
+    /// program that hands the settings to another process says what is wrong up front.
+    pub fn validate(&self) -> Result<(), BeatError> {
+        validate(self)
+    }
+}
+
 impl BeatTracker {
     /// A tracker for audio at `input_rate` samples per second.
     pub fn new(input_rate: u32, config: TrackerConfig) -> Result<Self, BeatError> {

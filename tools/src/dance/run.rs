@@ -117,7 +117,7 @@ pub struct DanceCmd {
     /// Aim no new move until the tracker's confidence has stayed at or above --min-confidence
     /// for this many seconds (0 trusts the first sure prediction): a tracker that keeps
     /// doubting its beat is on a grid it may leave.
-    #[arg(long, value_name = "S", default_value_t = 2.0, value_parser = sure_seconds)]
+    #[arg(long, value_name = "S", default_value_t = 2.0, value_parser = crate::args::seconds_or_zero)]
     pub sure_for: f64,
     /// What the robot is expected to add to a plan [ms] (its controller trailing the command)
     /// until the first landing measures it: the first move is aimed this much early. The
@@ -427,15 +427,6 @@ fn free_recording_name() -> PathBuf {
         .chain((2..).map(|n| PathBuf::from(format!("dance-{n}.mcap"))))
         .find(|p| !p.exists() && !tactus_record::partial_path(p).exists())
         .expect("a free name")
-}
-
-/// `--sure-for`: 0 (no hold) or a number of seconds.
-fn sure_seconds(text: &str) -> Result<f64, String> {
-    if text.trim().parse::<f64>() == Ok(0.0) {
-        Ok(0.0)
-    } else {
-        crate::args::seconds(text)
-    }
 }
 
 /// `--robot-lag`: milliseconds within the conductor's largest correction.
