@@ -107,6 +107,13 @@ pub struct ConductorConfig {
     /// leave (on recordings, most moves that landed 40 ms or more off the beat were aimed on
     /// the first sure prediction after an unsure one). 0 trusts every sure prediction at once.
     pub sure_ticks: f64,
+    /// No new move either while the newest prediction's confidence is more than this below
+    /// the highest of the predictions of the last [`FALL_WINDOW_TICKS`]: a falling confidence
+    /// is a tracker leaving its grid (on recordings, 4 of the 10 moves that landed 40 ms or
+    /// more off the beat were aimed on a prediction 0.2 or more below one of the three before
+    /// it, against 9 of the 136 that landed well). The move is aimed once the confidence holds
+    /// again. 1 never waits for it.
+    pub max_confidence_fall: f32,
     /// Seed of the choice among equally good moves.
     pub seed: u64,
 }
@@ -128,10 +135,19 @@ impl Default for ConductorConfig {
             stale_ticks: 2500.0,
             min_confidence: 0.5,
             sure_ticks: 2000.0,
+            max_confidence_fall: 0.2,
             seed: 1,
         }
     }
 }
+
+/// How far back [ticks] the confidence of a new prediction is compared (see
+/// [`ConductorConfig::max_confidence_fall`]).
+pub const FALL_WINDOW_TICKS: f64 = 1500.0;
+
+/// Predictions whose confidence [`Conductor`] keeps for that comparison (a tracker commits
+/// one per beat, at most ~6 per window; older ones than the window are ignored).
+const RECENT_PREDICTIONS: usize = 32;
 
 /// Predicted beats on the tick time line.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -240,6 +256,12 @@ pub struct Conductor {
     steady_since: f64,
     /// Since when [ticks] every prediction has been sure (infinite while the newest is not).
     sure_since: f64,
+    /// Emission tick and confidence of the latest predictions (a ring, `recent_next` the
+    /// next slot to write).
+    recent: [(f64, f32); RECENT_PREDICTIONS],
+    recent_next: usize,
+    /// The newest prediction's confidence is falling (see `max_confidence_fall`).
+    falling: bool,
     /// Predictions came back after a gap (older than `stale_ticks`): no new move until the
     /// tempo has held for `steady_ticks` since then.
     resuming: bool,
@@ -293,6 +315,13 @@ impl Conductor {
                 reason: "must be within 0 ..= 1",
             });
         }
+        if !(0.0..=1.0).contains(&config.max_confidence_fall) {
+            return Err(ConductorError::Setting {
+                name: "max_confidence_fall",
+                value: f64::from(config.max_confidence_fall),
+                reason: "must be within 0 ..= 1",
+            });
+        }
         if !(config.sure_ticks.is_finite() && config.sure_ticks >= 0.0) {
             return Err(ConductorError::Setting {
                 name: "sure_ticks",
@@ -311,6 +340,9 @@ impl Conductor {
             fresh_grid: false,
             steady_since: f64::INFINITY,
             sure_since: f64::INFINITY,
+            recent: [(f64::NEG_INFINITY, 0.0); RECENT_PREDICTIONS],
+            recent_next: 0,
+            falling: false,
             resuming: false,
             pose: None,
             previous: None,
@@ -379,6 +411,15 @@ impl Conductor {
         } else if after_gap || self.sure_since.is_infinite() {
             self.sure_since = grid.emitted;
         }
+        let since = grid.emitted - FALL_WINDOW_TICKS;
+        let peak = self
+            .recent
+            .iter()
+            .filter(|(emitted, _)| *emitted >= since)
+            .fold(0.0f32, |peak, (_, confidence)| peak.max(*confidence));
+        self.falling = grid.confidence < peak - self.config.max_confidence_fall;
+        self.recent[self.recent_next] = (grid.emitted, grid.confidence);
+        self.recent_next = (self.recent_next + 1) % RECENT_PREDICTIONS;
         self.grid = Some(grid);
         self.fresh_grid = true;
     }
@@ -390,7 +431,8 @@ impl Conductor {
         self.detect_arrival(sample, tick);
         let grid = self.grid?;
         let unsure = grid.confidence < self.config.min_confidence
-            || (now as f64) < self.sure_since + self.config.sure_ticks;
+            || (now as f64) < self.sure_since + self.config.sure_ticks
+            || self.falling;
         if self.pose.is_none() {
             if (now as f64) < self.steady_since + self.config.steady_ticks || unsure {
                 return None;
@@ -990,6 +1032,48 @@ mod tests {
     }
 
     #[test]
+    fn no_move_is_aimed_while_the_confidence_falls_and_one_is_once_it_holds() {
+        // Where a sure dance (0.95 throughout) chooses a move after 9 s.
+        let sure = dance_unsure(25_000, 1000.0, 500.0, None, |_| 0.95);
+        let due = sure
+            .moves
+            .iter()
+            .find(|m| m.chosen_tick >= 9_000)
+            .unwrap()
+            .chosen_tick;
+        // The confidence falls to 0.65 (still above min_confidence) 200 ticks before that.
+        let fall = due - 200;
+        let confidence = move |tick: u64| if tick < fall { 0.95 } else { 0.65 };
+        let out = dance_unsure(25_000, 1000.0, 500.0, None, confidence);
+        let next = out
+            .moves
+            .iter()
+            .find(|m| m.chosen_tick >= fall)
+            .unwrap()
+            .chosen_tick;
+        // None while the 0.95 predictions are within the window; the next once they are not.
+        let held_until = fall as f64 - 50.0 + FALL_WINDOW_TICKS;
+        assert!(
+            next as f64 >= held_until - 1.0 && (next as f64) < held_until + 100.0,
+            "fell at {fall}, next move chosen at {next}"
+        );
+        for m in out.moves.iter().filter(|m| m.beat_tick < 24_700.0) {
+            assert!(m.arrival_tick.is_some(), "{m:?}");
+        }
+        // Not waiting for a falling confidence, the move is chosen where it was due.
+        let trusting = ConductorConfig {
+            max_confidence_fall: 1.0,
+            ..ConductorConfig::default()
+        };
+        let out = dance_configured(trusting, confidence, 25_000);
+        assert!(
+            out.moves.iter().any(|m| m.chosen_tick == due),
+            "{:?}",
+            out.moves
+        );
+    }
+
+    #[test]
     fn no_move_is_aimed_while_the_confidence_flickers_between_sure_and_unsure() {
         // Sure, then 8 s in which every third prediction is unsure (a grid the tracker keeps
         // doubting), then sure again.
@@ -1072,13 +1156,25 @@ mod tests {
 
     #[test]
     fn a_confidence_threshold_outside_0_to_1_is_refused() {
-        let (policy, limits) = builtin_policy();
-        let config = ConductorConfig {
-            min_confidence: 1.5,
-            ..ConductorConfig::default()
-        };
-        let err = Conductor::new(policy, limits, config).err().unwrap();
-        assert!(err.to_string().contains("min_confidence"), "{err}");
+        for bad in [1.5, -0.1, f32::NAN] {
+            let (policy, limits) = builtin_policy();
+            let config = ConductorConfig {
+                min_confidence: bad,
+                ..ConductorConfig::default()
+            };
+            let err = Conductor::new(policy, limits, config).err().unwrap();
+            assert!(err.to_string().contains("min_confidence"), "{bad}: {err}");
+            let (policy, limits) = builtin_policy();
+            let config = ConductorConfig {
+                max_confidence_fall: bad,
+                ..ConductorConfig::default()
+            };
+            let err = Conductor::new(policy, limits, config).err().unwrap();
+            assert!(
+                err.to_string().contains("max_confidence_fall"),
+                "{bad}: {err}"
+            );
+        }
     }
 
     #[test]

@@ -119,6 +119,11 @@ pub struct DanceCmd {
     /// doubting its beat is on a grid it may leave.
     #[arg(long, value_name = "S", default_value_t = 2.0, value_parser = crate::args::seconds_or_zero)]
     pub sure_for: f64,
+    /// Aim no new move while the tracker's confidence is more than this below its highest of
+    /// the last 1.5 s (0 to 1; 1 never waits): a falling confidence is a tracker leaving its
+    /// grid, so the arms wait for it to hold again.
+    #[arg(long, value_name = "C", default_value_t = 0.2)]
+    pub max_confidence_fall: f32,
     /// What the robot is expected to add to a plan [ms] (its controller trailing the command)
     /// until the first landing measures it: the first move is aimed this much early. The
     /// default is what the simulated Baxter adds; each landing then corrects it.
@@ -170,6 +175,7 @@ impl DanceCmd {
             seed: self.seed,
             min_confidence: self.min_confidence,
             sure_ticks: self.sure_for * 1000.0,
+            max_confidence_fall: self.max_confidence_fall,
             initial_correction_ticks: self.robot_lag_ms,
             ..ConductorConfig::default()
         };
