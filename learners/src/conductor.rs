@@ -1154,39 +1154,37 @@ mod tests {
         }
     }
 
+    /// Asserts that `Conductor::new` refuses `config` with an error naming `setting`.
+    fn assert_refused(config: ConductorConfig, setting: &str) {
+        let (policy, limits) = builtin_policy();
+        let err = Conductor::new(policy, limits, config).err().unwrap();
+        assert!(err.to_string().contains(setting), "{setting}: {err}");
+    }
+
     #[test]
     fn a_confidence_threshold_outside_0_to_1_is_refused() {
         for bad in [1.5, -0.1, f32::NAN] {
-            let (policy, limits) = builtin_policy();
             let config = ConductorConfig {
                 min_confidence: bad,
                 ..ConductorConfig::default()
             };
-            let err = Conductor::new(policy, limits, config).err().unwrap();
-            assert!(err.to_string().contains("min_confidence"), "{bad}: {err}");
-            let (policy, limits) = builtin_policy();
+            assert_refused(config, "min_confidence");
             let config = ConductorConfig {
                 max_confidence_fall: bad,
                 ..ConductorConfig::default()
             };
-            let err = Conductor::new(policy, limits, config).err().unwrap();
-            assert!(
-                err.to_string().contains("max_confidence_fall"),
-                "{bad}: {err}"
-            );
+            assert_refused(config, "max_confidence_fall");
         }
     }
 
     #[test]
     fn a_negative_or_endless_sure_hold_is_refused() {
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
-            let (policy, limits) = builtin_policy();
             let config = ConductorConfig {
                 sure_ticks: bad,
                 ..ConductorConfig::default()
             };
-            let err = Conductor::new(policy, limits, config).err().unwrap();
-            assert!(err.to_string().contains("sure_ticks"), "{bad}: {err}");
+            assert_refused(config, "sure_ticks");
         }
     }
 }
