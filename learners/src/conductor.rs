@@ -256,10 +256,8 @@ pub struct Conductor {
     steady_since: f64,
     /// Since when [ticks] every prediction has been sure (infinite while the newest is not).
     sure_since: f64,
-    /// Emission tick and confidence of the latest predictions (a ring, `recent_next` the
-    /// next slot to write).
-    recent: [(f64, f32); RECENT_PREDICTIONS],
-    recent_next: usize,
+    /// Emission tick and confidence of the latest predictions (the oldest overwritten).
+    recent: heapless::HistoryBuf<(f64, f32), RECENT_PREDICTIONS>,
     /// The newest prediction's confidence is falling (see `max_confidence_fall`).
     falling: bool,
     /// Predictions came back after a gap (older than `stale_ticks`): no new move until the
@@ -308,19 +306,17 @@ impl Conductor {
                 reason: "must be within -max_correction_ticks ..= max_correction_ticks",
             });
         }
-        if !(0.0..=1.0).contains(&config.min_confidence) {
-            return Err(ConductorError::Setting {
-                name: "min_confidence",
-                value: f64::from(config.min_confidence),
-                reason: "must be within 0 ..= 1",
-            });
-        }
-        if !(0.0..=1.0).contains(&config.max_confidence_fall) {
-            return Err(ConductorError::Setting {
-                name: "max_confidence_fall",
-                value: f64::from(config.max_confidence_fall),
-                reason: "must be within 0 ..= 1",
-            });
+        for (name, value) in [
+            ("min_confidence", config.min_confidence),
+            ("max_confidence_fall", config.max_confidence_fall),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(ConductorError::Setting {
+                    name,
+                    value: f64::from(value),
+                    reason: "must be within 0 ..= 1",
+                });
+            }
         }
         if !(config.sure_ticks.is_finite() && config.sure_ticks >= 0.0) {
             return Err(ConductorError::Setting {
@@ -340,8 +336,7 @@ impl Conductor {
             fresh_grid: false,
             steady_since: f64::INFINITY,
             sure_since: f64::INFINITY,
-            recent: [(f64::NEG_INFINITY, 0.0); RECENT_PREDICTIONS],
-            recent_next: 0,
+            recent: heapless::HistoryBuf::new(),
             falling: false,
             resuming: false,
             pose: None,
@@ -414,12 +409,12 @@ impl Conductor {
         let since = grid.emitted - FALL_WINDOW_TICKS;
         let peak = self
             .recent
+            .as_slice()
             .iter()
             .filter(|(emitted, _)| *emitted >= since)
             .fold(0.0f32, |peak, (_, confidence)| peak.max(*confidence));
         self.falling = grid.confidence < peak - self.config.max_confidence_fall;
-        self.recent[self.recent_next] = (grid.emitted, grid.confidence);
-        self.recent_next = (self.recent_next + 1) % RECENT_PREDICTIONS;
+        self.recent.write((grid.emitted, grid.confidence));
         self.grid = Some(grid);
         self.fresh_grid = true;
     }
