@@ -67,7 +67,7 @@ def relative_phase(times, truth):
     phase = np.full(len(times), np.nan)
     inside = (after >= 1) & (after < len(truth))
     lo, hi = truth[after[inside] - 1], truth[after[inside]]
-    share = (times[inside] - lo) / (hi - lo)
+    share = (times[inside] - lo) / np.maximum(hi - lo, 1e-9)
     phase[inside] = np.where(share >= 0.5, share - 1.0, share)
     return phase
 
@@ -143,7 +143,8 @@ def eval_scores(path):
 
 
 def fmt(value, pattern):
-    return "-" if value is None else pattern % value
+    """`pattern % value`, or a dash as wide when there is no value."""
+    return "-".rjust(len(pattern % 0.0)) if value is None else pattern % value
 
 
 def main():
@@ -167,8 +168,16 @@ def main():
     scores = eval_scores(args.eval_json) if args.eval_json else {}
 
     def one(wav):
-        truth = np.loadtxt(wav[:-4] + ".beats", ndmin=2)[:, 0]
-        return classify(tracked_beats(args.tactus, wav, args.tracker_config), truth, args.start)
+        try:
+            truth = np.sort(np.loadtxt(wav[:-4] + ".beats", ndmin=2)[:, 0])
+        except (ValueError, IndexError) as e:
+            return {"error": f"{wav[:-4]}.beats: not a column of beat times ({e})"}
+        if not np.isfinite(truth).all():
+            return {"error": f"{wav[:-4]}.beats: a beat time is not a number"}
+        try:
+            return classify(tracked_beats(args.tactus, wav, args.tracker_config), truth, args.start)
+        except (RuntimeError, ValueError, KeyError) as e:
+            return {"error": str(e)}
 
     rows = []
     with concurrent.futures.ThreadPoolExecutor(max(args.jobs, 1)) as pool:
@@ -179,6 +188,12 @@ def main():
             rows.append(row)
     print(file=sys.stderr)
 
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
+    for r in failed:
+        print(f"{r['clip']}: {r['error']}", file=sys.stderr)
+    if not rows:
+        sys.exit("no clip could be classified")
     print(f"{'clip':<34} {'ref':>5} {'bpm':>5} {'level':>5} {'at x1':>5} {'cover':>5} {'on':>5} "
           f"{'off':>5} {'sure':>5} {'sure on':>7} {'F':>5}  kind")
     for r in rows:
@@ -201,6 +216,8 @@ def main():
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
         print(f"wrote {args.json}", file=sys.stderr)
+    if failed:
+        sys.exit(f"{len(failed)} of {len(failed) + len(rows)} clips could not be classified (above)")
 
 
 if __name__ == "__main__":
