@@ -25,10 +25,12 @@ confidence is at least 0.5 and "sure on" the share of those that are on: where a
 has a low "sure" share, the tracker said it was unsure (and the dance waited).
 
     python3 scripts/beat_failures.py ../shared/beats/gtzan [--tactus target/release/tactus]
-        [--tracker-config F.toml] [--eval-json gtzan.json] [--json out.json]
+        [--tracker-config F.toml] [--eval-json gtzan.json] [--peer-json madmom.json] [--json out.json]
 
 With --eval-json (the file `../shared/beats/beat_eval.py --json` writes for the same folder)
 each clip's F-measure is shown and the summary says how much of the mean F each kind loses.
+With --peer-json (the same for another tracker, e.g. madmom run by ../shared/beats/ANCHORS.md)
+its F is shown beside and the summary says which kinds make the gap to it.
 Beats before --from seconds (default 5, the evaluation's own trim) are not counted.
 """
 import argparse
@@ -153,6 +155,9 @@ def main():
     ap.add_argument("--tactus", default="target/release/tactus", help="the tactus binary")
     ap.add_argument("--tracker-config", default=None, help="tracker settings (TOML) for `tactus beats`")
     ap.add_argument("--eval-json", default=None, help="beat_eval.py --json output for the same clips")
+    ap.add_argument("--peer-json", default=None,
+                    help="beat_eval.py --json output of another tracker on the same clips (e.g. madmom): "
+                         "its F is shown beside, and the summary says where the gap to it lies")
     ap.add_argument("--from", dest="start", type=float, default=5.0,
                     help="count beats from this many seconds on (default 5)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="clips tracked at once")
@@ -166,6 +171,7 @@ def main():
     if not wavs:
         sys.exit(f"{args.folder}: no CLIP.wav with a CLIP.beats beside it")
     scores = eval_scores(args.eval_json) if args.eval_json else {}
+    peer = eval_scores(args.peer_json) if args.peer_json else {}
 
     def one(wav):
         try:
@@ -185,6 +191,7 @@ def main():
             print(f"\r{n + 1}/{len(wavs)} clips", end="", file=sys.stderr, flush=True)
             row["clip"] = os.path.basename(wav)
             row["F"] = scores.get(row["clip"])
+            row["peer_F"] = peer.get(row["clip"])
             rows.append(row)
     print(file=sys.stderr)
 
@@ -195,14 +202,14 @@ def main():
     if not rows:
         sys.exit("no clip could be classified")
     print(f"{'clip':<34} {'ref':>5} {'bpm':>5} {'level':>5} {'at x1':>5} {'cover':>5} {'on':>5} "
-          f"{'off':>5} {'sure':>5} {'sure on':>7} {'F':>5}  kind")
+          f"{'off':>5} {'sure':>5} {'sure on':>7} {'F':>5} {'peer F':>6}  kind")
     for r in rows:
         print(f"{r['clip'][:34]:<34} {fmt(r['ref_bpm'], '%5.0f')} {fmt(r['bpm'], '%5.0f')} "
               f"{r['level'] or '-':>5} {fmt(r['at_x1'], '%5.2f')} {fmt(r['cover'], '%5.2f')} "
               f"{fmt(r['on'], '%5.2f')} {fmt(r['off'], '%5.2f')} "
-              f"{fmt(r['sure'], '%5.2f')} {fmt(r['sure_on'], '%7.2f')} {fmt(r['F'], '%5.3f')}  {r['kind']}")
+              f"{fmt(r['sure'], '%5.2f')} {fmt(r['sure_on'], '%7.2f')} {fmt(r['F'], '%5.3f')} {fmt(r['peer_F'], '%6.3f')}  {r['kind']}")
 
-    print(f"\n{'kind':<12} {'clips':>5} {'mean F':>7} {'F lost':>7} {'sure':>5}")
+    print(f"\n{'kind':<12} {'clips':>5} {'mean F':>7} {'F lost':>7} {'sure':>5} {'peer F':>7} {'gap':>7}")
     kinds = sorted({r["kind"] for r in rows}, key=lambda k: (k == "good", k))
     for kind in kinds:
         group = [r for r in rows if r["kind"] == kind]
@@ -211,7 +218,12 @@ def main():
         mean_f = fmt(float(np.mean(f)) if f else None, "%7.3f")
         # What the kind costs the folder's mean F: its clips' shortfall from 1, over all clips.
         lost = fmt(sum(1.0 - x for x in f) / len(rows) if f else None, "%7.3f")
-        print(f"{kind:<12} {len(group):>5} {mean_f} {lost} {fmt(float(np.mean(sure)) if sure else None, '%5.2f')}")
+        # How much of the folder's mean-F difference to the peer this kind's clips make.
+        pairs = [(r["F"], r["peer_F"]) for r in group if r["F"] is not None and r["peer_F"] is not None]
+        peer_f = fmt(float(np.mean([p for _, p in pairs])) if pairs else None, "%7.3f")
+        gap = fmt(sum(p - x for x, p in pairs) / len(rows) if pairs else None, "%+7.3f")
+        print(f"{kind:<12} {len(group):>5} {mean_f} {lost} "
+              f"{fmt(float(np.mean(sure)) if sure else None, '%5.2f')} {peer_f} {gap}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
