@@ -17,8 +17,8 @@ column) and compares the committed beats with the annotated ones:
   good     the right tempo, at least 80 % of the beats on the annotated ones, and as many;
   silent   no beat committed after the warm-up.
 
-Each beat's level is the annotated interval around it (median of four) over its own period ("at x1": the
-share at the annotated tempo). A beat is "on" when it is at x1 and within 15 % of a beat period
+Each beat's level is the annotated interval around it (the median of four) over its own period
+("at x1": the share at the annotated tempo). A beat is "on" when it is at x1 and within 15 % of a beat period
 of an annotated beat, "off" when it is at x1 and within 15 % of a period of the midpoint between
 two; "cover" is the committed beats over the annotated ones. "sure" is the share of beats whose
 confidence is at least 0.5 and "sure on" the share of those that are on: where a failure kind
@@ -98,17 +98,17 @@ def classify(beats, truth, start_s):
     row["bpm"] = 60.0 / float(np.median(beats[:, 1]))
     sure = beats[:, 2] >= SURE
     row["sure"] = float(sure.mean())
-    # Each beat's metrical level: the annotated interval around it over the beat's own period.
     after = np.searchsorted(truth, beats[:, 0])
     inside = (after >= 1) & (after < len(truth))
     if not inside.any():
         row["kind"] = "other"
         return row
-    # The median of the four annotated intervals around each beat: one interval of a rubato
-    # passage strays further from the beat's (smoothed) period than a level's 8 % tolerance.
-    gaps = np.diff(truth)
+    # Each beat's metrical level: the annotated interval around it over the beat's own period,
+    # the median of four intervals, as one interval of a rubato passage strays further from the
+    # beat's (smoothed) period than a level's 8 % tolerance.
+    annotated = np.diff(truth)
     k = after[inside] - 1
-    interval = np.array([np.median(gaps[max(i - 1, 0):min(i + 3, len(gaps))]) for i in k])
+    interval = np.array([np.median(annotated[max(i - 1, 0):min(i + 3, len(annotated))]) for i in k])
     levels = [level_of(i / p) for i, p in zip(interval, beats[inside, 1])]
     names, counts = np.unique(levels, return_counts=True)
     row["level"] = str(names[np.argmax(counts)])
@@ -138,10 +138,13 @@ def classify(beats, truth, start_s):
 
 def eval_scores(path):
     """Clip file name -> F-measure from a beat_eval.py --json file."""
-    with open(path) as f:
-        data = json.load(f)
-    clips = data["clips"] if isinstance(data, dict) else data
-    return {os.path.basename(c["clip"]): c["F"] for c in clips if c.get("F") is not None}
+    try:
+        with open(path) as f:
+            data = json.load(f)
+        clips = data["clips"] if isinstance(data, dict) else data
+        return {os.path.basename(c["clip"]): c["F"] for c in clips if c.get("F") is not None}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        sys.exit(f"{path}: not a beat_eval.py --json file ({e})")
 
 
 def fmt(value, pattern):
