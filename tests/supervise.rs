@@ -23,26 +23,16 @@ fn signal(pid: u32, sig: i32) {
     assert_eq!(unsafe { libc_kill(pid as i32, sig) }, 0, "kill {pid} {sig}");
 }
 
-/// Waits until process `pid` catches SIGTERM (its handler is installed: bit 15 of `SigCgt`
-/// in /proc/PID/status). Before that, a stopped process dies of SIGTERM at once, so a test
-/// that stops a child just after `tactus up` said it was running would race its start-up.
-fn wait_catches_sigterm(pid: u32, limit: Duration) {
-    let start = Instant::now();
-    let catches = || {
-        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-        status
-            .lines()
-            .find_map(|line| line.strip_prefix("SigCgt:"))
-            .and_then(|mask| u64::from_str_radix(mask.trim(), 16).ok())
-            .is_some_and(|mask| mask & (1 << (SIGTERM - 1)) != 0)
-    };
-    while !catches() {
-        assert!(
-            start.elapsed() < limit,
-            "process {pid} installed no SIGTERM handler in {limit:?}"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+/// Whether process `pid` catches SIGTERM (its handler is installed: bit 15 of `SigCgt` in
+/// /proc/PID/status). Before that, a stopped process dies of SIGTERM at once, so a test that
+/// stops a child just after `tactus up` said it was running would race its start-up.
+fn catches_sigterm(pid: u32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|line| line.strip_prefix("SigCgt:"))
+        .and_then(|mask| u64::from_str_radix(mask.trim(), 16).ok())
+        .is_some_and(|mask| mask & (1 << (SIGTERM - 1)) != 0)
 }
 
 /// `tactus up --realtime` on its own prefix, its output in a file the test reads.
@@ -264,7 +254,11 @@ fn a_child_that_does_not_stop_on_sigterm_is_killed() {
     let mut up = Up::start("stopped");
     up.wait_log("running in real time", Duration::from_secs(20));
     let sampler = up.pid("sampler").unwrap();
-    wait_catches_sigterm(sampler, Duration::from_secs(20));
+    wait_until(
+        "the sampler's SIGTERM handler",
+        Duration::from_secs(20),
+        || catches_sigterm(sampler),
+    );
     signal(sampler, SIGSTOP);
     let child = up.child.as_ref().unwrap().id();
     let asked = Instant::now();
