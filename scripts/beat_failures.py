@@ -62,6 +62,24 @@ def tracked_beats(tactus, wav, config):
     return np.array([(b["time_s"], b["period_s"], b["confidence"]) for b in beats]).reshape(-1, 3)
 
 
+def annotated_beats(wav):
+    """The annotated beat times of CLIP.wav (first column of CLIP.beats), sorted; ValueError
+    naming the file when it is not a column of numbers."""
+    path = wav[:-4] + ".beats"
+    try:
+        truth = np.sort(np.loadtxt(path, ndmin=2)[:, 0])
+    except (ValueError, IndexError) as e:
+        raise ValueError(f"{path}: not a column of beat times ({e})") from e
+    if not np.isfinite(truth).all():
+        raise ValueError(f"{path}: a beat time is not a number")
+    return truth
+
+
+def clips_with_beats(folder):
+    """Every CLIP.wav of `folder` that has a CLIP.beats beside it, sorted."""
+    return [w for w in sorted(glob.glob(os.path.join(folder, "*.wav"))) if os.path.exists(w[:-4] + ".beats")]
+
+
 def relative_phase(times, truth):
     """Where each time lies between the annotated beats around it, as a share of that
     interval in [-0.5, 0.5) (0 on a beat, -0.5 halfway); NaN outside the annotations."""
@@ -169,8 +187,7 @@ def main():
 
     if not os.access(args.tactus, os.X_OK):
         sys.exit(f"{args.tactus}: no such executable (build it: cargo build --release -p tactus)")
-    wavs = [w for w in sorted(glob.glob(os.path.join(args.folder, "*.wav")))
-            if os.path.exists(w[:-4] + ".beats")]
+    wavs = clips_with_beats(args.folder)
     if not wavs:
         sys.exit(f"{args.folder}: no CLIP.wav with a CLIP.beats beside it")
     scores = eval_scores(args.eval_json) if args.eval_json else {}
@@ -178,12 +195,7 @@ def main():
 
     def one(wav):
         try:
-            truth = np.sort(np.loadtxt(wav[:-4] + ".beats", ndmin=2)[:, 0])
-        except (ValueError, IndexError) as e:
-            return {"error": f"{wav[:-4]}.beats: not a column of beat times ({e})"}
-        if not np.isfinite(truth).all():
-            return {"error": f"{wav[:-4]}.beats: a beat time is not a number"}
-        try:
+            truth = annotated_beats(wav)
             return classify(tracked_beats(args.tactus, wav, args.tracker_config), truth, args.start)
         except (RuntimeError, ValueError, KeyError) as e:
             return {"error": str(e)}
