@@ -24,18 +24,16 @@ divided by its running mean (2 s) and squashed into (0, 1) as r / (r + 3), kept 
         [--peer madmom-online --peer madmom-offline] [--dbn] [--json out.json] [--jobs N]
 """
 import argparse
-import concurrent.futures
 import importlib.util
-import json
 import os
-import subprocess
 import sys
 import warnings
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from beat_failures import annotated_beats, clips_with_beats, fmt  # noqa: E402
+from beat_failures import (  # noqa: E402
+    add_clip_arguments, annotated_beats, beats_json, checked_clips, each_clip, finish, fmt)
 
 PEERS = ("madmom-online", "madmom-offline")
 # Column labels of the table.
@@ -50,11 +48,7 @@ MIN_BPM, MAX_BPM = 50.0, 220.0
 
 def tactus_onsets(tactus, wav, config):
     """tactus's onset strength for one clip: (values, time of frame 0 in s, frames per s)."""
-    cmd = [tactus, "beats", "--json", wav] + (["--tracker-config", config] if config else [])
-    run = subprocess.run(cmd, capture_output=True, text=True)
-    if run.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed ({run.returncode}): {run.stderr.strip()}")
-    onset = json.loads(run.stdout)["onset"]
+    onset = beats_json(tactus, wav, config)["onset"]
     return np.asarray(onset["strength"], float), float(onset["first_time_s"]), float(onset["frame_rate"])
 
 
@@ -111,22 +105,14 @@ def dbn_f(activation, truth, online):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("folder", help="folder of CLIP.wav with CLIP.beats")
-    ap.add_argument("--tactus", default="target/release/tactus", help="the tactus binary")
-    ap.add_argument("--tracker-config", default=None, help="tracker settings (TOML) for `tactus beats`")
+    add_clip_arguments(ap, "clips analysed at once")
     ap.add_argument("--peer", action="append", default=[], choices=PEERS,
                     help="also measure this peer's beat activation (repeatable; needs madmom)")
     ap.add_argument("--dbn", action="store_true",
                     help="also decode every function with madmom's DBN beat tracker, online and offline (needs madmom)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="clips analysed at once")
-    ap.add_argument("--json", default=None, help="also write every clip's figures to this file")
     args = ap.parse_args()
 
-    if not os.access(args.tactus, os.X_OK):
-        sys.exit(f"{args.tactus}: no such executable (build it: cargo build --release -p tactus)")
-    wavs = clips_with_beats(args.folder)
-    if not wavs:
-        sys.exit(f"{args.folder}: no CLIP.wav with a CLIP.beats beside it")
+    wavs = checked_clips(args)
     processors = {}
     if args.peer or args.dbn:
         missing = [m for m in ("madmom", "mir_eval") if importlib.util.find_spec(m) is None]
@@ -156,19 +142,7 @@ def main():
         except (RuntimeError, ValueError, KeyError, OSError) as e:
             return {"error": str(e)}
 
-    rows = []
-    with concurrent.futures.ThreadPoolExecutor(max(args.jobs, 1)) as pool:
-        for n, (wav, row) in enumerate(zip(wavs, pool.map(one, wavs))):
-            print(f"\r{n + 1}/{len(wavs)} clips", end="", file=sys.stderr, flush=True)
-            row["clip"] = os.path.basename(wav)
-            rows.append(row)
-    print(file=sys.stderr)
-    failed = [r for r in rows if "error" in r]
-    rows = [r for r in rows if "error" not in r]
-    for r in failed:
-        print(f"{r['clip']}: {r['error']}", file=sys.stderr)
-    if not rows:
-        sys.exit("no clip could be measured")
+    rows, failed = each_clip(wavs, one, args.jobs, "measured")
 
     columns = [(s, k) for s in sources for k in (["win", "ratio"] + (["dbn_online_F", "dbn_offline_F"] if args.dbn else []))]
     short = {"win": "win", "ratio": "ratio", "dbn_online_F": "dbnOn", "dbn_offline_F": "dbnOff"}
@@ -184,12 +158,7 @@ def main():
                 mean = np.exp(np.mean(np.log(vals))) if k == "ratio" else np.mean(vals)
                 parts.append(f"{short[k]} {mean:.3f} ({min(vals):.2f})" + (" geometric" if k == "ratio" else ""))
         print(f"  {s:<15} " + ", ".join(parts))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
-        print(f"wrote {args.json}", file=sys.stderr)
-    if failed:
-        sys.exit(f"{len(failed)} of {len(failed) + len(rows)} clips could not be measured (above)")
+    finish(args, rows, failed, "measured")
 
 
 if __name__ == "__main__":

@@ -52,13 +52,19 @@ AT_LEVEL_SHARE = 0.7
 SURE = 0.5
 
 
-def tracked_beats(tactus, wav, config):
-    """The committed beats of one clip: (time_s, period_s, confidence) rows."""
+def beats_json(tactus, wav, config):
+    """What `tactus beats --json` says of one clip (with `config`, a TOML of tracker settings,
+    if given); RuntimeError naming the command when it fails."""
     cmd = [tactus, "beats", "--json", wav] + (["--tracker-config", config] if config else [])
     run = subprocess.run(cmd, capture_output=True, text=True)
     if run.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({run.returncode}): {run.stderr.strip()}")
-    beats = json.loads(run.stdout)["beats"]
+    return json.loads(run.stdout)
+
+
+def tracked_beats(tactus, wav, config):
+    """The committed beats of one clip: (time_s, period_s, confidence) rows."""
+    beats = beats_json(tactus, wav, config)["beats"]
     return np.array([(b["time_s"], b["period_s"], b["confidence"]) for b in beats]).reshape(-1, 3)
 
 
@@ -78,6 +84,57 @@ def annotated_beats(wav):
 def clips_with_beats(folder):
     """Every CLIP.wav of `folder` that has a CLIP.beats beside it, sorted."""
     return [w for w in sorted(glob.glob(os.path.join(folder, "*.wav"))) if os.path.exists(w[:-4] + ".beats")]
+
+
+def add_clip_arguments(ap, jobs_help):
+    """The arguments every clip-by-clip script here takes: the folder, the tactus binary and its
+    tracker settings, how many clips at once, and a JSON file for every clip's figures."""
+    ap.add_argument("folder", help="folder of CLIP.wav with CLIP.beats")
+    ap.add_argument("--tactus", default="target/release/tactus", help="the tactus binary")
+    ap.add_argument("--tracker-config", default=None, help="tracker settings (TOML) for `tactus beats`")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help=jobs_help)
+    ap.add_argument("--json", default=None, help="also write every clip's figures to this file")
+
+
+def checked_clips(args):
+    """The clips of `args.folder`, after checking that the tactus binary runs; exits naming
+    what is missing otherwise."""
+    if not os.access(args.tactus, os.X_OK):
+        sys.exit(f"{args.tactus}: no such executable (build it: cargo build --release -p tactus)")
+    wavs = clips_with_beats(args.folder)
+    if not wavs:
+        sys.exit(f"{args.folder}: no CLIP.wav with a CLIP.beats beside it")
+    return wavs
+
+
+def each_clip(wavs, one, jobs, verb):
+    """`one(wav)` for every clip, `jobs` at once, with progress on stderr: the rows (each with its
+    "clip") that worked and those that returned an "error", which are printed. Exits when no
+    clip could be `verb` (e.g. "classified")."""
+    rows = []
+    with concurrent.futures.ThreadPoolExecutor(max(jobs, 1)) as pool:
+        for n, (wav, row) in enumerate(zip(wavs, pool.map(one, wavs))):
+            print(f"\r{n + 1}/{len(wavs)} clips", end="", file=sys.stderr, flush=True)
+            row["clip"] = os.path.basename(wav)
+            rows.append(row)
+    print(file=sys.stderr)
+    failed = [r for r in rows if "error" in r]
+    for r in failed:
+        print(f"{r['clip']}: {r['error']}", file=sys.stderr)
+    rows = [r for r in rows if "error" not in r]
+    if not rows:
+        sys.exit(f"no clip could be {verb}")
+    return rows, failed
+
+
+def finish(args, rows, failed, verb):
+    """Writes `--json` if asked, and exits non-zero when some clips could not be `verb`."""
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+        print(f"wrote {args.json}", file=sys.stderr)
+    if failed:
+        sys.exit(f"{len(failed)} of {len(failed) + len(rows)} clips could not be {verb} (above)")
 
 
 def relative_phase(times, truth):
@@ -172,24 +229,16 @@ def fmt(value, pattern):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("folder", help="folder of CLIP.wav with CLIP.beats")
-    ap.add_argument("--tactus", default="target/release/tactus", help="the tactus binary")
-    ap.add_argument("--tracker-config", default=None, help="tracker settings (TOML) for `tactus beats`")
+    add_clip_arguments(ap, "clips tracked at once")
     ap.add_argument("--eval-json", default=None, help="beat_eval.py --json output for the same clips")
     ap.add_argument("--peer-json", default=None,
                     help="beat_eval.py --json output of another tracker on the same clips (e.g. madmom): "
                          "its F is shown beside, and the summary says where the gap to it lies")
     ap.add_argument("--from", dest="start", type=float, default=5.0,
                     help="count beats from this many seconds on (default 5)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="clips tracked at once")
-    ap.add_argument("--json", default=None, help="also write every clip's figures to this file")
     args = ap.parse_args()
 
-    if not os.access(args.tactus, os.X_OK):
-        sys.exit(f"{args.tactus}: no such executable (build it: cargo build --release -p tactus)")
-    wavs = clips_with_beats(args.folder)
-    if not wavs:
-        sys.exit(f"{args.folder}: no CLIP.wav with a CLIP.beats beside it")
+    wavs = checked_clips(args)
     scores = eval_scores(args.eval_json) if args.eval_json else {}
     peer = eval_scores(args.peer_json) if args.peer_json else {}
 
@@ -200,22 +249,10 @@ def main():
         except (RuntimeError, ValueError, KeyError) as e:
             return {"error": str(e)}
 
-    rows = []
-    with concurrent.futures.ThreadPoolExecutor(max(args.jobs, 1)) as pool:
-        for n, (wav, row) in enumerate(zip(wavs, pool.map(one, wavs))):
-            print(f"\r{n + 1}/{len(wavs)} clips", end="", file=sys.stderr, flush=True)
-            row["clip"] = os.path.basename(wav)
-            row["F"] = scores.get(row["clip"])
-            row["peer_F"] = peer.get(row["clip"])
-            rows.append(row)
-    print(file=sys.stderr)
-
-    failed = [r for r in rows if "error" in r]
-    rows = [r for r in rows if "error" not in r]
-    for r in failed:
-        print(f"{r['clip']}: {r['error']}", file=sys.stderr)
-    if not rows:
-        sys.exit("no clip could be classified")
+    rows, failed = each_clip(wavs, one, args.jobs, "classified")
+    for row in rows:
+        row["F"] = scores.get(row["clip"])
+        row["peer_F"] = peer.get(row["clip"])
     print(f"{'clip':<34} {'ref':>5} {'bpm':>5} {'level':>5} {'at x1':>5} {'cover':>5} {'on':>5} "
           f"{'off':>5} {'sure':>5} {'sure on':>7} {'F':>5} {'peer F':>6}  kind")
     for r in rows:
@@ -239,12 +276,7 @@ def main():
         gap = fmt(sum(p - x for x, p in pairs) / len(rows) if pairs else None, "%+7.3f")
         print(f"{kind:<12} {len(group):>5} {mean_f} {lost} "
               f"{fmt(float(np.mean(sure)) if sure else None, '%5.2f')} {peer_f} {gap}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
-        print(f"wrote {args.json}", file=sys.stderr)
-    if failed:
-        sys.exit(f"{len(failed)} of {len(failed) + len(rows)} clips could not be classified (above)")
+    finish(args, rows, failed, "classified")
 
 
 if __name__ == "__main__":
