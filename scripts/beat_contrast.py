@@ -32,7 +32,7 @@ import warnings
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from beat_failures import (  # noqa: E402
+from beat_clips import (  # noqa: E402
     add_clip_arguments, annotated_beats, beats_json, checked_clips, each_clip, finish, fmt)
 
 PEERS = ("madmom-online", "madmom-offline")
@@ -94,8 +94,6 @@ def dbn_f(activation, truth, online):
     """F-measure of madmom's DBN beat tracker on a 100 fps activation."""
     import mir_eval
     from madmom.features.beats import DBNBeatTrackingProcessor
-    # A DBN that finds no beat scores 0; mir_eval's warning about it says nothing more.
-    warnings.filterwarnings("ignore", message="Estimated beats are empty")
     dbn = DBNBeatTrackingProcessor(min_bpm=MIN_BPM, max_bpm=MAX_BPM, fps=MADMOM_FPS, online=online)
     if online:
         dbn.reset()
@@ -119,6 +117,8 @@ def main():
         if missing:
             sys.exit(f"--peer and --dbn need {' and '.join(missing)} (see ../shared/beats/ANCHORS.md)")
         from madmom.features.beats import RNNBeatProcessor
+        # A DBN that finds no beat scores 0; mir_eval's warning about it says nothing more.
+        warnings.filterwarnings("ignore", message="Estimated beats are empty")
         processors = {p: RNNBeatProcessor(online=(p == "madmom-online")) for p in args.peer}
     sources = ["tactus"] + args.peer
 

@@ -2,6 +2,8 @@
 //! bounds, a dead robot or a process that keeps dying stops the stack, a child that exits 0
 //! unasked counts as a failure, and one that ignores SIGTERM is killed.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -27,11 +29,8 @@ fn signal(pid: u32, sig: i32) {
 /// /proc/PID/status). Before that, a stopped process dies of SIGTERM at once, so a test that
 /// stops a child just after `tactus up` said it was running would race its start-up.
 fn catches_sigterm(pid: u32) -> bool {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|line| line.strip_prefix("SigCgt:"))
-        .and_then(|mask| u64::from_str_radix(mask.trim(), 16).ok())
+    common::proc_status_field(pid, "SigCgt")
+        .and_then(|mask| u64::from_str_radix(&mask, 16).ok())
         .is_some_and(|mask| mask & (1 << (SIGTERM - 1)) != 0)
 }
 

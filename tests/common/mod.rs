@@ -6,6 +6,16 @@ pub mod lockstep;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The value of field `key` (e.g. `VmRSS`) in /proc/PID/status, trimmed; `None` when the
+/// process is gone or has no such field.
+pub fn proc_status_field(pid: u32, key: &str) -> Option<String> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status.lines().find_map(|line| {
+        let (name, value) = line.split_once(':')?;
+        (name == key).then(|| value.trim().to_string())
+    })
+}
+
 /// A loopback TCP port nobody listens on now (for a server a test starts).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
