@@ -19,7 +19,8 @@ The beat is the quarter note in x/4 (the half note in x/2, the dotted quarter in
 free time over a nominal tempo) is skipped, and so is a clip with a gap of more than 2.5 s
 between notes. Each clip goes through the generator's recording conditions (clean, room,
 noisy) and level, like the generated clips. Needs python3 with numpy and mido, fluidsynth and
-GM soundfonts (default: every soundfont in /usr/share/sounds/sf2 that loads as GM).
+GM soundfonts (default: those of DEFAULT_SOUNDFONTS found in /usr/share/sounds/sf2; Debian's
+fluid-soundfont-gm, musescore-general-soundfont-lossless, timgm6mb-soundfont, csound-soundfont).
 """
 import argparse
 import hashlib
@@ -76,8 +77,8 @@ def beat_ticks(numerator, denominator, ticks_per_quarter):
 
 
 def song_timing(song):
-    """Note-on times (s), beat times (s) and end (s) of a parsed MIDI file, from its merged
-    tempo map and time signatures."""
+    """Note-on times, beat times, the end and the sixteenth and eighth-triplet positions (all
+    seconds) of a parsed MIDI file, from its merged tempo map and time signatures."""
     events = []
     for track in song.tracks:
         tick = 0
@@ -229,6 +230,8 @@ def main():
                 fade = int(0.03 * args.sr)
                 clip[-fade:] *= np.linspace(1, 0, fade)
                 beats = beat_s[(beat_s >= t0) & (beat_s <= t0 + args.dur - 0.02)] - t0
+                if len(beats) < 4:
+                    continue
                 bpm = 60.0 / np.median(np.diff(beats))
                 stem = "%03d_%s_%d_%03d_%s" % (k, name, j, round(bpm), cond)
                 gen.write_wav16(os.path.join(folder, stem + ".wav"), clip, args.sr)
