@@ -56,13 +56,17 @@ def midi_blobs(path):
     if data[:4] == b"MThd":
         return [(base, data)]
     if data[:4] in (b"IWAD", b"PWAD"):
-        count, offset = struct.unpack("<ii", data[4:12])
         blobs = []
-        for i in range(count):
-            pos, size, name = struct.unpack("<ii8s", data[offset + 16 * i:offset + 16 * i + 16])
-            lump = data[pos:pos + size]
-            if lump[:4] == b"MThd":
-                blobs.append(("%s_%s" % (base, name.rstrip(b"\0").decode("ascii", "replace")), lump))
+        try:
+            count, offset = struct.unpack("<ii", data[4:12])
+            for i in range(count):
+                pos, size, name = struct.unpack("<ii8s", data[offset + 16 * i:offset + 16 * i + 16])
+                lump = data[pos:pos + size]
+                if lump[:4] == b"MThd":
+                    blobs.append(("%s_%s" % (base, name.rstrip(b"\0").decode("ascii", "replace")), lump))
+        except struct.error:
+            print("make_midi_clips: %s: lump directory cut short, %d MIDI lumps read" % (path, len(blobs)),
+                  file=sys.stderr)
         return blobs
     print("make_midi_clips: %s is neither a MIDI file nor a WAD, skipped" % path, file=sys.stderr)
     return []
@@ -113,9 +117,9 @@ def song_timing(song):
         return seconds_at[i] + (ticks - tempo_ticks[i]) * tempo_us[i] / 1e6 / tpq
 
     beats = []
-    sig_list = sorted(signatures, key=lambda s: s[0])
-    for k, (start, num, den) in enumerate(sig_list):
-        stop = sig_list[k + 1][0] if k + 1 < len(sig_list) else last_tick
+    # In tick order (the events were sorted); a signature at the same tick as the next is void.
+    for k, (start, num, den) in enumerate(signatures):
+        stop = signatures[k + 1][0] if k + 1 < len(signatures) else last_tick
         if stop <= start:
             continue
         step = beat_ticks(num, den, tpq)
@@ -135,7 +139,9 @@ def on_grid_share(note_s, grid_s):
 
 
 def render(blob, soundfont, sr, reverb, rng, tmp):
-    """The whole song rendered to mono float samples."""
+    """Renders the whole song to a float WAV in `tmp` and returns its path: the generator's
+    FluidSynth settings (synth_corpus.render), which that function applies only to notes it
+    writes itself, not to a given MIDI file."""
     mid = os.path.join(tmp, "song.mid")
     wav = os.path.join(tmp, "song.wav")
     open(mid, "wb").write(blob)
@@ -216,16 +222,18 @@ def main():
             font = rng.choice(fonts)
             cond_seq = [rng.choice(["clean", "room", "room", "noisy"]) for _ in starts]
             wav = render(blob, font, args.sr, "clean" in cond_seq, rng, tmp)
-            x, fsr = gen.read_wav_any(wav)
+            x, _ = gen.read_wav_any(wav)
             x = x.mean(axis=1)
             n = int(args.dur * args.sr)
             folder = folders[-1] if args.hold_out and k % args.hold_out == 0 else folders[0]
+            song_clips = 0
             for j, (t0, cond) in enumerate(zip(starts, cond_seq)):
                 a = int(round(t0 * args.sr))
                 clip = np.pad(x[a:a + n], (0, max(0, n - len(x[a:a + n]))))
-                if gen.rms(clip) < 1e-6:
+                level = gen.rms(clip)
+                if level < 1e-6:
                     continue
-                clip = gen.condition(clip / gen.rms(clip) * 0.1, args.sr, cond, nrng, {})
+                clip = gen.condition(clip / level * 0.1, args.sr, cond, nrng, {})
                 clip = clip / (np.max(np.abs(clip)) + 1e-12) * 10 ** (rng.uniform(-6, -1) / 20)
                 fade = int(0.03 * args.sr)
                 clip[-fade:] *= np.linspace(1, 0, fade)
@@ -236,9 +244,11 @@ def main():
                 stem = "%03d_%s_%d_%03d_%s" % (k, name, j, round(bpm), cond)
                 gen.write_wav16(os.path.join(folder, stem + ".wav"), clip, args.sr)
                 np.savetxt(os.path.join(folder, stem + ".beats"), beats, fmt="%.6f")
-                written += 1
+                song_clips += 1
+            written += song_clips
             print("%-28s %d clips, %.0f BPM, %.0f %% on grid, %s" % (
-                name, len(starts), bpm, 100 * share, os.path.basename(font)), flush=True)
+                name, song_clips, 60.0 / np.median(np.diff(beat_s)), 100 * share, os.path.basename(font)),
+                flush=True)
     print("make_midi_clips: %d clips from %d songs into %s" % (written, len(songs), args.out))
 
 
