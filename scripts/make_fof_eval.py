@@ -29,10 +29,9 @@ import os
 import re
 import sys
 
-import numpy as np
-
 try:
     import mido
+    import numpy as np
     import soundfile
 except ImportError as e:
     sys.exit("make_fof_eval: needs the %s package (pip install numpy mido soundfile)" % e.name)
@@ -80,8 +79,16 @@ def main():
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     written = 0
+    names = set()
     for folder in args.songs:
         name = song_name(folder)
+        if name in names:
+            # Two packs may hold songs of one name: the second is named after its pack too.
+            name = song_name(os.path.dirname(os.path.normpath(folder))) + "_" + name
+        if name in names:
+            print("make_fof_eval: %s skipped: a song named %s is already written" % (folder, name),
+                  file=sys.stderr)
+            continue
         try:
             chart = os.path.join(folder, "notes.mid")
             if not os.path.isfile(chart):
@@ -105,6 +112,7 @@ def main():
             audio = audio / peak
         soundfile.write(os.path.join(args.out, name + ".wav"), audio, rate, subtype="PCM_16")
         np.savetxt(os.path.join(args.out, name + ".beats"), beats, fmt="%.4f")
+        names.add(name)
         print("%-28s %4.0f s, %4d beats, median %.0f BPM" % (name, duration, len(beats),
                                                             60.0 / np.median(np.diff(beats))))
         written += 1
