@@ -36,7 +36,7 @@ try:
 except ImportError as e:
     sys.exit("make_fof_eval: needs the %s package (pip install numpy mido soundfile)" % e.name)
 
-from make_midi_clips import song_timing
+from make_midi_clips import MIDI_ERRORS, song_timing
 
 STEMS = ("song.ogg", "guitar.ogg", "rhythm.ogg")
 
@@ -78,7 +78,6 @@ def main():
     ap.add_argument("songs", nargs="+", help="Frets on Fire song folders (each with notes.mid and song.ogg)")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    written = 0
     names = set()
     for folder in args.songs:
         name = song_name(folder)
@@ -95,8 +94,8 @@ def main():
                 raise ValueError("no notes.mid in it")
             try:
                 _, beats, _, _ = song_timing(mido.MidiFile(chart))
-            except (OSError, EOFError, ValueError, KeyError, IndexError) as e:
-                raise ValueError("notes.mid unreadable: %s" % e) from e
+            except MIDI_ERRORS as e:
+                raise ValueError("notes.mid unreadable: %r" % e) from e
             audio, rate = mix_stems(folder)
         except ValueError as e:
             print("make_fof_eval: %s skipped: %s" % (folder, e), file=sys.stderr)
@@ -115,9 +114,8 @@ def main():
         names.add(name)
         print("%-28s %4.0f s, %4d beats, median %.0f BPM" % (name, duration, len(beats),
                                                             60.0 / np.median(np.diff(beats))))
-        written += 1
-    print("make_fof_eval: %d of %d songs into %s" % (written, len(args.songs), args.out))
-    if written == 0:
+    print("make_fof_eval: %d of %d songs into %s" % (len(names), len(args.songs), args.out))
+    if not names:
         sys.exit(1)
 
 

@@ -46,6 +46,8 @@ DEFAULT_SOUNDFONTS = ["FluidR3_GM.sf2", "MuseScore_General_Full.sf2", "TimGM6mb.
 ON_GRID_S = 0.025
 MIN_ON_GRID_SHARE = 0.85
 MAX_GAP_S = 2.5
+# What mido raises on a corrupt or cut-short MIDI file.
+MIDI_ERRORS = (OSError, ValueError, EOFError, KeyError, IndexError)
 
 
 def midi_blobs(path):
@@ -199,7 +201,7 @@ def main():
             try:
                 song = mido.MidiFile(file=io.BytesIO(blob))
                 note_s, beat_s, end_s, grid_s = song_timing(song)
-            except (OSError, ValueError, EOFError, KeyError, IndexError) as err:
+            except MIDI_ERRORS as err:
                 print("%-28s skipped: unreadable MIDI (%s)" % (name, err), flush=True)
                 continue
             share = on_grid_share(note_s, grid_s)
