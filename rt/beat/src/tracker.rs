@@ -47,9 +47,12 @@ pub struct TrackerConfig {
     /// this long (seconds): beats are placed with the period extrapolated this far along the
     /// estimate's own smoothed trend; 0 disables it.
     pub trend_lead_s: f64,
-    /// When the onsets of the last few seconds fall halfway between the committed beats this
-    /// many times more strongly than on them (summed over the beats, for a second in a row),
-    /// the beat grid moves by half a beat; 0 never moves it.
+    /// When the onsets of the last few seconds fall halfway between the committed beats, or a
+    /// quarter of a beat either way, this many times more strongly than on them (summed over
+    /// the beats, for a second in a row), the beat grid moves there; 0 never moves it. A
+    /// quarter beat catches a grid that a held note, or a ritardando the tempo estimate did not
+    /// follow, left on the sixteenths beside the beats (GTZAN F 0.783 -> 0.791, the other dev
+    /// folders within 0.004).
     pub offbeat_ratio: f64,
     /// How much more strongly (ratio) the onsets of the last few seconds must fall on the
     /// beat grid than on the grid's average phase for a committed beat to have full
@@ -201,8 +204,11 @@ struct Analysis {
     committed: u64,
     report_frames: bool,
     report_features: bool,
-    /// Tempo updates in a row the committed grid has looked half a beat off.
+    /// Tempo updates in a row the committed grid has looked off by the same fraction of a beat.
     offbeat_streak: u32,
+    /// How many quarter beats (1 to 3) before the committed grid the onsets last fell more
+    /// strongly than on it; 0 when they did not.
+    offbeat_quarters: u32,
     /// Frames of the last committed beats, oldest first (up to [`REGULARITY_BEATS`] - 1).
     recent_beats: heapless::Vec<f64, { REGULARITY_BEATS - 1 }>,
 }
@@ -272,6 +278,7 @@ impl BeatTracker {
                 report_frames: false,
                 report_features: false,
                 offbeat_streak: 0,
+                offbeat_quarters: 0,
                 recent_beats: heapless::Vec::new(),
             },
             staged: vec![0.0; DOWNMIX_BLOCK],
@@ -383,9 +390,9 @@ impl BeatTracker {
 }
 
 impl Analysis {
-    /// Moves the beat grid by half a beat when the recent onsets have kept falling between the
-    /// committed beats rather than on them (a phase locked onto the off-beats stays there: each
-    /// next beat is looked for near one period after the last).
+    /// Moves the beat grid by a half or a quarter of a beat when the recent onsets have kept
+    /// falling there rather than on the committed beats (a phase locked off the beats stays
+    /// there: each next beat is looked for near one period after the last).
     fn check_offbeat(&mut self, now: u64, period: f64) {
         let ratio = self.config.offbeat_ratio;
         let Some(committed) = self.last_committed_frame.filter(|_| ratio > 0.0) else {
@@ -394,12 +401,34 @@ impl Analysis {
         };
         let (last, beats) = past_grid(committed, period, now);
         let on = self.score.grid_onsets(last, period, beats);
-        let off = self.score.grid_onsets(last - 0.5 * period, period, beats);
-        let off_beat = matches!((on, off), (Some(on), Some(off)) if off > ratio * on);
-        self.offbeat_streak = if off_beat { self.offbeat_streak + 1 } else { 0 };
+        // The grid shifted 1, 2 or 3 quarter beats earlier (3 is a quarter beat later).
+        let best = (1..=3u32)
+            .filter_map(|quarters| {
+                let shift = 0.25 * f64::from(quarters) * period;
+                let off = self.score.grid_onsets(last - shift, period, beats)?;
+                Some((off, quarters))
+            })
+            .reduce(|strongest, other| {
+                if other.0 > strongest.0 {
+                    other
+                } else {
+                    strongest
+                }
+            });
+        let off_grid = match (on, best) {
+            (Some(on), Some((off, quarters))) if off > ratio * on => Some(quarters),
+            _ => None,
+        };
+        self.offbeat_streak = match off_grid {
+            Some(quarters) if quarters == self.offbeat_quarters => self.offbeat_streak + 1,
+            Some(_) => 1,
+            None => 0,
+        };
+        self.offbeat_quarters = off_grid.unwrap_or(0);
         if self.offbeat_streak >= OFFBEAT_UPDATES {
-            // The next beat is looked for half a period after the last committed one.
-            self.last_beat_frame = Some(committed - 0.5 * period);
+            // The next beat is looked for one period after the shifted grid's last point.
+            let shift = 0.25 * f64::from(self.offbeat_quarters) * period;
+            self.last_beat_frame = Some(committed - shift);
             self.offbeat_streak = 0;
         }
     }

@@ -5,7 +5,7 @@
 use tactus_beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
 
 mod common;
-use common::drums::{Noise, beat_times, f_measure, render};
+use common::drums::{Noise, beat_times, f_measure, render, render_sixteenths};
 
 /// Runs `samples` (interleaved, `channels`) through a tracker in 512-frame blocks.
 fn run(samples: &[f32], rate: u32, channels: usize) -> (Vec<Beat>, Vec<FrameReport>, BeatTracker) {
@@ -205,6 +205,49 @@ fn a_beat_grid_half_a_beat_off_is_moved_onto_the_beats() {
         stuck > moved + 2.0,
         "without the check: {stuck:.2} s; the test shows nothing"
     );
+}
+
+#[test]
+fn a_beat_grid_a_quarter_beat_off_is_moved_onto_the_beats() {
+    // An even stream of sixteenths whose beats are only accented (a third louder) is held back
+    // or pushed on by a quarter beat (125 ms at 120 BPM) at 8 s: the grid the tracker holds now
+    // falls on the sixteenths beside the beats, where there are onsets too, and looking for each
+    // beat near one period after the last keeps it there.
+    const ACCENT: f32 = 1.3;
+    let jump = 8.0;
+    for shift in [0.125, -0.125] {
+        let mut truth = beat_times(|_| 120.0, 0.25, jump);
+        let resumed = truth.last().unwrap() + 0.5 + shift;
+        truth.extend(beat_times(|_| 120.0, resumed, 24.0));
+        let audio = render_sixteenths(&truth, 22_050, 24.0, ACCENT);
+        let scores = |config: TrackerConfig| {
+            let estimate = times(&run_with(&audio, 22_050, 1, config).0);
+            let before: Vec<f64> = estimate.iter().copied().filter(|t| *t < jump).collect();
+            let truth_before: Vec<f64> = truth.iter().copied().filter(|t| *t < jump).collect();
+            let locked = f_measure(&truth_before, &before, 3.0);
+            (locked, f_measure(&truth, &estimate, jump + 7.0))
+        };
+        let (locked, moved) = scores(TrackerConfig::default());
+        let (locked_without, stuck) = scores(TrackerConfig {
+            offbeat_ratio: 0.0,
+            ..TrackerConfig::default()
+        });
+        eprintln!(
+            "shifted {shift:+.3} s: F {moved:.2} from 7 s after ({stuck:.2} without the check)"
+        );
+        assert!(
+            locked >= 0.95 && locked_without >= 0.95,
+            "not on the beats before the shift: F {locked:.2} ({locked_without:.2} without the check)"
+        );
+        assert!(
+            moved >= 0.9,
+            "shifted {shift:+.3} s: F {moved:.2} from 7 s after, off the grid"
+        );
+        assert!(
+            stuck <= 0.5,
+            "shifted {shift:+.3} s: F {stuck:.2} without the check; the test shows nothing"
+        );
+    }
 }
 
 #[test]

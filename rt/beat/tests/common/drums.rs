@@ -114,3 +114,31 @@ pub fn f_measure(truth: &[f64], estimate: &[f64], from_s: f64) -> f64 {
         2.0 * precision * recall / (precision + recall)
     }
 }
+
+/// Renders an ostinato of plucked notes on every sixteenth of `beats` (an arpeggio over four
+/// pitches), the note on each beat `accent` times as loud as the others, into mono samples at
+/// `rate` for `seconds`: music whose only beat cue is a mild accent in an even stream of notes.
+pub fn render_sixteenths(beats: &[f64], rate: u32, seconds: f64, accent: f32) -> Vec<f32> {
+    const PITCHES_HZ: [f64; 4] = [262.0, 330.0, 392.0, 523.0];
+    let n = (seconds * f64::from(rate)) as usize;
+    let mut out = vec![0.0f32; n];
+    let sr = f64::from(rate);
+    for (k, &b) in beats.iter().enumerate() {
+        let next = beats.get(k + 1).copied().unwrap_or(b + 0.5);
+        for s in 0..4 {
+            let at = b + (next - b) * s as f64 / 4.0;
+            let level = if s == 0 { 0.2 * accent } else { 0.2 };
+            let f = PITCHES_HZ[(k + s) % 4];
+            let start = (at * sr) as usize;
+            for i in 0..(0.25 * sr) as usize {
+                let t = i as f64 / sr;
+                if let Some(slot) = out.get_mut(start + i) {
+                    let tone = (std::f64::consts::TAU * f * t).sin()
+                        + 0.4 * (std::f64::consts::TAU * 2.0 * f * t).sin();
+                    *slot += level * ((-t / 0.06).exp() * tone) as f32;
+                }
+            }
+        }
+    }
+    out
+}
