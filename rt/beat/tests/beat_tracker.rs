@@ -209,7 +209,7 @@ fn a_beat_grid_half_a_beat_off_is_moved_onto_the_beats() {
 
 #[test]
 fn a_beat_grid_a_quarter_beat_off_is_moved_onto_the_beats() {
-    // An even stream of sixteenths whose beats are only accented (a third louder) is held back
+    // An even stream of sixteenths whose beats are only accented (30 % louder) is held back
     // or pushed on by a quarter beat (125 ms at 120 BPM) at 8 s: the grid the tracker holds now
     // falls on the sixteenths beside the beats, where there are onsets too, and looking for each
     // beat near one period after the last keeps it there.
