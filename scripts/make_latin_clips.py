@@ -16,7 +16,8 @@ General-MIDI rendering with FluidSynth, rooms, microphones and noise) and writes
             tamborim and agogo syncopations, partido-alto guitar
   candombe  madera clave, chico drum on each beat's second to fourth sixteenths (never on the
             beat), repique calls, piano drum on the "and" of 2 and on 3
-  dembow    kick on every beat, snare on the dembow's 3rd and 6th sixteenths of each half bar
+  dembow    kick on every beat, snare on the last sixteenth of the first beat and the "and" of
+            the second, in every two beats
 
 The beat is the quarter note (samba and candombe, written in 2/4 or 4/4, at the tempo dancers
 step to); the tempo of each style is drawn from the range its dancers and players use. Nothing
@@ -45,6 +46,8 @@ HIGH_WOODBLOCK, LOW_WOODBLOCK = 76, 77
 SON_CLAVE = [0, 6, 12, 20, 24]
 RUMBA_CLAVE = [0, 7, 12, 20, 24]
 BOSSA_CLAVE = [0, 6, 12, 20, 26]
+# The candombe madera's one-bar clave, sixteenth steps 0-15.
+CANDOMBE_CLAVE = [0, 3, 6, 10, 12]
 
 # Quarter-note BPM each style is drawn from.
 LATIN_TEMPO = {
@@ -68,9 +71,6 @@ def styles(g):
     """The style functions, written against the generator module `g` (its Clip, drum_bar,
     bass_bar, comp_bar, melody and chord tables)."""
     steps = g.steps
-
-    def hits(note_steps, vel):
-        return {note: steps(s, vel) for note, s in note_steps.items()}
 
     def latin_bass(c, bar, chord, nxt, key, pattern):
         g.bass_bar(c, bar, chord, nxt, key, pattern, jit=0.006)
@@ -173,7 +173,7 @@ def styles(g):
         for bar in range(nb):
             chord, nxt = g.chord_at(prog, bar, 2), g.chord_at(prog, bar + 1, 2)
             chico = [(q * 4 + k, (96, 64, 70)[k - 1]) for q in range(4) for k in (1, 2, 3)]
-            pattern = {CLAVES: steps(two_bar([0, 3, 6, 10, 12, 16, 19, 22, 26, 28], bar), 80),
+            pattern = {CLAVES: steps(CANDOMBE_CLAVE, 80),
                        HIGH_TIMBALE: chico,
                        LOW_TOM: steps([6, 8], 104) + steps([14], 80),
                        MUTE_CONGA: steps([rng.choice([3, 7, 11, 15])], 92)}
