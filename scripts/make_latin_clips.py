@@ -72,13 +72,10 @@ def styles(g):
     bass_bar, comp_bar, melody and chord tables)."""
     steps = g.steps
 
-    def latin_bass(c, bar, chord, nxt, key, pattern):
-        g.bass_bar(c, bar, chord, nxt, key, pattern, jit=0.006)
-
     def play_bar(c, bar, chord, nxt, key, drums, drum_jit, bass, comp, **comp_range):
         """One bar of a style: its drum `drums` pattern, bass line `bass` and chord `comp`ing."""
         g.drum_bar(c, bar, drums, jit=drum_jit)
-        latin_bass(c, bar, chord, nxt, key, bass)
+        g.bass_bar(c, bar, chord, nxt, key, bass, jit=0.006)
         g.comp_bar(c, bar, chord, key, comp, **comp_range)
 
     def arrange(c, nb, key, prog, one_bar, bars_per_chord, melody, sound):

@@ -402,10 +402,12 @@ impl Analysis {
         let (last, beats) = past_grid(committed, period, now);
         let on = self.score.grid_onsets(last, period, beats);
         // The grid shifted 1, 2 or 3 quarter beats earlier (3 is a quarter beat later).
+        let shift = |quarters: u32| 0.25 * f64::from(quarters) * period;
         let best = (1..=3u32)
             .filter_map(|quarters| {
-                let shift = 0.25 * f64::from(quarters) * period;
-                let off = self.score.grid_onsets(last - shift, period, beats)?;
+                let off = self
+                    .score
+                    .grid_onsets(last - shift(quarters), period, beats)?;
                 Some((off, quarters))
             })
             .reduce(|strongest, other| {
@@ -427,8 +429,7 @@ impl Analysis {
         self.offbeat_quarters = off_grid.unwrap_or(0);
         if self.offbeat_streak >= OFFBEAT_UPDATES {
             // The next beat is looked for one period after the shifted grid's last point.
-            let shift = 0.25 * f64::from(self.offbeat_quarters) * period;
-            self.last_beat_frame = Some(committed - shift);
+            self.last_beat_frame = Some(committed - shift(self.offbeat_quarters));
             self.offbeat_streak = 0;
         }
     }

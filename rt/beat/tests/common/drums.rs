@@ -38,15 +38,8 @@ pub fn render(beats: &[f64], rate: u32, seconds: f64, seed: u64) -> Vec<f32> {
     let mut out = vec![0.0f32; n];
     let mut noise = Noise::new(seed);
     let sr = f64::from(rate);
-    let mut add = |at: f64, len_s: f64, f: &mut dyn FnMut(f64) -> f32| {
-        let start = (at * sr) as usize;
-        let len = (len_s * sr) as usize;
-        for i in 0..len {
-            if let Some(slot) = out.get_mut(start + i) {
-                *slot += f(i as f64 / sr);
-            }
-        }
-    };
+    let mut add =
+        |at: f64, len_s: f64, f: &mut dyn FnMut(f64) -> f32| mix_in(&mut out, rate, at, len_s, f);
     for (k, &b) in beats.iter().enumerate() {
         let next = beats.get(k + 1).copied().unwrap_or(b + 0.5);
         if k % 2 == 0 {
@@ -122,23 +115,30 @@ pub fn render_sixteenths(beats: &[f64], rate: u32, seconds: f64, accent: f32) ->
     const PITCHES_HZ: [f64; 4] = [262.0, 330.0, 392.0, 523.0];
     let n = (seconds * f64::from(rate)) as usize;
     let mut out = vec![0.0f32; n];
-    let sr = f64::from(rate);
     for (k, &b) in beats.iter().enumerate() {
         let next = beats.get(k + 1).copied().unwrap_or(b + 0.5);
         for s in 0..4 {
             let at = b + (next - b) * s as f64 / 4.0;
             let level = if s == 0 { 0.2 * accent } else { 0.2 };
             let f = PITCHES_HZ[(k + s) % 4];
-            let start = (at * sr) as usize;
-            for i in 0..(0.25 * sr) as usize {
-                let t = i as f64 / sr;
-                if let Some(slot) = out.get_mut(start + i) {
-                    let tone = (std::f64::consts::TAU * f * t).sin()
-                        + 0.4 * (std::f64::consts::TAU * 2.0 * f * t).sin();
-                    *slot += level * ((-t / 0.06).exp() * tone) as f32;
-                }
-            }
+            mix_in(&mut out, rate, at, 0.25, &mut |t| {
+                let tone = (std::f64::consts::TAU * f * t).sin()
+                    + 0.4 * (std::f64::consts::TAU * 2.0 * f * t).sin();
+                level * ((-t / 0.06).exp() * tone) as f32
+            });
         }
     }
     out
+}
+
+/// Adds `len_s` seconds of the sound `f(seconds since its start)` into `out` (at `rate`) from
+/// `at` seconds on, cut off at the end of `out`.
+fn mix_in(out: &mut [f32], rate: u32, at: f64, len_s: f64, f: &mut dyn FnMut(f64) -> f32) {
+    let sr = f64::from(rate);
+    let start = (at * sr) as usize;
+    for i in 0..(len_s * sr) as usize {
+        if let Some(slot) = out.get_mut(start + i) {
+            *slot += f(i as f64 / sr);
+        }
+    }
 }
