@@ -972,16 +972,29 @@ fn host_kept_time(report: &Value) -> bool {
     kept
 }
 
-/// No goal of the dance in `report` was rejected, or given up but for a lease that ran out
-/// while the dance's loop was kept off the CPU longer than the renewals allow (a host too
-/// loaded, which the dance reports as such: the interpolator stopping the arms then is right).
+/// No goal of the dance in `report` was rejected, or given up but for a host too loaded to run
+/// the stack, which the dance reports as such (the interpolator stopping the arms then is
+/// right). Two forms: a lease that ran out while the dance's loop was kept off the CPU longer
+/// than the renewals allow, and robot samples that stopped while the robot's own loops (the
+/// simulated robot, the sampler) were held past the interpolator's sample timeout.
 fn assert_no_goal_given_up_but_for_a_stall(report: &Value, output: &str) {
     let gap = report["longest_loop_gap_ms"].as_f64().unwrap();
+    let sample_timeout_ms = tactus_rt::stack::StackConfig::default().sample_timeout_ticks as f64;
+    let robot_late = report["stack_loops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|l| matches!(l["process"].as_str(), Some("sim" | "sampler")))
+        .map(|l| l["late_max_ms"].as_f64().unwrap())
+        .fold(0.0, f64::max);
     for why in report["rejections"].as_array().unwrap() {
         let why = why.as_str().unwrap();
+        let lease_stall = why.contains("renewing its lease") && gap > 200.0;
+        let robot_stall = why.contains("robot samples stopped") && robot_late > sample_timeout_ms;
         assert!(
-            why.contains("renewing its lease") && gap > 200.0,
-            "goal given up: {why} (the dance's loop gaps were at most {gap} ms):\n{output}"
+            lease_stall || robot_stall,
+            "goal given up: {why} (the dance's loop gaps were at most {gap} ms, the robot's \
+             loops late by at most {robot_late} ms):\n{output}"
         );
     }
 }
