@@ -17,7 +17,7 @@ use tactus_rt::{Interpolator, Sampler};
 mod common;
 use common::baxter::baxter_config as config;
 use common::drums::{beat_times, render};
-use tactus_beat::{BeatTracker, TrackerConfig, TrackerEvent};
+use tactus_beat::{BeatTracker, PhaseOnsets, TrackerConfig, TrackerEvent};
 use tactus_rt::stack::LockstepStack;
 use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig, SimBaxter};
 
@@ -199,7 +199,18 @@ fn the_simulated_robot_and_the_lockstep_stack_step_without_allocating() {
 
 #[test]
 fn the_beat_tracker_allocates_nothing_per_hop() {
-    for (rate, channels) in [(44_100u32, 2usize), (22_050, 1), (48_000, 1)] {
+    let net = TrackerConfig {
+        phase_onsets: PhaseOnsets::Net,
+        ..TrackerConfig::default()
+    };
+    let runs = [
+        (44_100u32, 2usize, TrackerConfig::default()),
+        (22_050, 1, TrackerConfig::default()),
+        (48_000, 1, TrackerConfig::default()),
+        (44_100, 2, net),
+    ];
+    for (rate, channels, config) in runs {
+        let phase = config.phase_onsets;
         // A ramp (the trend path), then a step (the re-phase path: the score is rebuilt).
         let truth = beat_times(
             |t| if t < 12.0 { 100.0 + 2.0 * t } else { 150.0 },
@@ -211,7 +222,7 @@ fn the_beat_tracker_allocates_nothing_per_hop() {
             .iter()
             .flat_map(|&x| std::iter::repeat_n(x, channels))
             .collect();
-        let mut tracker = BeatTracker::new(rate, TrackerConfig::default()).unwrap();
+        let mut tracker = BeatTracker::new(rate, config).unwrap();
         let mut beats = 0usize;
         let mut last_period = None;
         let mut abrupt = false;
@@ -232,11 +243,14 @@ fn the_beat_tracker_allocates_nothing_per_hop() {
                 });
             }
         });
-        assert!(beats > 20, "{rate} Hz: only {beats} beats");
-        assert!(abrupt, "{rate} Hz: the tempo step was not taken as one");
+        assert!(beats > 20, "{rate} Hz, {phase:?}: only {beats} beats");
+        assert!(
+            abrupt,
+            "{rate} Hz, {phase:?}: the tempo step was not taken as one"
+        );
         assert_eq!(
             n, 0,
-            "{rate} Hz x {channels}: {n} allocations over 18 s of audio"
+            "{rate} Hz x {channels}, {phase:?}: {n} allocations over 18 s of audio"
         );
     }
 }

@@ -1,11 +1,12 @@
 //! Speed of the streaming beat tracker: 30 s of generated music at 44.1 kHz stereo (the
 //! resampler included) and at the analysis rate, pushed in 512-frame blocks as live audio
-//! arrives. cpuRTF = time per run / 30 s; the goal is at most 0.005. The last case runs the
-//! analysis rate without the metrical-level memory, so its cost shows side by side.
+//! arrives. cpuRTF = time per run / 30 s; the goal is at most 0.005. The last cases run the
+//! analysis rate without the metrical-level memory and with the beat network
+//! (`phase_onsets = "net"`), so their costs show side by side.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use tactus_beat::{BeatTracker, TrackerConfig, TrackerEvent};
+use tactus_beat::{BeatTracker, PhaseOnsets, TrackerConfig, TrackerEvent};
 
 #[path = "../tests/common/drums.rs"]
 #[allow(dead_code)]
@@ -32,10 +33,15 @@ fn bench(c: &mut Criterion) {
     group.sample_size(20);
     let mut no_level_memory = TrackerConfig::default();
     no_level_memory.tempo.level_memory_s = 0.0;
+    let beat_net = TrackerConfig {
+        phase_onsets: PhaseOnsets::Net,
+        ..TrackerConfig::default()
+    };
     let cases = [
         (44_100u32, 2usize, TrackerConfig::default(), ""),
         (22_050, 1, TrackerConfig::default(), ""),
         (22_050, 1, no_level_memory, "_no_level_memory"),
+        (22_050, 1, beat_net, "_beat_net"),
     ];
     for (rate, channels, config, label) in cases {
         let mono = drums::render(&truth, rate, SECONDS, 1);

@@ -6,6 +6,8 @@
 //! Pure computation: the `tactus` binary feeds it from files (symphonia), raw PCM or a live
 //! microphone (cpal) through the same [`BeatTracker::push`] path.
 
+mod beat_net;
+mod beat_net_weights;
 mod onset;
 mod phase;
 mod resample;
@@ -15,13 +17,16 @@ pub mod tempo_model;
 pub mod track;
 mod tracker;
 
+pub use beat_net::{BEAT_NET_INPUTS, BeatNet};
 pub use onset::{
     ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BAND_EDGES_HZ, ONSET_BANDS, OnsetDetector,
     OnsetFrame,
 };
 pub use phase::{BeatScore, PhaseConfig};
 pub use tempo::{FEATURE_NAMES, FEATURES, Likelihood, TempoConfig, TempoEstimate, TempoEstimator};
-pub use tracker::{Beat, BeatTracker, FrameReport, TempoFeatures, TrackerConfig, TrackerEvent};
+pub use tracker::{
+    Beat, BeatTracker, FrameReport, PhaseOnsets, TempoFeatures, TrackerConfig, TrackerEvent,
+};
 
 /// Why a tracker could not be built.
 #[derive(Debug, thiserror::Error)]

@@ -6,6 +6,7 @@
 //! weights bass and treble alike, and the max filter suppresses vibrato and beating partials that
 //! the complex domain mistakes for onsets.
 
+use crate::beat_net::{BEAT_NET_INPUTS, BeatNet};
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
@@ -54,6 +55,9 @@ pub struct OnsetFrame {
     pub bands: [f32; ONSET_BANDS],
     /// Loudness of the frame in dB relative to full scale (-120 for digital silence).
     pub level_db: f32,
+    /// How much this frame's onsets sound like a beat, in (0, 1), by the beat network
+    /// ([`OnsetDetector::with_beat_net`]); `None` without it.
+    pub activation: Option<f32>,
 }
 
 /// Streaming onset detector at [`ANALYSIS_RATE`]; feed samples, get one [`OnsetFrame`] per hop.
@@ -74,6 +78,10 @@ pub struct OnsetDetector {
     low_bands: usize,
     /// The onset band ([`ONSET_BAND_EDGES_HZ`]) each filter of the bank belongs to.
     band_of_filter: Vec<usize>,
+    /// This frame's rise of each filter of the bank (what the beat network takes).
+    rise: Vec<f32>,
+    /// The beat network, when asked for.
+    net: Option<BeatNet>,
 }
 
 impl Default for OnsetDetector {
@@ -124,12 +132,21 @@ impl OnsetDetector {
             frames: 0,
             spectrum: vec![Complex32::default(); FRAME_LEN],
             scratch,
-            bands,
             history,
             history_pos: 0,
             low_bands,
+            rise: vec![0.0; bands.len()],
+            bands,
             band_of_filter,
+            net: None,
         }
+    }
+
+    /// The same, with the beat network run on every frame ([`OnsetFrame::activation`]).
+    pub fn with_beat_net(mut self) -> Self {
+        debug_assert_eq!(self.bands.len(), BEAT_NET_INPUTS);
+        self.net = Some(BeatNet::new());
+        self
     }
 
     /// Number of frames produced so far.
@@ -193,6 +210,7 @@ impl OnsetDetector {
                 reference_max = reference_max.max(*r);
             }
             let rise = (current[b] - reference_max).max(0.0);
+            self.rise[b] = rise;
             flux += rise;
             band_flux[self.band_of_filter[b]] += rise;
         }
@@ -200,6 +218,13 @@ impl OnsetDetector {
             low_flux = flux;
         }
         self.history_pos = newest;
+        let activation = match (
+            &mut self.net,
+            <&[f32; BEAT_NET_INPUTS]>::try_from(&self.rise[..]),
+        ) {
+            (Some(net), Ok(rise)) => Some(net.step(rise)),
+            _ => None,
+        };
         let index = self.frames;
         self.frames += 1;
         OnsetFrame {
@@ -208,6 +233,7 @@ impl OnsetDetector {
             low_strength: low_flux,
             bands: band_flux,
             level_db,
+            activation,
         }
     }
 }

@@ -65,6 +65,25 @@ pub struct TrackerConfig {
     /// come, and their intervals jump; in time, even with rubato or a tempo step, they change
     /// little from one to the next. 0 disables it.
     pub irregular_intervals: f64,
+    /// What the beat phase (beat score, off-beat check, pulse clarity) follows: the onset
+    /// strength alone (`flux`), or weighted by the beat network's activation (`net`: onsets
+    /// that sound like a beat count, the snares and anticipated bass notes between the beats
+    /// less). The tempo follows the onsets either way. `net` tracks generated Latin grooves far
+    /// better and recordings worse (README, "Beat tracker").
+    pub phase_onsets: PhaseOnsets,
+    /// With `phase_onsets = "net"`, the onset strength is weighted by the activation to this
+    /// power (1: times the activation; nearer 0, the smaller the network's say).
+    pub phase_net_power: f32,
+}
+
+/// The onsets the beat phase follows ([`TrackerConfig::phase_onsets`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PhaseOnsets {
+    /// The onset strength (spectral flux) alone.
+    Flux,
+    /// The onset strength times the beat network's activation ([`crate::BeatNet`]).
+    Net,
 }
 
 impl Default for TrackerConfig {
@@ -84,6 +103,8 @@ impl Default for TrackerConfig {
             offbeat_ratio: 1.2,
             clear_pulse_ratio: 2.5,
             irregular_intervals: 0.15,
+            phase_onsets: PhaseOnsets::Flux,
+            phase_net_power: 1.0,
         }
     }
 }
@@ -262,7 +283,12 @@ impl BeatTracker {
             input_rate,
             input_consumed: 0,
             resampler,
-            onset: OnsetDetector::with_low_band_hz(config.tempo.low_band_hz),
+            onset: match config.phase_onsets {
+                PhaseOnsets::Flux => OnsetDetector::with_low_band_hz(config.tempo.low_band_hz),
+                PhaseOnsets::Net => {
+                    OnsetDetector::with_low_band_hz(config.tempo.low_band_hz).with_beat_net()
+                }
+            },
             analysis: Analysis {
                 config,
                 tempo,
@@ -508,7 +534,10 @@ impl Analysis {
     }
 
     fn on_frame(&mut self, frame: OnsetFrame, emit_s: f64, sink: &mut dyn FnMut(TrackerEvent)) {
-        let strength = f64::from(frame.strength);
+        let weight = frame
+            .activation
+            .map_or(1.0, |a| a.powf(self.config.phase_net_power));
+        let strength = f64::from(frame.strength * weight);
         self.tempo.push(frame.strength, frame.low_strength);
         let history_s = self.tempo.history_s();
         if history_s >= 1.5
@@ -656,7 +685,7 @@ fn past_grid(beat: f64, period: f64, now: u64) -> (f64, usize) {
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
     let t = &config.tempo;
     let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
-    let checks: [(bool, &str); 15] = [
+    let checks: [(bool, &str); 16] = [
         (
             t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
             "tempo range: need 20 <= min_bpm < max_bpm",
@@ -708,6 +737,10 @@ fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
         (
             config.irregular_intervals.is_finite() && config.irregular_intervals >= 0.0,
             "irregular_intervals must be 0 (off) or more",
+        ),
+        (
+            (0.0..=4.0).contains(&config.phase_net_power),
+            "phase_net_power must be 0 (the flux alone) to 4",
         ),
         (
             (0.0..=60.0).contains(&t.level_memory_s),
