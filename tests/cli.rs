@@ -391,6 +391,70 @@ fn beats_tracks_the_bundled_clip_ahead_of_time() {
 }
 
 #[test]
+fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named() {
+    let dir = scratch("beats-net");
+    let settings = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let clip = bundled_clip();
+    let net = settings("net.toml", "phase_onsets = \"net\"\n");
+    let out = tactus(&[
+        "beats",
+        clip.to_str().unwrap(),
+        "--tracker-config",
+        net.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let truth: Vec<f64> = std::fs::read_to_string(clip.with_extension("beats"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    let times: Vec<f64> = parse_beats(&stdout(&out)).iter().map(|b| b.0).collect();
+    let f = f_measure(&truth, &times);
+    assert!(f >= 0.9, "F = {f:.3} with the beat network");
+    // `--json` carries what the network made of each frame beside the onset strength.
+    let out = tactus(&[
+        "beats",
+        clip.to_str().unwrap(),
+        "--tracker-config",
+        net.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
+    let activation = json["onset"]["activation"].as_array().unwrap();
+    assert_eq!(
+        activation.len(),
+        json["onset"]["strength"].as_array().unwrap().len()
+    );
+    assert!(
+        activation
+            .iter()
+            .all(|a| a.as_f64().is_some_and(|a| a > 0.0 && a < 1.0))
+    );
+    let plain = tactus(&["beats", clip.to_str().unwrap(), "--json"]);
+    let plain: serde_json::Value = serde_json::from_str(&stdout(&plain)).unwrap();
+    assert!(plain["onset"].get("activation").is_none());
+    for (name, text, named) in [
+        ("typo.toml", "phase_onsets = \"nett\"\n", "nett"),
+        ("power.toml", "phase_net_power = 9\n", "phase_net_power"),
+    ] {
+        let bad = settings(name, text);
+        let out = tactus(&[
+            "beats",
+            clip.to_str().unwrap(),
+            "--tracker-config",
+            bad.to_str().unwrap(),
+        ]);
+        assert!(!out.status.success(), "{name} was taken");
+        assert!(stderr(&out).contains(named), "{name}: {}", stderr(&out));
+    }
+}
+
+#[test]
 fn beats_json_and_plot_carry_the_tempo_curve() {
     let dir = scratch("beats-json");
     let png = dir.join("beats.png");

@@ -209,7 +209,7 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
         .filter(|f| f.bpm > 0.0)
         .map(|f| serde_json::json!({"time_s": f.time_s, "bpm": f.bpm, "confidence": f.confidence}))
         .collect();
-    serde_json::json!({
+    let mut json = serde_json::json!({
         "sample_rate": run.rate,
         "channels": run.channels,
         "duration_s": run.duration_s,
@@ -225,5 +225,15 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
             "band_edges_hz": tactus_beat::ONSET_BAND_EDGES_HZ,
         },
         "warnings": run.warnings,
-    })
+    });
+    // With the beat network on, what it made of each frame (`phase_onsets = "net"`).
+    if run.frames.iter().any(|f| f.activation.is_some()) {
+        json["onset"]["activation"] = run
+            .frames
+            .iter()
+            .map(|f| f.activation.unwrap_or(f32::NAN))
+            .collect::<Vec<_>>()
+            .into();
+    }
+    json
 }

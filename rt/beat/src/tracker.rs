@@ -143,6 +143,9 @@ pub struct FrameReport {
     pub bpm: f64,
     /// Tempo confidence (0..1).
     pub confidence: f64,
+    /// The beat network's activation (with `phase_onsets = "net"`; see
+    /// [`OnsetFrame::activation`]).
+    pub activation: Option<f32>,
 }
 
 /// The tempo model's per-bin features at one tempo update, for training its likelihood.
@@ -600,6 +603,7 @@ impl Analysis {
                 level_db: frame.level_db,
                 bpm: self.estimate.map_or(0.0, |e| e.bpm),
                 confidence: self.estimate.map_or(0.0, |e| e.confidence),
+                activation: frame.activation,
             }));
         }
         let Some(estimate) = self.estimate else {
