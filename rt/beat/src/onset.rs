@@ -314,6 +314,23 @@ mod tests {
     }
 
     #[test]
+    fn the_beat_net_takes_one_rise_per_filter_of_the_bank() {
+        assert_eq!(filter_bank().len(), BEAT_NET_INPUTS);
+        let mut detector = OnsetDetector::new().with_beat_net();
+        let mut frames = Vec::new();
+        let click: Vec<f32> = (0..ANALYSIS_RATE as usize)
+            .map(|i| if i % 5512 == 0 { 1.0 } else { 0.0 })
+            .collect();
+        detector.push(&click, |f, _| frames.push(f));
+        assert!(
+            frames
+                .iter()
+                .all(|f| f.activation.is_some_and(|a| a > 0.0 && a < 1.0))
+        );
+        assert!(run(&click).iter().all(|f| f.activation.is_none()));
+    }
+
+    #[test]
     fn silence_has_no_onsets() {
         let frames = run(&vec![0.0; ANALYSIS_RATE as usize]);
         assert_eq!(frames.len(), ANALYSIS_RATE as usize / HOP);
