@@ -314,6 +314,15 @@ fn bundled_clip() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/music/funk_100-108.wav")
 }
 
+/// The bundled clip's true beats (its notes' starts).
+fn bundled_truth() -> Vec<f64> {
+    std::fs::read_to_string(bundled_clip().with_extension("beats"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
 /// (beat, emit) pairs from `tactus beats` output.
 fn parse_beats(text: &str) -> Vec<(f64, f64)> {
     text.lines()
@@ -376,11 +385,7 @@ fn beats_tracks_the_bundled_clip_ahead_of_time() {
     let out = tactus(&["beats", clip.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
     let beats = parse_beats(&stdout(&out));
-    let truth: Vec<f64> = std::fs::read_to_string(clip.with_extension("beats"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect();
+    let truth = bundled_truth();
     let times: Vec<f64> = beats.iter().map(|b| b.0).collect();
     let f = f_measure(&truth, &times);
     assert!(f >= 0.9, "F = {f:.3}");
@@ -407,11 +412,7 @@ fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named
         net.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let truth: Vec<f64> = std::fs::read_to_string(clip.with_extension("beats"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect();
+    let truth = bundled_truth();
     let times: Vec<f64> = parse_beats(&stdout(&out)).iter().map(|b| b.0).collect();
     let f = f_measure(&truth, &times);
     assert!(f >= 0.9, "F = {f:.3} with the beat network");
