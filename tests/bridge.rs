@@ -23,11 +23,20 @@ mod common;
 use common::free_port;
 use common::lockstep::{Proc, paused_stack, unique_prefix};
 
-/// The tests that run real-time stacks take turns: on a 2-core machine two of them at once
-/// would miss their own deadlines.
-fn real_time_turn() -> std::sync::MutexGuard<'static, ()> {
-    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    TURN.lock().unwrap_or_else(|e| e.into_inner())
+/// Who may run now: the tests that run real-time stacks run alone (on a 2-core machine a
+/// second stack beside one, real-time or lockstep, makes it miss its deadlines: a capture once
+/// saw its robot fall 27 ms behind in 3 s while lockstep tests ran beside it); the others run
+/// side by side.
+static TURN: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// A real-time test's turn: no other test of this file runs meanwhile.
+fn real_time_turn() -> std::sync::RwLockWriteGuard<'static, ()> {
+    TURN.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A lockstep test's turn: beside other lockstep tests, never beside a real-time one.
+fn shared_turn() -> std::sync::RwLockReadGuard<'static, ()> {
+    TURN.read().unwrap_or_else(|e| e.into_inner())
 }
 
 fn endpoint(port: u16) -> String {
@@ -120,6 +129,7 @@ fn recv_within<T>(what: &str, mut next: impl FnMut() -> Option<T>) -> T {
 
 #[test]
 fn beats_reach_another_host_on_its_clock_and_stale_or_foreign_ones_are_refused() {
+    let _turn = shared_turn();
     let dir = tempfile::tempdir().unwrap();
     let (stage, robot) = (unique_prefix("stage"), unique_prefix("robot"));
     let (stage_port, robot_port) = (free_port(), free_port());
@@ -333,6 +343,7 @@ fn tls_config(path: &Path, tls: &str) {
 
 #[test]
 fn a_tls_link_carries_beats_to_a_bridge_that_trusts_the_stage_and_none_to_one_that_does_not() {
+    let _turn = shared_turn();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     make_certificates(d, "stage", true);
@@ -435,6 +446,7 @@ fn a_tls_link_carries_beats_to_a_bridge_that_trusts_the_stage_and_none_to_one_th
 
 #[test]
 fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
+    let _turn = shared_turn();
     let (mut driver, _up) = paused_stack("bridged", 3000, &[]);
     let prefix = driver.bus.prefix().to_string();
     let port = free_port();
@@ -563,6 +575,7 @@ fn goal_within_2_s(local: &tactus_ipc::Sub<GoalTopic>) -> Option<(u128, Trajecto
 
 #[test]
 fn goals_sent_to_another_stack_keep_their_senders_and_their_statuses_come_back_to_them() {
+    let _turn = shared_turn();
     // A robot's stack (lockstep, held by the test) and a conductor's host without a robot: two
     // senders there send their own goal 5 each, one per arm, over the conductor's bridge.
     let (mut driver, _up) = paused_stack("goals-to", 3000, &[]);
@@ -698,6 +711,7 @@ fn goals_sent_to_another_stack_keep_their_senders_and_their_statuses_come_back_t
 
 #[test]
 fn the_robots_own_services_never_cross_and_a_bridge_needs_a_route() {
+    let _turn = shared_turn();
     for (args, says) in [
         (vec!["--in", "robot/command"], "never crosses a bridge"),
         (vec!["--out", "robot/state"], "never crosses a bridge"),
