@@ -117,11 +117,13 @@ fn intrude(root: &str) {
     for entry in std::fs::read_dir("/dev/shm").unwrap() {
         let entry = entry.unwrap();
         if entry.file_name().to_string_lossy().starts_with(&owners) {
+            match std::fs::File::open(entry.path()) {
+                // Gone between the listing and the open: the owner's other tests, which run
+                // beside this one, remove their segments as they end.
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                r => refused("reading the owner's shared memory", r.map(|_| ())),
+            }
             segments += 1;
-            refused(
-                "reading the owner's shared memory",
-                std::fs::File::open(entry.path()).map(|_| ()),
-            );
         }
     }
     assert!(segments > 0, "no shared memory of the owner's stack to try");
