@@ -404,26 +404,26 @@ fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named
         path
     };
     let clip = bundled_clip();
+    // `tactus beats` on the bundled clip with the settings file `path`, and `extra`.
+    let beats_with = |path: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "beats",
+            clip.to_str().unwrap(),
+            "--tracker-config",
+            path.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        tactus(&args)
+    };
     let net = settings("net.toml", "phase_onsets = \"net\"\n");
-    let out = tactus(&[
-        "beats",
-        clip.to_str().unwrap(),
-        "--tracker-config",
-        net.to_str().unwrap(),
-    ]);
+    let out = beats_with(&net, &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let truth = bundled_truth();
     let times: Vec<f64> = parse_beats(&stdout(&out)).iter().map(|b| b.0).collect();
     let f = f_measure(&truth, &times);
     assert!(f >= 0.9, "F = {f:.3} with the beat network");
     // `--json` carries what the network made of each frame beside the onset strength.
-    let out = tactus(&[
-        "beats",
-        clip.to_str().unwrap(),
-        "--tracker-config",
-        net.to_str().unwrap(),
-        "--json",
-    ]);
+    let out = beats_with(&net, &["--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let json: serde_json::Value = serde_json::from_str(&stdout(&out)).unwrap();
     let activation = json["onset"]["activation"].as_array().unwrap();
@@ -443,13 +443,7 @@ fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named
         ("typo.toml", "phase_onsets = \"nett\"\n", "nett"),
         ("power.toml", "phase_net_power = 9\n", "phase_net_power"),
     ] {
-        let bad = settings(name, text);
-        let out = tactus(&[
-            "beats",
-            clip.to_str().unwrap(),
-            "--tracker-config",
-            bad.to_str().unwrap(),
-        ]);
+        let out = beats_with(&settings(name, text), &[]);
         assert!(!out.status.success(), "{name} was taken");
         assert!(stderr(&out).contains(named), "{name}: {}", stderr(&out));
     }

@@ -228,12 +228,7 @@ fn run_json(run: &TrackRun) -> serde_json::Value {
     });
     // With the beat network on, what it made of each frame (`phase_onsets = "net"`).
     if run.frames.iter().any(|f| f.activation.is_some()) {
-        json["onset"]["activation"] = run
-            .frames
-            .iter()
-            .map(|f| f.activation.unwrap_or(f32::NAN))
-            .collect::<Vec<_>>()
-            .into();
+        json["onset"]["activation"] = run.frames.iter().map(|f| f.activation).collect();
     }
     json
 }

@@ -42,25 +42,15 @@ impl BeatNet {
     /// Takes the next frame's rise per filter and returns the beat activation, in (0, 1).
     pub fn step(&mut self, rise: &[f32; INPUTS]) -> f32 {
         let h = &self.hidden;
+        // Row `row` of the gates' input and recurrent parts.
+        let input = |row: usize| INPUT_BIAS[row] + dot(&INPUT_WEIGHTS[row], rise);
+        let recurrent = |row: usize| dot(&HIDDEN_WEIGHTS[row], h);
         let mut next = [0.0f32; HIDDEN];
         for (j, unit) in next.iter_mut().enumerate() {
             let (r, z, n) = (j, HIDDEN + j, 2 * HIDDEN + j);
-            let reset = sigmoid(
-                INPUT_BIAS[r]
-                    + dot(&INPUT_WEIGHTS[r], rise)
-                    + HIDDEN_BIAS[r]
-                    + dot(&HIDDEN_WEIGHTS[r], h),
-            );
-            let update = sigmoid(
-                INPUT_BIAS[z]
-                    + dot(&INPUT_WEIGHTS[z], rise)
-                    + HIDDEN_BIAS[z]
-                    + dot(&HIDDEN_WEIGHTS[z], h),
-            );
-            let candidate = (INPUT_BIAS[n]
-                + dot(&INPUT_WEIGHTS[n], rise)
-                + reset * (HIDDEN_BIAS[n] + dot(&HIDDEN_WEIGHTS[n], h)))
-            .tanh();
+            let reset = sigmoid(input(r) + HIDDEN_BIAS[r] + recurrent(r));
+            let update = sigmoid(input(z) + HIDDEN_BIAS[z] + recurrent(z));
+            let candidate = (input(n) + reset * (HIDDEN_BIAS[n] + recurrent(n))).tanh();
             *unit = (1.0 - update) * candidate + update * h[j];
         }
         self.hidden = next;

@@ -144,7 +144,11 @@ impl OnsetDetector {
 
     /// The same, with the beat network run on every frame ([`OnsetFrame::activation`]).
     pub fn with_beat_net(mut self) -> Self {
-        debug_assert_eq!(self.bands.len(), BEAT_NET_INPUTS);
+        assert_eq!(
+            self.bands.len(),
+            BEAT_NET_INPUTS,
+            "the beat network was trained on another filter bank"
+        );
         self.net = Some(BeatNet::new());
         self
     }
@@ -218,13 +222,14 @@ impl OnsetDetector {
             low_flux = flux;
         }
         self.history_pos = newest;
-        let activation = match (
-            &mut self.net,
-            <&[f32; BEAT_NET_INPUTS]>::try_from(&self.rise[..]),
-        ) {
-            (Some(net), Ok(rise)) => Some(net.step(rise)),
-            _ => None,
-        };
+        let rise = &self.rise;
+        let activation = self.net.as_mut().map(|net| {
+            net.step(
+                rise[..]
+                    .try_into()
+                    .expect("with_beat_net checked the bank's width"),
+            )
+        });
         let index = self.frames;
         self.frames += 1;
         OnsetFrame {

@@ -282,16 +282,15 @@ impl BeatTracker {
             + config.onset_offset_s;
         let tempo = TempoEstimator::new(FRAME_RATE, &config.tempo, config.tempo_every_frames);
         let score = BeatScore::new(config.phase.clone());
+        let mut onset = OnsetDetector::with_low_band_hz(config.tempo.low_band_hz);
+        if config.phase_onsets == PhaseOnsets::Net {
+            onset = onset.with_beat_net();
+        }
         Ok(Self {
             input_rate,
             input_consumed: 0,
             resampler,
-            onset: match config.phase_onsets {
-                PhaseOnsets::Flux => OnsetDetector::with_low_band_hz(config.tempo.low_band_hz),
-                PhaseOnsets::Net => {
-                    OnsetDetector::with_low_band_hz(config.tempo.low_band_hz).with_beat_net()
-                }
-            },
+            onset,
             analysis: Analysis {
                 config,
                 tempo,
