@@ -424,6 +424,10 @@ pub enum GoalReason {
     /// every client at once (goal id 0, sender 0), stamped with the monotonic time of the
     /// start, so a client can tell whether its goal was sent before.
     Restarted = 14,
+    /// The interpolator has had no robot sample since it started, so it commands nothing yet;
+    /// unlike the other refusals this passes by itself within milliseconds of a start, and a
+    /// client may send the goal again.
+    NoSampleYet = 15,
 }
 
 impl GoalReason {
@@ -445,6 +449,7 @@ impl GoalReason {
             Resumed,
             NotFound,
             Restarted,
+            NoSampleYet,
         ]
         .into_iter()
         .find(|r| *r as u16 == v)

@@ -549,15 +549,24 @@ impl Interpolator {
     /// robot not ready) are rejected, each with a status saying why: a sender never waits for
     /// an answer that does not come.
     fn refuse_goals(&mut self, goals: &[TrajectoryGoal]) {
-        let why = if self.robot_faults != 0 {
-            "the robot cannot be commanded now (disabled, e-stop, error or an old state)"
+        let (reason, why) = if self.robot_faults != 0 {
+            (
+                GoalReason::RobotNotReady,
+                "the robot cannot be commanded now (disabled, e-stop, error or an old state)",
+            )
         } else if self.faulted {
-            "robot samples stopped: the interpolator commands nothing"
+            (
+                GoalReason::RobotNotReady,
+                "robot samples stopped: the interpolator commands nothing",
+            )
         } else {
-            "no robot sample yet: the interpolator commands nothing"
+            (
+                GoalReason::NoSampleYet,
+                "no robot sample yet: the interpolator commands nothing",
+            )
         };
         for goal in goals {
-            self.reject(GoalKey::of(goal), GoalReason::RobotNotReady, why);
+            self.reject(GoalKey::of(goal), reason, why);
         }
     }
 

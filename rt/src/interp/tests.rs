@@ -431,6 +431,15 @@ fn stopped_samples_stop_the_commands_and_report_a_fault() {
     let last = statuses.last().unwrap();
     assert_eq!(last.goal_state(), GoalState::Aborted);
     assert_eq!(GoalReason::from_u16(last.reason), GoalReason::SamplesStale);
+    // A goal while they are stopped is refused as a fault, not as the start's passing
+    // "no sample yet" that a client sends again.
+    let late = TrajectoryGoal::target(31, Side::Left, target(Side::Left), 2000);
+    assert!(interp.step(None, &[late]).is_none());
+    let s = interp.pop_status().expect("the refusal");
+    assert_eq!(
+        (s.goal_id, s.goal_state(), GoalReason::from_u16(s.reason)),
+        (31, GoalState::Rejected, GoalReason::RobotNotReady)
+    );
     // Samples come back: it starts over, holding where the robot is.
     let cmd = interp.step(Some(&sample(200, neutral14())), &[]).unwrap();
     assert!(!interp.faulted());
@@ -1144,7 +1153,7 @@ fn goals_arriving_while_nothing_is_commanded_are_answered() {
         .expect("a status before the first sample");
     assert_eq!(
         (s.goal_state(), GoalReason::from_u16(s.reason)),
-        (GoalState::Rejected, GoalReason::RobotNotReady)
+        (GoalState::Rejected, GoalReason::NoSampleYet)
     );
     assert!(s.text().contains("no robot sample yet"), "{}", s.text());
     // Disabled robot: the goal is refused, saying so.

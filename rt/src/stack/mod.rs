@@ -82,7 +82,7 @@ pub enum StackError {
     /// The iceoryx2 bus failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    /// A lockstep wait ended without its input.
+    /// A wait for an input (a lockstep input, or the first robot sample) ended without it.
     #[error("waiting for the {what}: {source}")]
     Stalled {
         /// What was awaited.

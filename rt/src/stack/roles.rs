@@ -487,6 +487,18 @@ pub fn run_interp(
         },
         "the interpolator started: goals sent before are unknown to it",
     ))?;
+    // In real time a client sends its goal once someone listens for goals; an interpolator
+    // that had no robot sample by then would refuse it. So it listens only once a sample is
+    // here, and takes that sample on its first tick. (In lockstep it steps only on samples.)
+    let mut first_sample = if config.realtime() {
+        match wait_for(Duration::from_secs(3600), || samples.latest()) {
+            Ok(s) => Some(s),
+            Err(WaitError::Terminated) => return Ok(()),
+            Err(e) => return Err(StackError::stalled("first robot sample")(e)),
+        }
+    } else {
+        None
+    };
     let goals = bus.subscriber::<GoalTopic>()?;
     let mut batch = Box::new(GoalBatch::new());
     let mut latency = Histogram::new();
@@ -520,7 +532,8 @@ pub fn run_interp(
             } else {
                 reports.flush(os::monotonic_ns(), was.0, was.1);
             }
-            let sample = samples.latest()?;
+            let sample = samples.latest()?.or_else(|| first_sample.take());
+            first_sample = None;
             batch.fill(&goals, interp.goal_room())?;
             let now = os::monotonic_ns();
             if let Some(s) = &sample
