@@ -446,6 +446,7 @@ fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named
         let out = beats_with(&settings(name, text), &[]);
         assert!(!out.status.success(), "{name} was taken");
         assert!(stderr(&out).contains(named), "{name}: {}", stderr(&out));
+        assert!(stdout(&out).is_empty(), "{name}: wrote {:?}", stdout(&out));
     }
 }
 

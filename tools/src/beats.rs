@@ -60,6 +60,7 @@ impl TrackerArgs {
         if let Some(v) = self.min_notice {
             config.min_notice_s = v;
         }
+        config.validate().context("tracker settings")?;
         Ok(config)
     }
 }
@@ -114,6 +115,8 @@ impl BeatsCmd {
         let Some(input) = &self.input else {
             bail!("no input given");
         };
+        // Settings first: a bad one is refused before anything is written.
+        let config = self.tracker.config()?;
         let mut source: Box<dyn AudioSource> = if input.as_os_str() == "-" {
             Box::new(RawSource::new(
                 std::io::stdin().lock(),
@@ -141,7 +144,7 @@ impl BeatsCmd {
             frames: self.json || self.plot.is_some(),
             tempo_features: self.tempo_features.is_some(),
         };
-        let run = track(source.as_mut(), self.tracker.config()?, keep, &mut print)?;
+        let run = track(source.as_mut(), config, keep, &mut print)?;
         for warning in &run.warnings {
             eprintln!("tactus beats: warning: {warning}");
         }
