@@ -217,11 +217,27 @@ pub const REFERENCE_OUTPUTS: [f32; {steps}] = {row(reference.numpy())};
 """
 
 
+def write_front_end_reference(wav, out):
+    """Writes what this replica makes of `wav`, for the Rust test that holds the detector to it
+    (rt/beat/tests/front_end.rs): the onset strength (the sum of the rises) of every frame, and
+    every filter's rise at a few frames -- every 200th and the five strongest."""
+    r = rise(band_magnitudes(wav)).astype(np.float64)
+    strength = r.sum(1)
+    chosen = sorted(set(range(0, len(r), 200)) | set(np.argsort(strength)[-5:].tolist()))
+    with open(out, "w") as f:
+        f.write(f"# scripts/train_beat_net.py --front-end-reference {os.path.basename(wav)}: "
+                f"{len(r)} frames, {r.shape[1]} filters\n")
+        f.write("# s FRAME STRENGTH | r FRAME RISE...\n")
+        for i, v in enumerate(strength):
+            f.write(f"s {i} {v:.6g}\n")
+        for i in chosen:
+            f.write(f"r {i} " + " ".join(f"{v:.6g}" for v in r[i]) + "\n")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--train", nargs="+", required=True,
-                    help="folders of generated clips (.wav + .beats)")
+    ap.add_argument("--train", nargs="+", help="folders of generated clips (.wav + .beats)")
     ap.add_argument("--check", nargs="*", default=[], help="folders only measured, not trained on")
     ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--hidden", type=int, default=32, help="GRU units (default 32)")
@@ -229,7 +245,15 @@ def main():
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--cache", help="folder to keep each clip's filter-bank magnitudes in")
     ap.add_argument("--rust-out", help="write the weights as this Rust module")
+    ap.add_argument("--front-end-reference", nargs=2, metavar=("WAV", "OUT"),
+                    help="only write this replica's rise for WAV to OUT (the Rust detector's "
+                    "cross-check) and stop")
     args = ap.parse_args()
+    if args.front_end_reference:
+        write_front_end_reference(*args.front_end_reference)
+        return
+    if not args.train:
+        ap.error("--train is needed (or --front-end-reference)")
     import torch
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

@@ -158,6 +158,12 @@ impl OnsetDetector {
         self.frames
     }
 
+    /// Each filter's rise in the latest frame, lowest filter first: what the beat network
+    /// takes, and what `scripts/train_beat_net.py` computes again in numpy to train it.
+    pub fn rise(&self) -> &[f32] {
+        &self.rise
+    }
+
     /// Feeds samples at [`ANALYSIS_RATE`]; calls `on_frame` for every completed hop with the
     /// frame and how many of `samples` had been consumed when it completed.
     pub fn push(&mut self, samples: &[f32], mut on_frame: impl FnMut(OnsetFrame, usize)) {
