@@ -5,30 +5,19 @@
 //! `cargo bench -p tactus-rt --bench interp_worst_tick`
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use tactus_ipc::{JointSample, NUM_JOINTS, Stamp, TrajectoryGoal};
+use tactus_ipc::{JointSample, TrajectoryGoal};
 use tactus_rt::{Interpolator, MAX_SOLVES_PER_TICK};
-use tactus_sim::NEUTRAL;
 
 #[path = "../tests/common/baxter.rs"]
 mod baxter;
+#[path = "../tests/common/samples.rs"]
+mod samples;
 #[path = "../tests/common/worst_tick.rs"]
 mod worst_tick;
 
-fn neutral14() -> [f64; NUM_JOINTS] {
-    std::array::from_fn(|i| NEUTRAL[i % 7])
-}
-
+/// The robot at rest at the neutral pose, tick `tick`.
 fn sample(tick: u64) -> JointSample {
-    let stamp = Stamp {
-        tick,
-        monotonic_ns: 0,
-    };
-    JointSample {
-        robot: stamp,
-        sampled: stamp,
-        position: neutral14(),
-        ..JointSample::default()
-    }
+    samples::sample(tick, samples::neutral14())
 }
 
 fn goals() -> Vec<TrajectoryGoal> {

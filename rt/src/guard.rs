@@ -623,24 +623,13 @@ mod tests {
 #[cfg(test)]
 mod with_the_interpolator {
     use super::*;
-    use tactus_ipc::{JointSample, Stamp, TrajectoryGoal};
+    use tactus_ipc::{JointSample, TrajectoryGoal};
     use tactus_rt::{InterpConfig, Interpolator};
     use tactus_sim::poses::named_pose;
     use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
 
     /// The robot's sample of tick `t`: the arms at `q` (perfect tracking).
-    fn sample_at(t: u64, q: [f64; NUM_JOINTS]) -> JointSample {
-        let stamp = Stamp {
-            tick: t,
-            monotonic_ns: 0,
-        };
-        JointSample {
-            robot: stamp,
-            sampled: stamp,
-            position: q,
-            ..JointSample::default()
-        }
-    }
+    use crate::test_samples::sample as sample_at;
 
     /// The guard's verdict on the left arm of `cmd`, sent at tick `t`: it must pass.
     fn check_left(guard: &mut CommandGuard, cmd: &tactus_ipc::JointCommand, t: u64) {

@@ -11,6 +11,10 @@
 // Lets test helpers shared with the integration tests name this crate the same way.
 #[cfg(test)]
 extern crate self as tactus_rt;
+/// Robot samples for the unit tests, the same file the bench includes.
+#[cfg(test)]
+#[path = "../tests/common/samples.rs"]
+mod test_samples;
 
 pub mod driver;
 pub mod fsutil;

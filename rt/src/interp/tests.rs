@@ -6,29 +6,12 @@ use tactus_sim::NEUTRAL;
 // The integration tests' helper, compiled here against this crate's own paths.
 #[path = "../../tests/common/baxter.rs"]
 mod baxter;
+use crate::test_samples as samples;
 use baxter::baxter_config;
+use samples::{neutral14, sample};
 #[path = "../../tests/common/worst_tick.rs"]
 mod worst_tick;
 use worst_tick::worst_tick_goals;
-
-fn sample(tick: u64, q: [f64; NUM_JOINTS]) -> JointSample {
-    JointSample {
-        robot: Stamp {
-            tick,
-            monotonic_ns: 0,
-        },
-        sampled: Stamp {
-            tick,
-            monotonic_ns: 0,
-        },
-        position: q,
-        ..JointSample::default()
-    }
-}
-
-fn neutral14() -> [f64; NUM_JOINTS] {
-    std::array::from_fn(|i| NEUTRAL[i % 7])
-}
 
 /// Runs the interpolator from tick 0 with goals delivered at given ticks; returns the commands
 /// (index = tick) and all statuses.

@@ -183,24 +183,18 @@ impl GoalClient {
 mod tests {
     use std::time::Instant;
 
-    use tactus_ipc::{Side, Stamp};
+    use tactus_ipc::Side;
     use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
 
     use super::*;
     use crate::stack::GoalBatch;
     use crate::{InterpConfig, Interpolator};
 
+    use crate::test_samples as samples;
+
+    /// The robot at rest at the neutral pose, tick `tick`.
     fn sample(tick: u64) -> JointSample {
-        let stamp = Stamp {
-            tick,
-            monotonic_ns: 0,
-        };
-        JointSample {
-            robot: stamp,
-            sampled: stamp,
-            position: std::array::from_fn(|i| NEUTRAL[i % 7]),
-            ..JointSample::default()
-        }
+        samples::sample(tick, samples::neutral14())
     }
 
     /// The goals waiting in `sub`, polled for up to 10 s until one is there; meanwhile

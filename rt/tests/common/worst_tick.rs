@@ -1,11 +1,7 @@
 //! The interpolator's worst tick, shared by its unit tests and the `interp_worst_tick` bench.
 
-use tactus_ipc::{GoalKind, GoalWaypoint, NUM_JOINTS, TrajectoryGoal, arm_bits};
-use tactus_sim::NEUTRAL;
-
-fn neutral14() -> [f64; NUM_JOINTS] {
-    std::array::from_fn(|i| NEUTRAL[i % 7])
-}
+use super::samples::neutral14;
+use tactus_ipc::{GoalKind, GoalWaypoint, TrajectoryGoal, arm_bits};
 
 /// Sixteen two-arm waypoint goals in one tick, each of whose first waypoint comes too soon
 /// for its pass-through velocity (a reversal 5 ms away), so every one would take the fallback
