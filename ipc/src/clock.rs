@@ -1,7 +1,7 @@
 //! The host's clocks as every tactus process reads them: `CLOCK_MONOTONIC` stamps the
 //! messages; Unix time (`CLOCK_REALTIME`) labels what people and files see.
 
-/// `CLOCK_MONOTONIC` now [ns].
+/// `CLOCK_MONOTONIC` now \[ns\].
 #[inline]
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -13,7 +13,7 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// Unix time minus `CLOCK_MONOTONIC` [ns], read now: add it to a monotonic stamp to get the
+/// Unix time minus `CLOCK_MONOTONIC` \[ns\], read now: add it to a monotonic stamp to get the
 /// wall-clock time a recording or a viewer shows.
 pub fn unix_minus_monotonic_ns() -> i64 {
     let unix = std::time::SystemTime::now()

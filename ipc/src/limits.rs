@@ -7,9 +7,9 @@ use crate::ARM_JOINTS;
 /// Limits of one arm's seven joints.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmLimits {
-    /// Lower position limits [rad].
+    /// Lower position limits \[rad\].
     pub lower: [f64; ARM_JOINTS],
-    /// Upper position limits [rad].
+    /// Upper position limits \[rad\].
     pub upper: [f64; ARM_JOINTS],
     /// Velocity limits [rad/s].
     pub velocity: [f64; ARM_JOINTS],

@@ -27,7 +27,7 @@ pub const STATUS_TEXT_LEN: usize = 128;
 pub struct Stamp {
     /// Control tick (the robot's 1 ms step count; in lockstep the only clock).
     pub tick: u64,
-    /// `CLOCK_MONOTONIC` [ns] when it was stamped (0 in lockstep runs).
+    /// `CLOCK_MONOTONIC` \[ns\] when it was stamped (0 in lockstep runs).
     pub monotonic_ns: u64,
 }
 
@@ -122,7 +122,7 @@ pub struct JointSample {
     pub robot: Stamp,
     /// When the sampler published it (equal to `robot` on the robot-state service).
     pub sampled: Stamp,
-    /// Joint angles [rad], left s0..w2 then right.
+    /// Joint angles \[rad\], left s0..w2 then right.
     pub position: [f64; NUM_JOINTS],
     /// Joint velocities [rad/s].
     pub velocity: [f64; NUM_JOINTS],
@@ -196,7 +196,7 @@ pub struct JointCommand {
     pub stamp: Stamp,
     /// The sample the command was computed from (for latency: sampler → interpolator → robot).
     pub sample: Stamp,
-    /// Target angles [rad].
+    /// Target angles \[rad\].
     pub position: [f64; NUM_JOINTS],
     /// Target velocities [rad/s] (feed-forward).
     pub velocity: [f64; NUM_JOINTS],
@@ -261,7 +261,7 @@ impl GoalKind {
 pub struct GoalWaypoint {
     /// Tick at which the arms should pass through it.
     pub tick: u64,
-    /// Joint angles [rad] of both arms (arms the goal does not drive are ignored).
+    /// Joint angles \[rad\] of both arms (arms the goal does not drive are ignored).
     pub position: [f64; NUM_JOINTS],
 }
 
@@ -276,7 +276,7 @@ pub struct TrajectoryGoal {
     /// Which arms the goal drives ([`arm_bits`]).
     pub arms: u8,
     /// With a lease, the sender must renew it (any message with this goal id) at least this
-    /// often [ticks], else the arm decelerates and holds; 0 = no lease.
+    /// often \[ticks\], else the arm decelerates and holds; 0 = no lease.
     pub lease_ticks: u32,
     /// Chosen by the sender; statuses carry it back. Ids are the sender's own: another
     /// sender's goal of the same id is a different goal.
@@ -291,7 +291,7 @@ pub struct TrajectoryGoal {
     pub apply_tick: u64,
     /// [`GoalKind::Target`]: tick of arrival per arm.
     pub arrival_tick: [u64; 2],
-    /// [`GoalKind::Target`]: target angles per arm [rad].
+    /// [`GoalKind::Target`]: target angles per arm \[rad\].
     pub target: [[f64; ARM_JOINTS]; 2],
     /// [`GoalKind::Waypoints`]: how many of `waypoints` are used.
     pub waypoint_count: u32,
@@ -480,7 +480,7 @@ pub struct GoalStatus {
     pub stamp: Stamp,
     /// Planned arrival tick (for `Accepted`/`Late`), or the tick it arrived.
     pub arrival_tick: u64,
-    /// How late the arrival is [ms] (for `Late`).
+    /// How late the arrival is \[ms\] (for `Late`).
     pub late_ms: f64,
     /// UTF-8 explanation for people.
     pub text: [u8; STATUS_TEXT_LEN],
@@ -548,15 +548,15 @@ pub struct BeatEvent {
     pub confidence: f32,
     /// When the tracker published it.
     pub stamp: Stamp,
-    /// Beat period [ns].
+    /// Beat period \[ns\].
     pub period_ns: u64,
     /// Index of the first beat in `beats_ns` since the stream started (0, 1, 2, …).
     pub index: u64,
-    /// The monotonic time [ns] of audio time zero of the stream, so a listener can put the
+    /// The monotonic time \[ns\] of audio time zero of the stream, so a listener can put the
     /// beats back on the audio's own time line (e.g. to compare with ground truth).
     pub audio_origin_ns: u64,
     /// Times of the committed beat (first) and of the beats predicted after it at its period,
-    /// on `CLOCK_MONOTONIC` [ns] (in lockstep: tick × 1 ms).
+    /// on `CLOCK_MONOTONIC` \[ns\] (in lockstep: tick × 1 ms).
     pub beats_ns: [u64; MAX_BEATS],
 }
 

@@ -14,7 +14,7 @@ use crate::{ARM_JOINTS, ArmMode, NUM_JOINTS, Side, Tick};
 pub struct RobotState {
     /// The tick the state was measured at.
     pub tick: Tick,
-    /// Joint angles [rad], left s0..w2 then right s0..w2.
+    /// Joint angles \[rad\], left s0..w2 then right s0..w2.
     pub position: [f64; NUM_JOINTS],
     /// Joint velocities [rad/s].
     pub velocity: [f64; NUM_JOINTS],
@@ -26,7 +26,7 @@ pub struct RobotState {
     pub mode: [ArmMode; 2],
     /// Whether each arm is holding still because its commands timed out.
     pub holding: [bool; 2],
-    /// When the state was measured on the monotonic clock [ns]; 0 for "at `tick`" (the
+    /// When the state was measured on the monotonic clock \[ns\]; 0 for "at `tick`" (the
     /// simulator, whose state is always this tick's). A hardware backend gives the arrival
     /// time of the robot's message, so the stack can tell how old it is.
     pub measured_ns: u64,
@@ -97,7 +97,7 @@ impl RobotState {
 /// A position command for one arm, with an optional velocity feed-forward.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmCommand {
-    /// Target joint angles [rad].
+    /// Target joint angles \[rad\].
     pub position: [f64; ARM_JOINTS],
     /// Joint velocities expected at that position [rad/s] (zeros for a plain position command).
     pub velocity: [f64; ARM_JOINTS],

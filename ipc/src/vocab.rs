@@ -29,7 +29,7 @@ pub const MAX_COMMAND_GAP_TICKS: u64 = 5;
 /// exactly. A sample beyond it is not used.
 pub const MAX_TICK: u64 = 1 << 53;
 
-/// How far ahead of now a goal may be timed [ticks]: a day. A goal for later is refused with
+/// How far ahead of now a goal may be timed \[ticks\]: a day. A goal for later is refused with
 /// the reason (a typo, or a client flooding the queue with far-future goals), and tick
 /// arithmetic stays far from overflow.
 pub const MAX_GOAL_HORIZON_TICKS: u64 = 86_400_000;

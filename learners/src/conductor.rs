@@ -68,19 +68,19 @@ impl std::str::FromStr for MoveStyle {
 pub struct ConductorConfig {
     /// How moves fill their beats.
     pub style: MoveStyle,
-    /// A pose is reached when every joint is within this of it [rad].
+    /// A pose is reached when every joint is within this of it \[rad\].
     pub arrival_tolerance: f64,
     /// Moves whose Q value is within this of the best are equally good choices.
     pub choice_tolerance: f64,
-    /// Re-time a goal when its beat moves by more than this [ticks].
+    /// Re-time a goal when its beat moves by more than this \[ticks\].
     pub retime_ticks: f64,
-    /// Lease of each goal [ticks]: if the conductor dies, the arms stop within this.
+    /// Lease of each goal \[ticks\]: if the conductor dies, the arms stop within this.
     pub lease_ticks: u32,
     /// How much of each measured landing error goes into the aim of the next move (0 … 1).
     pub correction_gain: f64,
-    /// Most correction applied [ticks].
+    /// Most correction applied \[ticks\].
     pub max_correction_ticks: f64,
-    /// The correction before any move has landed [ticks]: what the robot is expected to add
+    /// The correction before any move has landed \[ticks\]: what the robot is expected to add
     /// to a plan (its controller trailing the command into the tolerance), so that the first
     /// move is aimed that much early; each landing then measures it. The simulated Baxter's
     /// first moves (out of neutral) entered the tolerance a median 12 ms after their plan did,
@@ -88,12 +88,12 @@ pub struct ConductorConfig {
     pub initial_correction_ticks: f64,
     /// A move is aimed at a beat no sooner than this many times its time-optimal duration.
     pub speed_slack: f64,
-    /// After its beat, wait at most this long [ticks] for a move to land before the next.
+    /// After its beat, wait at most this long \[ticks\] for a move to land before the next.
     pub settle_ticks: f64,
-    /// The first move waits until the tempo has held (within 4 %) for this long [ticks], as a
+    /// The first move waits until the tempo has held (within 4 %) for this long \[ticks\], as a
     /// dancer listens for a bar or two before starting.
     pub steady_ticks: f64,
-    /// No new moves once the newest beat prediction is this old [ticks] (the music stopped,
+    /// No new moves once the newest beat prediction is this old \[ticks\] (the music stopped,
     /// or the link to a tracker on another machine dropped). When predictions come again,
     /// dancing resumes only once the tempo has held for `steady_ticks` again.
     pub stale_ticks: f64,
@@ -103,7 +103,7 @@ pub struct ConductorConfig {
     /// dancer does, until the confidence returns. 0 dances on every prediction.
     pub min_confidence: f32,
     /// No new move either until the confidence has stayed at or above `min_confidence` for
-    /// this long [ticks]: a tracker that flickers between sure and unsure is on a grid it may
+    /// this long \[ticks\]: a tracker that flickers between sure and unsure is on a grid it may
     /// leave (on recordings, most moves that landed 40 ms or more off the beat were aimed on
     /// the first sure prediction after an unsure one). 0 trusts every sure prediction at once.
     pub sure_ticks: f64,
@@ -141,7 +141,7 @@ impl Default for ConductorConfig {
     }
 }
 
-/// How far back [ticks] the confidence of a new prediction is compared (see
+/// How far back \[ticks\] the confidence of a new prediction is compared (see
 /// [`ConductorConfig::max_confidence_fall`]).
 pub const FALL_WINDOW_TICKS: f64 = 1500.0;
 
@@ -152,20 +152,20 @@ const RECENT_PREDICTIONS: usize = 32;
 /// Predicted beats on the tick time line.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BeatGrid {
-    /// The committed beat (first) and the ones predicted after it [ticks].
+    /// The committed beat (first) and the ones predicted after it \[ticks\].
     pub ticks: [f64; tactus_ipc::MAX_BEATS],
     /// Used entries of `ticks`.
     pub count: usize,
-    /// Beat period [ticks].
+    /// Beat period \[ticks\].
     pub period: f64,
-    /// When the prediction was made [ticks].
+    /// When the prediction was made \[ticks\].
     pub emitted: f64,
     /// Tracker confidence 0 … 1.
     pub confidence: f32,
 }
 
 impl BeatGrid {
-    /// The grid of a `BeatEvent`, with `to_tick` mapping its clock [ns] to ticks.
+    /// The grid of a `BeatEvent`, with `to_tick` mapping its clock \[ns\] to ticks.
     pub fn from_event(event: &BeatEvent, to_tick: impl Fn(u64) -> f64) -> Option<BeatGrid> {
         let count = usize::from(event.count).min(tactus_ipc::MAX_BEATS);
         if count == 0 || event.period_ns == 0 {
@@ -184,7 +184,7 @@ impl BeatGrid {
         })
     }
 
-    /// The beat nearest to `t` [ticks], extrapolating past the predicted ones at the period.
+    /// The beat nearest to `t` \[ticks\], extrapolating past the predicted ones at the period.
     pub fn nearest(&self, t: f64) -> f64 {
         let last = self.ticks[self.count - 1];
         if t > last {
@@ -201,7 +201,7 @@ impl BeatGrid {
             .unwrap_or(first)
     }
 
-    /// Tempo [BPM].
+    /// Tempo \[BPM\].
     pub fn bpm(&self) -> f64 {
         60_000.0 / self.period
     }
@@ -220,9 +220,9 @@ pub struct MoveRecord {
     pub chosen_tick: u64,
     /// Tick at which the arms left.
     pub start_tick: u64,
-    /// The beat it is aimed at [ticks] (as last predicted).
+    /// The beat it is aimed at \[ticks\] (as last predicted).
     pub beat_tick: f64,
-    /// Tempo when chosen [BPM].
+    /// Tempo when chosen \[BPM\].
     pub bpm: f64,
     /// First tick with every joint within the tolerance of the pose.
     pub arrival_tick: Option<u64>,
@@ -230,7 +230,7 @@ pub struct MoveRecord {
     pub retimed: u32,
     /// Whether the arms could not make the beat in time (the move arrives late).
     pub late: bool,
-    /// When the plan has the arms enter the tolerance [ticks] (the beat less the correction).
+    /// When the plan has the arms enter the tolerance \[ticks\] (the beat less the correction).
     pub planned_entry_tick: f64,
 }
 
@@ -252,9 +252,9 @@ pub struct Conductor {
     rng: ChaCha8Rng,
     grid: Option<BeatGrid>,
     fresh_grid: bool,
-    /// Since when [ticks] the tempo has held.
+    /// Since when \[ticks\] the tempo has held.
     steady_since: f64,
-    /// Since when [ticks] every prediction has been sure (infinite while the newest is not).
+    /// Since when \[ticks\] every prediction has been sure (infinite while the newest is not).
     sure_since: f64,
     /// Emission tick and confidence of the latest predictions (the oldest overwritten).
     recent: heapless::HistoryBuf<(f64, f32), RECENT_PREDICTIONS>,
@@ -351,7 +351,7 @@ impl Conductor {
         })
     }
 
-    /// How old [ticks] the newest prediction may be for a new move to be aimed on it.
+    /// How old \[ticks\] the newest prediction may be for a new move to be aimed on it.
     pub fn stale_ticks(&self) -> f64 {
         self.config.stale_ticks
     }
@@ -371,7 +371,7 @@ impl Conductor {
         self.poses.len()
     }
 
-    /// The correction [ticks] now subtracted from the aim (what the robot was measured to add).
+    /// The correction \[ticks\] now subtracted from the aim (what the robot was measured to add).
     pub fn correction(&self) -> f64 {
         self.correction
     }
@@ -583,7 +583,7 @@ impl Conductor {
             .map_or(0, |p| p.start_tick + (p.duration * 1000.0).round() as u64)
     }
 
-    /// How long [ticks] a time-optimal move from `state` to `target` takes to enter the
+    /// How long \[ticks\] a time-optimal move from `state` to `target` takes to enter the
     /// tolerance (the slower arm).
     fn optimal_entry(
         &mut self,

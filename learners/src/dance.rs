@@ -61,14 +61,14 @@ pub enum DanceError {
     Policy(String),
 }
 
-/// One dance pose: seven joint angles per arm [rad].
+/// One dance pose: seven joint angles per arm \[rad\].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DancePose {
     /// A name for people (unique in its library).
     pub name: String,
-    /// Left arm s0 … w2 [rad].
+    /// Left arm s0 … w2 \[rad\].
     pub left: [f64; ARM],
-    /// Right arm s0 … w2 [rad]; the mirror of `left` when not given.
+    /// Right arm s0 … w2 \[rad\]; the mirror of `left` when not given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub right: Option<[f64; ARM]>,
 }
@@ -101,7 +101,7 @@ pub struct PoseLibrary {
 /// The built-in library: 21 poses (`learners/assets/dance_poses.toml`).
 pub const BUILTIN_POSES: &str = include_str!("../assets/dance_poses.toml");
 
-/// Least difference [rad] (in the joint that differs most) between two poses of a library.
+/// Least difference \[rad\] (in the joint that differs most) between two poses of a library.
 pub const MIN_POSE_DIFFERENCE: f64 = 0.3;
 
 impl PoseLibrary {
@@ -196,7 +196,7 @@ impl PoseLibrary {
     }
 }
 
-/// Time-optimal durations [s] of every move, per arm: how long each arm needs, from standing
+/// Time-optimal durations \[s\] of every move, per arm: how long each arm needs, from standing
 /// at pose `from` to standing at pose `to`, at the interpolator's limits.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MoveTable {
@@ -234,12 +234,12 @@ impl MoveTable {
         self.n
     }
 
-    /// Both arms' durations of the move `from` → `to` [s].
+    /// Both arms' durations of the move `from` → `to` \[s\].
     pub fn arms(&self, from: usize, to: usize) -> [f64; 2] {
         self.durations[from * self.n + to]
     }
 
-    /// The duration of the move with both arms [s] (the slower arm).
+    /// The duration of the move with both arms \[s\] (the slower arm).
     pub fn duration(&self, from: usize, to: usize) -> f64 {
         let [l, r] = self.arms(from, to);
         l.max(r)
@@ -263,11 +263,11 @@ pub fn reward(arm_durations: [f64; 2], budget: f64) -> f64 {
 /// Tempo classes: geometric bins of `width_octaves` from `min_bpm` up to `max_bpm`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TempoClasses {
-    /// Lowest tempo [BPM]; slower tempos fall into the first class.
+    /// Lowest tempo \[BPM\]; slower tempos fall into the first class.
     pub min_bpm: f64,
-    /// Highest tempo [BPM]; faster tempos fall into the last class.
+    /// Highest tempo \[BPM\]; faster tempos fall into the last class.
     pub max_bpm: f64,
-    /// Width of a class [octaves] (1/8 octave ≈ 9 % of tempo).
+    /// Width of a class \[octaves\] (1/8 octave ≈ 9 % of tempo).
     pub width_octaves: f64,
 }
 
@@ -293,7 +293,7 @@ impl TempoClasses {
         (k.max(0.0) as usize).min(self.count() - 1)
     }
 
-    /// The tempo range [BPM] of class `k`.
+    /// The tempo range \[BPM\] of class `k`.
     pub fn range(&self, k: usize) -> (f64, f64) {
         let lo = self.min_bpm * 2f64.powf(k as f64 * self.width_octaves);
         let hi = (lo * 2f64.powf(self.width_octaves)).min(self.max_bpm);
@@ -420,13 +420,13 @@ impl QConfig {
 /// The Q matrix of one tempo class.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClassPolicy {
-    /// Lowest tempo of the class [BPM].
+    /// Lowest tempo of the class \[BPM\].
     pub min_bpm: f64,
-    /// Highest tempo of the class [BPM].
+    /// Highest tempo of the class \[BPM\].
     pub max_bpm: f64,
     /// Moves learned in this class.
     pub moves: u64,
-    /// Q[state][action]: one row per pose, one value per target pose (the diagonal is unused).
+    /// `Q[state][action]`: one row per pose, one value per target pose (the diagonal is unused).
     pub q: Vec<Vec<f64>>,
 }
 
@@ -553,15 +553,15 @@ fn argmax_except(row: &[f64], skip: usize) -> usize {
 /// Where the beats of the music being learned come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BeatSource {
-    /// A constant tempo [BPM].
+    /// A constant tempo \[BPM\].
     Constant(f64),
-    /// The beat times of a song [s], ascending (at least `beats_per_move + 1` of them); the
+    /// The beat times of a song \[s\], ascending (at least `beats_per_move + 1` of them); the
     /// song repeats until enough moves are learned.
     Song(Vec<f64>),
 }
 
 impl BeatSource {
-    /// Seconds and tempo [BPM] of move number `k` of `beats` beats.
+    /// Seconds and tempo \[BPM\] of move number `k` of `beats` beats.
     fn budget(&self, k: u64, beats: u32) -> (f64, f64) {
         match self {
             BeatSource::Constant(bpm) => (f64::from(beats) * 60.0 / bpm, *bpm),
@@ -762,11 +762,11 @@ pub fn learn(
 /// How a policy dances at a tempo: the moves it chooses greedily from every pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PolicyDurations {
-    /// Mean time-optimal duration of the chosen moves [s].
+    /// Mean time-optimal duration of the chosen moves \[s\].
     pub mean_optimal_s: f64,
-    /// Longest time-optimal duration of a chosen move [s].
+    /// Longest time-optimal duration of a chosen move \[s\].
     pub max_optimal_s: f64,
-    /// Mean executed duration [s]: a move is timed to end on its last beat, or later when it
+    /// Mean executed duration \[s\]: a move is timed to end on its last beat, or later when it
     /// cannot make it.
     pub mean_executed_s: f64,
     /// Share of the chosen moves both arms complete within the beats.

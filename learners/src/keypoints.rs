@@ -7,10 +7,10 @@
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeypointThresholds {
-    /// A corner when the path turns by more than this [rad] (the angle between the vectors to
+    /// A corner when the path turns by more than this \[rad\] (the angle between the vectors to
     /// the neighbours is below π minus it).
     pub corner_turn: f64,
-    /// The neighbours of the corner test lie this far before and after the sample [s]: at
+    /// The neighbours of the corner test lie this far before and after the sample \[s\]: at
     /// 1 kHz single steps are dominated by sensor quantisation, 50 ms spans the shape.
     pub corner_span_s: f64,
     /// A key-point once the path is this far from the previous key-point (units of the
@@ -20,7 +20,7 @@ pub struct KeypointThresholds {
     pub interval_s: f64,
     /// …provided the path moved at least this far meanwhile (no key-points while resting).
     pub min_move: f64,
-    /// No two key-points closer in time than this [s] (one corner gives one key-point).
+    /// No two key-points closer in time than this \[s\] (one corner gives one key-point).
     pub min_gap_s: f64,
     /// The motion counts as at rest below this speed [units/s] (over the corner span); the
     /// sample where a motion comes to rest is a key-point. A corner with a pause in it (the
@@ -29,7 +29,7 @@ pub struct KeypointThresholds {
 }
 
 impl KeypointThresholds {
-    /// Defaults for hand position [m]: corners of 35°, a key-point every 6 cm or 1 s of motion,
+    /// Defaults for hand position \[m\]: corners of 35°, a key-point every 6 cm or 1 s of motion,
     /// rest below 2 cm/s. On the simulated teacher's pick-and-place demonstrations (6–9 s) they
     /// give 10–30 key-points and one within 2 cm of every grasp and release point (test).
     pub const POSITION: KeypointThresholds = KeypointThresholds {

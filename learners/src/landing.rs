@@ -82,9 +82,9 @@ pub struct DanceRun {
     pub rejections: Vec<String>,
     /// Poses of the policy, for labels.
     pub pose_names: Vec<String>,
-    /// Correction the conductor ended with [ms].
+    /// Correction the conductor ended with \[ms\].
     pub correction_ms: f64,
-    /// In real time, the longest the conductor's loop went between two turns [ms] (none in
+    /// In real time, the longest the conductor's loop went between two turns \[ms\] (none in
     /// lockstep, where wall time changes nothing): a loop held off the CPU for longer than a
     /// goal's lease has its goal given up, and it tells an overloaded host from a fault.
     pub longest_loop_gap_ms: Option<f64>,
@@ -102,13 +102,13 @@ pub struct LoopLoad {
     pub cycles: u64,
     /// Deadlines missed.
     pub overruns: u64,
-    /// Wake-up lateness past the deadline, 99th percentile [ms].
+    /// Wake-up lateness past the deadline, 99th percentile \[ms\].
     pub late_p99_ms: f64,
-    /// … largest [ms].
+    /// … largest \[ms\].
     pub late_max_ms: f64,
 }
 
-/// Median, 95th percentile and maximum of a set of errors [ms] (NaN, written `null`, when
+/// Median, 95th percentile and maximum of a set of errors \[ms\] (NaN, written `null`, when
 /// there are none).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Spread {
@@ -151,7 +151,7 @@ pub struct MoveLanding {
     pub from: String,
     /// Pose reached.
     pub to: String,
-    /// Tempo when chosen [BPM].
+    /// Tempo when chosen \[BPM\].
     pub bpm: f64,
     /// When the conductor chose it [s of audio].
     pub chosen_s: f64,
@@ -161,9 +161,9 @@ pub struct MoveLanding {
     pub planned_entry_s: f64,
     /// When every joint was within the tolerance [s of audio].
     pub arrival_s: f64,
-    /// Arrival minus the nearest true beat [ms] (with ground truth).
+    /// Arrival minus the nearest true beat \[ms\] (with ground truth).
     pub error_ms: Option<f64>,
-    /// The aimed beat minus the nearest true beat [ms] (with ground truth): what the tracker
+    /// The aimed beat minus the nearest true beat \[ms\] (with ground truth): what the tracker
     /// and any link between gave the conductor, before the robot's own part.
     pub aim_error_ms: Option<f64>,
     /// How often the goal was re-timed.
@@ -189,14 +189,14 @@ pub struct LandingReport {
     pub beats_committed: usize,
     /// Arrivals against the predicted beat each move was aimed at.
     pub vs_aimed_beat: Spread,
-    /// What the conductor ended up taking off each aim [ms].
+    /// What the conductor ended up taking off each aim \[ms\].
     pub correction_ms: f64,
     /// Goals the interpolator rejected or gave up (a lease that ran out: the conductor's loop
     /// stalled), not counting replacements by re-timed goals.
     pub rejected_goals: usize,
     /// Why, per rejected goal (`goal N: the interpolator's reason`).
     pub rejections: Vec<String>,
-    /// In real time, the longest the conductor's loop went between two turns [ms].
+    /// In real time, the longest the conductor's loop went between two turns \[ms\].
     pub longest_loop_gap_ms: Option<f64>,
     /// In real time, how the robot stack's loops kept their deadlines.
     pub stack_loops: Vec<LoopLoad>,
@@ -210,21 +210,21 @@ pub struct LandingReport {
 /// Arrivals against the true beats.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TruthFigures {
-    /// Median absolute error [ms].
+    /// Median absolute error \[ms\].
     pub median_ms: f64,
-    /// 95th percentile [ms].
+    /// 95th percentile \[ms\].
     pub p95_ms: f64,
-    /// Largest [ms].
+    /// Largest \[ms\].
     pub max_ms: f64,
     /// Share of moves within 50 ms of a true beat.
     pub within_50ms: f64,
-    /// Mean signed error [ms] (positive: late).
+    /// Mean signed error \[ms\] (positive: late).
     pub mean_signed_ms: f64,
-    /// The aimed beats against the true ones, median absolute [ms]: the tracker's (and a
+    /// The aimed beats against the true ones, median absolute \[ms\]: the tracker's (and a
     /// link's) share of the error. On a loaded machine the arrivals lag their aims while this
     /// stays put, which tells a slow host from a wrong beat.
     pub aim_median_ms: f64,
-    /// … 95th percentile [ms].
+    /// … 95th percentile \[ms\].
     pub aim_p95_ms: f64,
 }
 
@@ -314,7 +314,7 @@ pub fn landing_report(run: &DanceRun, truth: Option<&[f64]>, name: &str) -> Land
     }
 }
 
-/// `t` minus the beat of `beats` nearest to it [ms] (NaN without beats).
+/// `t` minus the beat of `beats` nearest to it \[ms\] (NaN without beats).
 fn to_nearest_ms(beats: &[f64], t: f64) -> f64 {
     let nearest = beats
         .iter()
@@ -329,7 +329,7 @@ fn to_nearest_ms(beats: &[f64], t: f64) -> f64 {
 pub struct SyncFigures {
     /// Beats that at least two robots aimed a move at.
     pub shared_beats: usize,
-    /// Per shared beat, the latest arrival minus the earliest [ms]: median.
+    /// Per shared beat, the latest arrival minus the earliest \[ms\]: median.
     pub median_ms: f64,
     /// … 95th percentile.
     pub p95_ms: f64,

@@ -24,7 +24,7 @@ pub enum LasaError {
     Learn(#[from] LfdError),
 }
 
-/// One demonstration as recorded: times [s] and planar positions.
+/// One demonstration as recorded: times \[s\] and planar positions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LasaDemo {
     /// Recorded times.
@@ -33,7 +33,7 @@ pub struct LasaDemo {
     pub xy: Vec<Vec<f64>>,
 }
 
-/// The longest LASA demonstration [s] (the data set's last about 5 s).
+/// The longest LASA demonstration \[s\] (the data set's last about 5 s).
 pub const MAX_LASA_SPAN_S: f64 = 600.0;
 
 /// Reads a shape's CSV (header with at least `demo`, `t`, `x`, `y`; demos contiguous; times

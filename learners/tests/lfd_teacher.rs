@@ -41,7 +41,7 @@ fn demos(task: Task, sides: &[Side], seeds: std::ops::Range<u64>) -> (Vec<Demo>,
 }
 
 /// Learns `task` from the demonstrations of `seeds` and checks every used arm's path, its
-/// grasp and release points and the IK of the result; returns the worst path RMSE [m].
+/// grasp and release points and the IK of the result; returns the worst path RMSE \[m\].
 fn reproduces(task: Task, sides: &[Side], seeds: std::ops::Range<u64>) -> f64 {
     let (demos, start) = demos(task, sides, seeds.clone());
     let layout = hand_layout(sides);

@@ -14,12 +14,12 @@ use crate::os;
 /// How a real-time loop runs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RtOptions {
-    /// Period [ns] (1 kHz: 1 000 000).
+    /// Period \[ns\] (1 kHz: 1 000 000).
     pub period_ns: u64,
-    /// Offset of this process's deadlines within the period [ns], so processes sharing a
+    /// Offset of this process's deadlines within the period \[ns\], so processes sharing a
     /// grid run one after another (robot, then sampler, then interpolator).
     pub phase_ns: u64,
-    /// Sleep until this long before each deadline, then busy-wait [ns] (0: no spin).
+    /// Sleep until this long before each deadline, then busy-wait \[ns\] (0: no spin).
     pub spin_ns: u64,
     /// `SCHED_FIFO` priority, if asked for.
     pub fifo: Option<i32>,

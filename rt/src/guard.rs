@@ -22,7 +22,7 @@ use tactus_ipc::{
     NUM_JOINTS, Side, TICK_S, Tick, fault,
 };
 
-/// How far the first command may be from the measured position [rad]: sensor noise and
+/// How far the first command may be from the measured position \[rad\]: sensor noise and
 /// the motion during one state's age, nothing more.
 pub const FIRST_COMMAND_RAD: f64 = 0.02;
 /// Slack on the velocity and acceleration limits for rounding in the interpolator.

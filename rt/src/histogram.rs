@@ -1,9 +1,9 @@
 //! A fixed-bucket latency histogram that records without allocating: 1 µs buckets up to 2 ms,
 //! 100 µs buckets up to 100 ms, and an overflow bucket, with the exact minimum and maximum.
 
-/// 1 µs buckets below this [µs].
+/// 1 µs buckets below this \[µs\].
 const FINE_LIMIT_US: u64 = 2_000;
-/// 100 µs buckets below this [µs].
+/// 100 µs buckets below this \[µs\].
 const COARSE_LIMIT_US: u64 = 100_000;
 const COARSE_STEP_US: u64 = 100;
 const BUCKETS: usize =
@@ -35,7 +35,7 @@ impl Default for Histogram {
     }
 }
 
-/// The five figures a latency report quotes [µs] (also the JSON object scripts read).
+/// The five figures a latency report quotes \[µs\] (also the JSON object scripts read).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     /// Smallest value.
@@ -72,7 +72,7 @@ impl Histogram {
         }
     }
 
-    /// Lower edge of a bucket [µs].
+    /// Lower edge of a bucket \[µs\].
     fn bucket_floor_us(b: usize) -> u64 {
         let b = b as u64;
         if b < FINE_LIMIT_US {
@@ -82,7 +82,7 @@ impl Histogram {
         }
     }
 
-    /// Records one value [ns].
+    /// Records one value \[ns\].
     #[inline]
     pub fn record(&mut self, ns: u64) {
         self.counts[Self::bucket(ns / 1000)] += 1;
@@ -97,7 +97,7 @@ impl Histogram {
         self.total
     }
 
-    /// Mean [µs].
+    /// Mean \[µs\].
     pub fn mean_us(&self) -> f64 {
         if self.total == 0 {
             0.0
@@ -106,7 +106,7 @@ impl Histogram {
         }
     }
 
-    /// The value [µs] below which a share `q` (0..1) of the values lie, to the bucket's
+    /// The value \[µs\] below which a share `q` (0..1) of the values lie, to the bucket's
     /// resolution (1 µs below 2 ms), clamped to the exact min and max.
     pub fn quantile_us(&self, q: f64) -> f64 {
         if self.total == 0 {

@@ -88,12 +88,12 @@ pub const MAX_SOLVES_PER_TICK: u32 = GOAL_SOLVE_BUDGET + 2 + 2 * (5 + 2);
 /// arm (the simulator's is 0.002 rad/s): restarting from the measured state holds such an
 /// arm rather than "stopping" it from noise (a stop from 0.02 rad/s moves it 0.1 mrad).
 const STILL_RAD_S: f64 = 0.02;
-/// A stall (no command sent) longer than this [ticks] plans the motion again from the measured
+/// A stall (no command sent) longer than this \[ticks\] plans the motion again from the measured
 /// state; a shorter one (beyond the guard's gap) goes on from the last command, which the
 /// robot tracked meanwhile. (Planning from the measurement after each of the many short
 /// stalls of a loaded machine, the arm a state old and slowed a little, cost a replay seconds.)
 const RESUME_FROM_MEASURED_TICKS: u64 = 50;
-/// After a stall, a waypoint less than this far ahead [ticks] is passed by: the arm, slowed
+/// After a stall, a waypoint less than this far ahead \[ticks\] is passed by: the arm, slowed
 /// meanwhile, reaches it only with a burst or a stop (found: ~60 ms lost at every stall of a
 /// replay on a loaded machine); the plan aims at the next point.
 const RESUME_LEAD_TICKS: u64 = 100;
@@ -215,8 +215,8 @@ impl Arm {
     }
 
     /// Plans from the current state to `target` (with `target_velocity`), lasting at least
-    /// `min_duration` [s], into the running trajectory (or, with `check_only`, into scratch).
-    /// Returns the duration [s].
+    /// `min_duration` \[s\], into the running trajectory (or, with `check_only`, into scratch).
+    /// Returns the duration \[s\].
     fn plan(
         &mut self,
         target: &[f64; ARM_JOINTS],

@@ -14,10 +14,10 @@ use tactus_ipc::{
 
 /// Slack on the limits for rounding (the interpolator's own tests use the same order).
 const LIMIT_SLACK: f64 = 1.02;
-/// How long after a fault ends the stack counts as recovering [ns]: samples lost then are
+/// How long after a fault ends the stack counts as recovering \[ns\]: samples lost then are
 /// the fault's (a restarted process needs its start-up).
 pub const RECOVERY_NS: u64 = 2_000_000_000;
-/// A pause of the observer itself longer than this [ns] may have lost commands (the topic
+/// A pause of the observer itself longer than this \[ns\] may have lost commands (the topic
 /// buffers 64): the step across it is not judged.
 const OBSERVER_LAG_NS: u64 = 40_000_000;
 /// How many violations are kept with their details.
@@ -34,18 +34,18 @@ pub struct Figures {
     pub limit_violations: u64,
     /// The largest change of a commanded joint from one command to the next the robot got
     /// (for a new run of commands: from the measured position, or from the command the robot
-    /// held after a gap, as the robot's guard takes it) [rad].
+    /// held after a gap, as the robot's guard takes it) \[rad\].
     pub max_step_rad: f64,
     /// Command changes beyond their bound: the joint's velocity limit over the ticks between
     /// the commands, or [`FIRST_COMMAND_RAD`] from the arm for the first of a run.
     pub steps_beyond_bound: u64,
-    /// The longest time from the last command to the robot holding the arm [ms].
+    /// The longest time from the last command to the robot holding the arm \[ms\].
     pub max_hold_ms: f64,
     /// Robot ticks missing from the samples outside faults and their recovery.
     pub lost_samples_outside_faults: u64,
     /// Robot ticks missing from the samples during faults (expected: a stopped sampler).
     pub lost_samples_in_faults: u64,
-    /// The longest time from a restarted process's start to commands flowing again [ms].
+    /// The longest time from a restarted process's start to commands flowing again \[ms\].
     pub max_recovery_ms: f64,
     /// Samples and commands seen.
     pub samples: u64,
@@ -70,7 +70,7 @@ enum Seen {
     Command(u128, JointCommand, u64),
 }
 
-/// A fault's interval on the monotonic clock [ns], and, for a restart, when the new process
+/// A fault's interval on the monotonic clock \[ns\], and, for a restart, when the new process
 /// started.
 #[derive(Debug, Clone, Copy)]
 pub struct FaultSpan {
@@ -200,7 +200,7 @@ impl Observer {
         }
     }
 
-    /// The longest pause of reading that loses nothing [ns].
+    /// The longest pause of reading that loses nothing \[ns\].
     pub const fn max_lag_ns() -> u64 {
         OBSERVER_LAG_NS
     }

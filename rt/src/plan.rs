@@ -18,11 +18,11 @@ pub enum PlanError {
     OutOfRange {
         /// Joint index 0..7 (s0 … w2).
         joint: usize,
-        /// The offending value [rad].
+        /// The offending value \[rad\].
         value: f64,
-        /// Lower limit [rad].
+        /// Lower limit \[rad\].
         lower: f64,
-        /// Upper limit [rad].
+        /// Upper limit \[rad\].
         upper: f64,
     },
     /// Ruckig found no trajectory within the limits.
@@ -33,7 +33,7 @@ pub enum PlanError {
 /// A joint state: position, velocity and acceleration of the seven joints of one arm.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ArmState {
-    /// Positions [rad].
+    /// Positions \[rad\].
     pub position: [f64; ARM_JOINTS],
     /// Velocities [rad/s].
     pub velocity: [f64; ARM_JOINTS],
@@ -130,7 +130,7 @@ impl MovePlanner {
         }
     }
 
-    /// The shortest time [s] (a whole number of ticks) from `from` to standing at `to`.
+    /// The shortest time \[s\] (a whole number of ticks) from `from` to standing at `to`.
     pub fn optimal_duration(
         &mut self,
         from: &ArmState,
@@ -139,9 +139,9 @@ impl MovePlanner {
         self.plan(from, to, None)
     }
 
-    /// Plans the move from `from` to `to` lasting `duration` [s] (or the optimal duration if
+    /// Plans the move from `from` to `to` lasting `duration` \[s\] (or the optimal duration if
     /// that is longer) and returns `(duration, entry)`: the planned duration and the first time
-    /// [s] from which every joint stays within `tolerance` [rad] of `to`.
+    /// \[s\] from which every joint stays within `tolerance` \[rad\] of `to`.
     pub fn entry_time(
         &mut self,
         from: &ArmState,
@@ -174,7 +174,7 @@ impl MovePlanner {
 }
 
 impl MovePlanner {
-    /// The state [s] after `t` seconds of the move planned last (by [`Self::entry_time`] or
+    /// The state \[s\] after `t` seconds of the move planned last (by [`Self::entry_time`] or
     /// [`Self::optimal_duration`]); after its end, standing at its target.
     pub fn state_at(&self, t: f64) -> ArmState {
         let mut p = DataArrayOrVec::Stack([0.0; ARM_JOINTS]);
@@ -197,7 +197,7 @@ impl MovePlanner {
     }
 }
 
-/// How much slower than recorded a joint path sampled every `dt` [s] must run so that its
+/// How much slower than recorded a joint path sampled every `dt` \[s\] must run so that its
 /// velocity, acceleration and jerk (finite differences) stay within `share` (0..1] of the
 /// limits: 1 when it already fits, 2 when it must take twice as long. Time scaling by s
 /// divides velocity by s, acceleration by s², jerk by s³. Sample the path coarsely (tens of

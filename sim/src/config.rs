@@ -30,7 +30,7 @@ pub struct RobotConfig {
     pub gripper: GripperConfig,
     /// Baxter's passive shoulder spring.
     pub spring: SpringConfig,
-    /// Command timeout [s]: with no command for this long an arm holds where it is. Baxter's
+    /// Command timeout \[s\]: with no command for this long an arm holds where it is. Baxter's
     /// `baxter_interface` documents 0.2 s for joint commands.
     pub command_timeout_s: f64,
 }
@@ -73,7 +73,7 @@ pub struct SensorConfig {
     /// Encoder resolution in bits per turn: Baxter's joint sensors are 14-bit
     /// (2π/2¹⁴ ≈ 0.38 mrad per count).
     pub position_bits: u32,
-    /// Standard deviation of Gaussian noise added before quantisation [rad]: half a count.
+    /// Standard deviation of Gaussian noise added before quantisation \[rad\]: half a count.
     pub position_noise_rad: f64,
     /// Standard deviation of velocity noise [rad/s].
     pub velocity_noise: f64,
@@ -106,7 +106,7 @@ impl Default for SpringConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GripperConfig {
-    /// Time for a full stroke, closed to open [s]. The URDF's finger velocity limit (5 m/s over
+    /// Time for a full stroke, closed to open \[s\]. The URDF's finger velocity limit (5 m/s over
     /// a 21 mm stroke) is a placeholder; Baxter's electric gripper takes about half a second.
     pub full_stroke_s: f64,
 }

@@ -16,13 +16,13 @@ use crate::model::ArmModel;
 /// One row of a standard DH table.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DhRow {
-    /// Offset along the previous z [m].
+    /// Offset along the previous z \[m\].
     pub d: f64,
-    /// Length along the new x [m].
+    /// Length along the new x \[m\].
     pub a: f64,
-    /// Twist about the new x [rad].
+    /// Twist about the new x \[rad\].
     pub alpha: f64,
-    /// Added to the joint angle: θ = q + offset [rad].
+    /// Added to the joint angle: θ = q + offset \[rad\].
     pub theta_offset: f64,
 }
 
@@ -97,7 +97,7 @@ mod tests {
     use rand::{RngExt, SeedableRng};
     use tactus_ipc::Side;
 
-    /// Worst position [m] and orientation [rad] error of `dh` against the URDF hand over
+    /// Worst position \[m\] and orientation \[rad\] error of `dh` against the URDF hand over
     /// random in-limit configurations.
     fn worst_error(arm: &ArmModel, dh: &DhArm) -> (f64, f64) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31415);

@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 pub struct Frame {
     /// Orientation of the child frame in the parent frame (columns are the child's axes).
     pub rot: Matrix3<f64>,
-    /// Origin of the child frame in the parent frame [m].
+    /// Origin of the child frame in the parent frame \[m\].
     pub pos: Vector3<f64>,
 }
 

@@ -20,7 +20,7 @@ type Mat7 = SMatrix<f64, ARM_JOINTS, ARM_JOINTS>;
 /// A target pose of a tool frame in `base`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkTarget {
-    /// Position [m].
+    /// Position \[m\].
     pub position: Vector3<f64>,
     /// Orientation.
     pub orientation: UnitQuaternion<f64>,
@@ -41,9 +41,9 @@ impl IkTarget {
 pub struct IkOptions {
     /// The tool frame to place.
     pub tool: Tool,
-    /// Position tolerance [m].
+    /// Position tolerance \[m\].
     pub position_tolerance: f64,
-    /// Orientation tolerance [rad].
+    /// Orientation tolerance \[rad\].
     pub orientation_tolerance: f64,
     /// Iterations per descent before it counts as stalled.
     pub max_iterations: usize,
@@ -77,9 +77,9 @@ impl Default for IkOptions {
 pub struct IkSolution {
     /// Joint angles, inside the limits.
     pub q: [f64; ARM_JOINTS],
-    /// Remaining position error [m].
+    /// Remaining position error \[m\].
     pub position_error: f64,
-    /// Remaining orientation error [rad].
+    /// Remaining orientation error \[rad\].
     pub orientation_error: f64,
     /// Iterations over all descents.
     pub iterations: usize,
@@ -98,9 +98,9 @@ pub enum IkError {
         "target is out of reach: {distance:.3} m from the shoulder, the arm reaches at most {reach:.3} m"
     )]
     OutOfReach {
-        /// Distance from the s0 joint to the target [m].
+        /// Distance from the s0 joint to the target \[m\].
         distance: f64,
-        /// Upper bound of the arm's reach [m].
+        /// Upper bound of the arm's reach \[m\].
         reach: f64,
     },
     /// No descent met the tolerances.
@@ -108,9 +108,9 @@ pub enum IkError {
         "no joint configuration inside the limits reaches the target: best found is {position_error_mm:.3} mm and {orientation_error_mrad:.3} mrad away after {attempts} attempts"
     )]
     Unreachable {
-        /// Best position error [mm].
+        /// Best position error \[mm\].
         position_error_mm: f64,
-        /// Best orientation error [mrad].
+        /// Best orientation error \[mrad\].
         orientation_error_mrad: f64,
         /// Descents tried.
         attempts: usize,
@@ -149,7 +149,7 @@ fn evaluate(
     )
 }
 
-/// An upper bound of how far the tool can be from the s0 joint axis origin [m].
+/// An upper bound of how far the tool can be from the s0 joint axis origin \[m\].
 pub fn reach_bound(arm: &ArmModel, tool: Tool) -> f64 {
     arm.joints[1..]
         .iter()

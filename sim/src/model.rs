@@ -56,9 +56,9 @@ pub enum ModelError {
 pub struct JointSpec {
     /// Joint name, e.g. `left_s1`.
     pub name: String,
-    /// Lower position limit [rad].
+    /// Lower position limit \[rad\].
     pub lower: f64,
-    /// Upper position limit [rad].
+    /// Upper position limit \[rad\].
     pub upper: f64,
     /// Velocity limit [rad/s].
     pub velocity: f64,
@@ -84,9 +84,9 @@ impl JointSpec {
 /// it (for the wrist: hand, camera, gripper base and fingers) lumped in.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BodyInertia {
-    /// Mass [kg].
+    /// Mass \[kg\].
     pub mass: f64,
-    /// Centre of mass in the body frame [m].
+    /// Centre of mass in the body frame \[m\].
     pub com: Vector3<f64>,
     /// Inertia tensor about the centre of mass, in body-frame axes [kg m²].
     pub inertia: Matrix3<f64>,
@@ -120,9 +120,9 @@ impl BodyInertia {
 /// The Baxter electric gripper's finger travel, from the URDF's prismatic finger joint.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripperSpec {
-    /// Finger travel from closed to open [m].
+    /// Finger travel from closed to open \[m\].
     pub stroke: f64,
-    /// Finger effort limit [N].
+    /// Finger effort limit \[N\].
     pub effort: f64,
 }
 
@@ -166,7 +166,7 @@ impl ArmModel {
         (0..ARM_JOINTS).find(|&j| !q[j].is_finite() || !self.joints[j].contains(q[j]))
     }
 
-    /// Mass of everything the arm moves [kg].
+    /// Mass of everything the arm moves \[kg\].
     pub fn moving_mass(&self) -> f64 {
         self.bodies.iter().map(|b| b.mass).sum()
     }

@@ -5,7 +5,7 @@ use tactus_ipc::{ARM_JOINTS, Side};
 
 use crate::sim::NEUTRAL;
 
-/// Named left-arm poses (s0 s1 e0 e1 w0 w1 w2) [rad], all inside Baxter's limits.
+/// Named left-arm poses (s0 s1 e0 e1 w0 w1 w2) \[rad\], all inside Baxter's limits.
 pub const NAMED_POSES: [(&str, [f64; ARM_JOINTS]); 5] = [
     ("neutral", NEUTRAL),
     ("arms-up", [0.2, -1.3, 0.0, 0.3, 0.0, 0.9, 0.0]),

@@ -28,13 +28,13 @@ use tactus_ipc::robot::{
 type Vec7 = SVector<f64, ARM_JOINTS>;
 type Mat7 = SMatrix<f64, ARM_JOINTS, ARM_JOINTS>;
 
-/// Baxter's neutral pose (`baxter_interface` `move_to_neutral`), per arm s0..w2 [rad].
+/// Baxter's neutral pose (`baxter_interface` `move_to_neutral`), per arm s0..w2 \[rad\].
 pub const NEUTRAL: [f64; ARM_JOINTS] = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0];
 
 /// A force and moment applied at an arm's hand frame origin, both in `base`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Wrench {
-    /// Force [N].
+    /// Force \[N\].
     pub force: Vector3<f64>,
     /// Moment [N m].
     pub moment: Vector3<f64>,
@@ -43,7 +43,7 @@ pub struct Wrench {
 /// The simulator's exact (noise-free, unquantised) state of one arm.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmTruth {
-    /// Joint angles [rad].
+    /// Joint angles \[rad\].
     pub q: [f64; ARM_JOINTS],
     /// Joint velocities [rad/s].
     pub qd: [f64; ARM_JOINTS],

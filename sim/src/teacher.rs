@@ -71,7 +71,7 @@ pub enum GripperEvent {
 /// A point of the intended path of the gripper tip.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Waypoint {
-    /// Tip position in `base` [m].
+    /// Tip position in `base` \[m\].
     pub position: Vector3<f64>,
     /// Tip orientation in `base`.
     pub orientation: UnitQuaternion<f64>,
@@ -206,17 +206,17 @@ impl TaskPath {
 /// Human variability and the teacher's pull.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TeacherConfig {
-    /// Shortest and longest total duration of a demonstration [s].
+    /// Shortest and longest total duration of a demonstration \[s\].
     pub duration_s: (f64, f64),
-    /// Pause at a grasp or release [s], uniform between these.
+    /// Pause at a grasp or release \[s\], uniform between these.
     pub pause_s: (f64, f64),
-    /// RMS of the smooth spatial wobble per axis [m].
+    /// RMS of the smooth spatial wobble per axis \[m\].
     pub wobble_m: f64,
     /// Stiffness of the pull on the tip [N/m].
     pub stiffness: f64,
     /// Rotational stiffness [N m/rad].
     pub rotational_stiffness: f64,
-    /// Largest force a person applies [N].
+    /// Largest force a person applies \[N\].
     pub max_force: f64,
 }
 

@@ -1,6 +1,14 @@
 //! `tactus`: the one command-line program of the tactus control stack for Rethink Baxter.
 //! One subcommand per process and job; `tactus help SUBCOMMAND` explains each.
 
+// The doc comments of this program are mostly its `--help` text, written for a terminal (clap
+// prints them as they are): units in brackets, `samples[@HZ]`, `<side>` are not Markdown.
+#![allow(
+    rustdoc::broken_intra_doc_links,
+    rustdoc::invalid_html_tags,
+    rustdoc::bare_urls
+)]
+
 mod args;
 mod beats;
 mod bench;

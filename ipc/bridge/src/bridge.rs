@@ -153,7 +153,7 @@ pub struct BridgeConfig {
     pub routes: Vec<Route>,
     /// How to join Zenoh.
     pub zenoh: ZenohSettings,
-    /// Test only: this host's clock reads this much ahead of `CLOCK_MONOTONIC` [ns], on
+    /// Test only: this host's clock reads this much ahead of `CLOCK_MONOTONIC` \[ns\], on
     /// every time the bridge sends or answers, as a host whose clock differs would.
     pub clock_shift_ns: i64,
     /// How often the clock offset of each peer is measured again.
@@ -199,11 +199,11 @@ pub struct PeerStats {
     pub alive: bool,
     /// Times its token went away (the link or its bridge lost).
     pub losses: u64,
-    /// Remote clock minus this host's clock [ms], as now estimated.
+    /// Remote clock minus this host's clock \[ms\], as now estimated.
     pub clock_offset_ms: Option<f64>,
-    /// The estimate's error bound (half its exchange's round trip) [ms].
+    /// The estimate's error bound (half its exchange's round trip) \[ms\].
     pub clock_error_bound_ms: Option<f64>,
-    /// The round trip of the fastest recent exchange [ms].
+    /// The round trip of the fastest recent exchange \[ms\].
     pub round_trip_ms: Option<f64>,
     /// Clock exchanges answered.
     pub exchanges: u64,

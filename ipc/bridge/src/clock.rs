@@ -12,11 +12,11 @@ use std::collections::VecDeque;
 /// One measured offset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct ClockEstimate {
-    /// Remote clock minus this host's clock [ns]: a remote time `t` is `t - offset_ns` here.
+    /// Remote clock minus this host's clock \[ns\]: a remote time `t` is `t - offset_ns` here.
     pub offset_ns: i64,
-    /// The round trip of the exchange it came from [ns]; the offset is exact to ± half of it.
+    /// The round trip of the exchange it came from \[ns\]; the offset is exact to ± half of it.
     pub round_trip_ns: u64,
-    /// This host's clock at the midpoint of that exchange [ns].
+    /// This host's clock at the midpoint of that exchange \[ns\].
     pub measured_at_ns: u64,
 }
 
@@ -26,7 +26,7 @@ impl ClockEstimate {
         (remote_ns as i128 - self.offset_ns as i128).clamp(0, u64::MAX as i128) as u64
     }
 
-    /// The bound on this estimate's error [ns].
+    /// The bound on this estimate's error \[ns\].
     pub fn error_bound_ns(&self) -> u64 {
         self.round_trip_ns.div_ceil(2)
     }

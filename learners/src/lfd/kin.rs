@@ -21,7 +21,7 @@ pub fn hand_layout(sides: &[Side]) -> Layout {
 }
 
 /// Feature vectors of one recorded sample: per arm in `sides`, the FK pose of `tool`
-/// (position [m], quaternion w, x, y, z) and the gripper opening (percent → 0 … 1).
+/// (position \[m\], quaternion w, x, y, z) and the gripper opening (percent → 0 … 1).
 pub fn hand_features(
     model: &BaxterModel,
     sides: &[Side],
@@ -41,9 +41,9 @@ pub fn hand_features(
     out
 }
 
-/// Largest hand position error [mm] kept where a pose is not exactly reachable.
+/// Largest hand position error \[mm\] kept where a pose is not exactly reachable.
 const MAX_POSITION_ERROR_MM: f64 = 2.0;
-/// Largest hand orientation error [mrad] kept likewise.
+/// Largest hand orientation error \[mrad\] kept likewise.
 const MAX_ORIENTATION_ERROR_MRAD: f64 = 20.0;
 
 /// Why a trajectory has no joint-space solution.
@@ -58,7 +58,7 @@ pub enum KinError {
         side: Side,
         /// Sample index.
         sample: usize,
-        /// Its time [s].
+        /// Its time \[s\].
         time: f64,
         /// The solver's reason.
         source: IkError,

@@ -6,7 +6,7 @@
 //! centroids on one time line → the generalised trajectory, sampled at the control rate.
 //!
 //! Pure computation on feature vectors; the forward and inverse kinematics around it are in
-//! [`crate::kin`]. A feature vector holds, per arm, the position (2-D or 3-D), optionally the
+//! [`kin`]. A feature vector holds, per arm, the position (2-D or 3-D), optionally the
 //! orientation quaternion (w, x, y, z) and optionally the gripper opening (0 closed … 1 open).
 
 pub mod kin;
@@ -193,7 +193,7 @@ impl Demo {
         Ok(Demo { times, features })
     }
 
-    /// Duration [s].
+    /// Duration \[s\].
     pub fn duration(&self) -> f64 {
         self.times.last().copied().unwrap_or(0.0)
     }
@@ -246,7 +246,7 @@ pub struct LfdConfig {
     pub timeline: Timeline,
     /// λ of the smoothing spline (units² · s³ per unit weight).
     pub smoothing: f64,
-    /// Rate of the generalised trajectory [Hz].
+    /// Rate of the generalised trajectory \[Hz\].
     pub output_rate_hz: f64,
     /// Seed of k-means++.
     pub seed: u64,
@@ -292,7 +292,7 @@ pub enum Stage {
 /// demonstrations' mean start, end, grasp or release pose.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Anchor {
-    /// Time on the result's time line [s].
+    /// Time on the result's time line \[s\].
     pub time: f64,
     /// Mean feature vector.
     pub value: Vec<f64>,
@@ -309,7 +309,7 @@ pub struct LearnedTask {
     pub layout: Layout,
     /// Key-point sample indices of each demonstration.
     pub keypoints: Vec<Vec<usize>>,
-    /// Key-point times of each demonstration mapped onto the result's time line [s].
+    /// Key-point times of each demonstration mapped onto the result's time line \[s\].
     pub keypoint_times: Vec<Vec<f64>>,
     /// k-means centroids (feature units).
     pub centroids: Vec<Vec<f64>>,
@@ -334,14 +334,14 @@ pub struct LearnedTask {
     /// Demonstrations whose gripper changes differ from the reference's (not used for the
     /// gripper events).
     pub gripper_outliers: Vec<usize>,
-    /// Times of the generalised trajectory [s] from 0.
+    /// Times of the generalised trajectory \[s\] from 0.
     pub times: Vec<f64>,
     /// The generalised trajectory (unit quaternions, gripper 0 closed or 1 open).
     pub trajectory: Vec<Vec<f64>>,
 }
 
 impl LearnedTask {
-    /// Duration of the generalised trajectory [s].
+    /// Duration of the generalised trajectory \[s\].
     pub fn duration(&self) -> f64 {
         self.times.last().copied().unwrap_or(0.0)
     }
@@ -445,7 +445,7 @@ pub fn demo_keypoints(
     ))
 }
 
-/// Sorted union of `candidates` and `forced`, no two closer than `min_gap` [s] except that a
+/// Sorted union of `candidates` and `forced`, no two closer than `min_gap` \[s\] except that a
 /// forced index and the first and last sample always stay.
 pub fn merge_keypoints(
     times: &[f64],
@@ -860,7 +860,7 @@ fn gripper_outliers(layout: &Layout, demos: &[Demo], reference: usize) -> Vec<us
 /// A gripper command on the result's time line.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripperEvent {
-    /// Time [s].
+    /// Time \[s\].
     pub time: f64,
     /// Arm block.
     pub arm: usize,
@@ -893,7 +893,7 @@ fn gripper_onset(demo: &Demo, g: usize, i: usize) -> usize {
     k
 }
 
-/// Where arm `a`'s hand is slowest from `before` [s] before to `after` [s] after sample `i`: a
+/// Where arm `a`'s hand is slowest from `before` \[s\] before to `after` \[s\] after sample `i`: a
 /// person presses the gripper button while the hand is still arriving, the grasp happens where
 /// it stops. Speed over ±10 ms, first of equals.
 fn stillest_within(

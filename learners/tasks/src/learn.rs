@@ -38,7 +38,7 @@ pub enum ArmChoice {
 pub struct Recorded {
     /// The file.
     pub path: PathBuf,
-    /// Sample times from its start [s].
+    /// Sample times from its start \[s\].
     pub times: Vec<f64>,
     /// Joint angles per sample.
     pub joints: Vec<[f64; NUM_JOINTS]>,
@@ -94,10 +94,10 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
     Ok(out)
 }
 
-/// The longest gap between two samples of a demonstration [ticks]: a recorder that lost a
+/// The longest gap between two samples of a demonstration \[ticks\]: a recorder that lost a
 /// second of samples did not record one demonstration.
 pub const MAX_SAMPLE_GAP_TICKS: u64 = 1000;
-/// The longest demonstration [ticks]: 30 minutes.
+/// The longest demonstration \[ticks\]: 30 minutes.
 pub const MAX_DEMO_TICKS: u64 = 30 * 60 * 1000;
 
 /// Reads one demonstration (at least 3 samples of `/tactus/samples`, robot ticks increasing
@@ -222,7 +222,7 @@ pub struct Learned {
 }
 
 /// How the learned path compares with the simulated teacher's intended one, per arm: path
-/// RMSE and largest distance [m], and each grasp/release point's distance [m].
+/// RMSE and largest distance \[m\], and each grasp/release point's distance \[m\].
 pub fn teacher_quality(task_kind: Task, sides: &[Side], task: &LearnedTask) -> TeacherQuality {
     let path = TaskPath::of(task_kind);
     let changes = tactus_learners::lfd::gripper_changes(&task.layout, &task.trajectory);

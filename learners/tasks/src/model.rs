@@ -23,7 +23,7 @@ pub struct DemoMeta {
     pub source: Option<String>,
     /// Samples.
     pub samples: usize,
-    /// Length [s].
+    /// Length \[s\].
     pub duration_s: Option<f64>,
     /// Key-points found in it.
     pub keypoints: usize,
@@ -32,7 +32,7 @@ pub struct DemoMeta {
 /// A point the smoothing spline is pinned to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AnchorMeta {
-    /// When [s].
+    /// When \[s\].
     pub time_s: f64,
     /// The features there.
     pub value: Vec<f64>,
@@ -45,7 +45,7 @@ pub struct AnchorMeta {
 /// A gripper event of the learned task.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GripperEventMeta {
-    /// When [s].
+    /// When \[s\].
     pub time_s: f64,
     /// Which arm ("left", "right").
     pub arm: String,
@@ -56,7 +56,7 @@ pub struct GripperEventMeta {
 /// The learner's settings, as used.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SettingsMeta {
-    /// Key-point spacing along the path [m].
+    /// Key-point spacing along the path \[m\].
     pub keypoint_distance_m: f64,
     /// Weight of orientation against position.
     pub orientation_weight: f64,
@@ -82,10 +82,10 @@ pub struct EventError {
     /// What the teacher did there ("grasp", "release"); absent in replay reports.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intended: Option<String>,
-    /// When [s] (learned time); absent in replay reports.
+    /// When \[s\] (learned time); absent in replay reports.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_s: Option<f64>,
-    /// Distance to the teacher's point [m].
+    /// Distance to the teacher's point \[m\].
     pub error_m: f64,
 }
 
@@ -97,10 +97,10 @@ pub struct ArmQuality {
     /// False when the task does not use this arm (then nothing else is given).
     #[serde(default = "yes", skip_serializing_if = "is_true")]
     pub used_by_task: bool,
-    /// RMSE of the learned path to the intended one [m].
+    /// RMSE of the learned path to the intended one \[m\].
     #[serde(default)]
     pub path_rmse_m: f64,
-    /// Largest distance [m].
+    /// Largest distance \[m\].
     #[serde(default)]
     pub path_max_m: f64,
     /// Gripper events learned.
@@ -158,9 +158,9 @@ pub struct ModelMeta {
     pub arms: Vec<String>,
     /// The tool frame learned ("gripper").
     pub tool: String,
-    /// Rate of `trajectory.csv` [Hz].
+    /// Rate of `trajectory.csv` \[Hz\].
     pub rate_hz: f64,
-    /// Length of the learned trajectory [s].
+    /// Length of the learned trajectory \[s\].
     pub duration_s: f64,
     /// Rows of `trajectory.csv`.
     pub samples: usize,
@@ -343,7 +343,7 @@ pub struct ModelDir {
     pub meta: ModelMeta,
     /// The learned arms.
     pub arms: Vec<Side>,
-    /// `trajectory.csv`: time [s] per row.
+    /// `trajectory.csv`: time \[s\] per row.
     pub times: Vec<f64>,
     /// Per row, each learned hand's 8 features (position, quaternion w x y z, gripper).
     pub hands: Vec<Vec<f64>>,

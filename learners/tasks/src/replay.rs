@@ -28,7 +28,7 @@ use crate::{TaskError, hand_poses};
 /// How to replay.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayOptions {
-    /// Time between the waypoints sent to the interpolator [ms] (1 … 1000).
+    /// Time between the waypoints sent to the interpolator \[ms\] (1 … 1000).
     pub waypoint_ms: u64,
     /// Run this many times slower than demonstrated (default: as fast as the limits allow
     /// with 30 % to spare, never faster than demonstrated).
@@ -61,13 +61,13 @@ impl Default for ReplayOptions {
 pub struct VsIntended {
     /// The teacher's task.
     pub task: String,
-    /// RMSE of the executed gripper tip to the intended path [m].
+    /// RMSE of the executed gripper tip to the intended path \[m\].
     pub path_rmse_m: f64,
-    /// Largest distance [m].
+    /// Largest distance \[m\].
     pub path_max_m: f64,
     /// Whether the gripper moved as the task does, in order.
     pub events_in_order: bool,
-    /// Each grasp/release point's distance [m].
+    /// Each grasp/release point's distance \[m\].
     pub grasp_release: Vec<EventError>,
 }
 
@@ -78,9 +78,9 @@ pub struct ArmReplay {
     pub arm: String,
     /// Executed samples compared.
     pub samples: usize,
-    /// RMSE to the learned path at the same time [m].
+    /// RMSE to the learned path at the same time \[m\].
     pub vs_learned_same_time_rmse_m: f64,
-    /// RMSE to the learned path anywhere along it [m].
+    /// RMSE to the learned path anywhere along it \[m\].
     pub vs_learned_path_rmse_m: f64,
     /// Against the teacher's intended path (models learned from the simulated teacher).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -92,13 +92,13 @@ pub struct ArmReplay {
 pub struct ReplayReport {
     /// The model folder.
     pub model: String,
-    /// Learned duration [s].
+    /// Learned duration \[s\].
     pub duration_s: f64,
-    /// Waypoint spacing [ms].
+    /// Waypoint spacing \[ms\].
     pub waypoint_ms: u64,
     /// How much slower than learned it ran.
     pub slowdown: f64,
-    /// Executed duration [s].
+    /// Executed duration \[s\].
     pub executed_s: f64,
     /// Tick at which the learned trajectory started.
     pub start_tick: u64,
@@ -445,7 +445,7 @@ fn report_of(model_dir: &Path, waypoint_ms: u64, m: &ModelDir, exec: &Executed) 
     }
 }
 
-/// The lease of a replay's motion goals on a running stack [ticks]: if this process dies or
+/// The lease of a replay's motion goals on a running stack \[ticks\]: if this process dies or
 /// hangs for a second, the interpolator stops the arm within its limits.
 const REPLAY_LEASE_TICKS: u32 = 1000;
 
@@ -496,7 +496,7 @@ impl Lease {
     }
 }
 
-/// Ticks without a change after which a gripper counts as standing still [ms]: five of a
+/// Ticks without a change after which a gripper counts as standing still \[ms\]: five of a
 /// 100 Hz robot's state periods.
 const GRIPPER_STILL_TICKS: u64 = 50;
 

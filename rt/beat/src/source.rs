@@ -86,7 +86,7 @@ pub trait AudioSource {
     fn warnings(&self) -> Vec<String> {
         Vec::new()
     }
-    /// `CLOCK_MONOTONIC` [ns] at which audio time `audio_s` was (or will be) heard, for live
+    /// `CLOCK_MONOTONIC` \[ns\] at which audio time `audio_s` was (or will be) heard, for live
     /// sources; `None` for sources that are not tied to the wall clock.
     fn monotonic_ns_at(&self, _audio_s: f64) -> Option<u64> {
         None

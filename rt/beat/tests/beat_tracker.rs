@@ -136,7 +136,7 @@ fn after_a_tempo_step_the_beats_are_back_on_the_grid_within_two_seconds() {
     }
 }
 
-/// Median offset [ms] of the beats committed after 8 s from the nearest true beat (those
+/// Median offset \[ms\] of the beats committed after 8 s from the nearest true beat (those
 /// within 70 ms of one).
 fn median_offset_ms(truth: &[f64], beats: &[Beat]) -> f64 {
     let mut offsets: Vec<f64> = beats

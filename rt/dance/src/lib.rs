@@ -92,7 +92,7 @@ pub enum Music {
 pub enum DanceEvent<'a> {
     /// A move was chosen.
     Move(MoveEvent<'a>),
-    /// No beat prediction for this long [s] while dancing: the arms finish their move and
+    /// No beat prediction for this long \[s\] while dancing: the arms finish their move and
     /// hold (the music stopped, or the link to the tracker dropped).
     BeatsLost {
         /// Seconds since the last prediction.
@@ -100,7 +100,7 @@ pub enum DanceEvent<'a> {
     },
     /// Predictions came again after a gap; dancing resumes once the tempo holds.
     BeatsBack {
-        /// How long they were missing [s].
+        /// How long they were missing \[s\].
         gap_s: f64,
     },
     /// A remote tracker said its music ended: the last move lands and the dance ends.
@@ -354,7 +354,7 @@ fn first_sample(samples: &Sub<SampleTopic>) -> Result<JointSample, DanceError> {
 /// restarts its ticks is followed within 2 s.
 #[derive(Debug, Clone, Copy)]
 struct TickClock {
-    /// Least (stamp − tick·1 ms) [ns] in the window under way, and in the one before.
+    /// Least (stamp − tick·1 ms) \[ns\] in the window under way, and in the one before.
     current: i64,
     previous: i64,
     /// Samples seen in the window under way.

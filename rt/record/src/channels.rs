@@ -30,7 +30,7 @@ pub const TRANSFORMS_TOPIC: &str = "/tf";
 
 /// Predicted beats (JSON, [`BEAT_SCHEMA`]).
 pub const BEATS_TOPIC: &str = "/tactus/beats";
-/// JSON schema of [`BEATS_TOPIC`]: the committed beat's time and when it was said [s], the
+/// JSON schema of [`BEATS_TOPIC`]: the committed beat's time and when it was said \[s\], the
 /// tempo and the tracker's confidence. A recorded dance counts seconds from the audio's start;
 /// the live view counts them on the stack's clock.
 pub const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type":"number"},"emit_s":{"type":"number"},"bpm":{"type":"number"},"confidence":{"type":"number"},"index":{"type":"integer"}}}"#;
@@ -38,7 +38,7 @@ pub const BEAT_SCHEMA: &str = r#"{"type":"object","properties":{"beat_s":{"type"
 /// Dance moves and other timed target goals (JSON, [`MOVE_SCHEMA`]).
 pub const MOVES_TOPIC: &str = "/tactus/moves";
 /// JSON schema of [`MOVES_TOPIC`]: the beat a move was aimed at, when it arrived, and the
-/// landing error (arrival − beat) [ms]; a recorded dance names the poses (`from`, `to`), the
+/// landing error (arrival − beat) \[ms\]; a recorded dance names the poses (`from`, `to`), the
 /// live view gives the goal and its target angles.
 pub const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"goal_id":{"type":"integer"},"target":{"type":"array","items":{"type":"number"}},"beat_s":{"type":"number"},"bpm":{"type":"number"},"arrival_s":{"type":"number"},"landing_error_ms":{"type":"number"}}}"#;
 
@@ -46,7 +46,7 @@ pub const MOVE_SCHEMA: &str = r#"{"type":"object","properties":{"from":{"type":"
 pub const LOOP_TOPIC: &str = "/tactus/loop";
 /// JSON schema of [`LOOP_TOPIC`]: the process (`robot`, `sampler`, `interp`), the ticks of
 /// the window, the ticks it missed (overruns: a tick without its message), and its lateness
-/// [µs] (p50, max) against its own best tick; lateness is absent in lockstep, where there
+/// \[µs\] (p50, max) against its own best tick; lateness is absent in lockstep, where there
 /// is no wall clock.
 pub const LOOP_SCHEMA: &str = r#"{"type":"object","properties":{"process":{"type":"string"},"window_s":{"type":"number"},"ticks":{"type":"integer"},"missed_ticks":{"type":"integer"},"lateness_us_p50":{"type":"number"},"lateness_us_max":{"type":"number"}}}"#;
 

@@ -93,10 +93,10 @@ MSG: geometry_msgs/Quaternion\nfloat64 x\nfloat64 y\nfloat64 z\nfloat64 w\n";
 /// Schema name of [`SAMPLE_SCHEMA`].
 pub const SAMPLE_SCHEMA_NAME: &str = "tactus_msgs/msg/Sample";
 
-/// A hand pose: position [m] and unit quaternion (x, y, z, w) in `base`.
+/// A hand pose: position \[m\] and unit quaternion (x, y, z, w) in `base`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct HandPose {
-    /// Position [m].
+    /// Position \[m\].
     pub position: [f64; 3],
     /// Orientation as (x, y, z, w).
     pub orientation: [f64; 4],

@@ -2,7 +2,7 @@
 //!
 //! The network never touches the caller's (1 kHz) thread. A tokio runtime of its own receives
 //! every topic in one task, turns each message into a fixed-size [`Inbound`] and pushes it
-//! into a lock-free SPSC ring (`rtrb`); a writer thread pops [`Outbound`] commands from a
+//! into a lock-free SPSC ring (`rtrb`); a writer thread pops `Outbound` commands from a
 //! second ring and publishes them. The backend's methods only pop, push and unpark the writer
 //! (an atomic swap, and a futex wake only when the writer sleeps): no lock, no allocation, no
 //! socket. A stalled socket fills a ring, which the backend counts and reports; it never
@@ -76,7 +76,7 @@ pub struct IoCounters {
     pub commands_published: AtomicU64,
     /// Commands whose publishing failed.
     pub publish_errors: AtomicU64,
-    /// The longest time between two joint states [ns].
+    /// The longest time between two joint states \[ns\].
     pub max_state_gap_ns: AtomicU64,
 }
 
@@ -895,7 +895,7 @@ pub async fn keep_nodelay() {
 
 /// How the reader task judges what it reads.
 struct ReadRules {
-    /// States older than this are reported stopped [ns].
+    /// States older than this are reported stopped \[ns\].
     max_state_age_ns: u64,
     /// The cuffs and their buttons.
     cuffs: CuffInputs,

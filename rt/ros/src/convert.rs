@@ -15,7 +15,7 @@ pub fn joint_name(side: Side, j: usize) -> String {
 /// The 14 arm joints of one `/robot/joint_states` message, in tactus's order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmJoints {
-    /// Joint angles [rad].
+    /// Joint angles \[rad\].
     pub position: [f64; NUM_JOINTS],
     /// Joint velocities [rad/s] (zeros when the message has none).
     pub velocity: [f64; NUM_JOINTS],

@@ -48,7 +48,7 @@ pub mod topics {
     pub fn joint_command(side: Side) -> String {
         format!("/robot/limb/{side}/joint_command")
     }
-    /// An arm's command timeout [s] (latched).
+    /// An arm's command timeout \[s\] (latched).
     pub fn command_timeout(side: Side) -> String {
         format!("/robot/limb/{side}/joint_command_timeout")
     }
@@ -111,7 +111,7 @@ pub enum RosError {
     NoRobot {
         /// The master's URI.
         master: String,
-        /// How long it waited [s].
+        /// How long it waited \[s\].
         waited_s: f64,
     },
     /// Motors disabled, `--enable` not given.

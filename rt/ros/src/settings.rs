@@ -50,15 +50,15 @@ pub struct RosSettings {
     /// thesis's teacher used them: the upper (dash) button closes, the lower (circle) button
     /// opens. A person teaching by the cuff then records the grippers with the arm.
     pub gripper_buttons: bool,
-    /// `joint_command_timeout` sent to each arm [s]: after this long without commands the
+    /// `joint_command_timeout` sent to each arm \[s\]: after this long without commands the
     /// robot holds the arm itself (Baxter's default is 0.2 s).
     pub command_timeout_s: f64,
-    /// No joint of a command may be further than this from its measured angle [rad]: the
+    /// No joint of a command may be further than this from its measured angle \[rad\]: the
     /// last guard against a jump. The interpolator's command leads the measurement by the
     /// robot's tracking lag plus the state's age; at Baxter's fastest joint (4 rad/s) and a
     /// 30 ms-old state that is 0.12 rad, so 0.25 rad leaves room for position mode's lag.
     pub max_step_rad: f64,
-    /// How long to wait for the master, the robot's first states and enabling [s].
+    /// How long to wait for the master, the robot's first states and enabling \[s\].
     pub connect_timeout_s: f64,
 }
 

@@ -665,7 +665,7 @@ impl Follower {
     }
 }
 
-/// Largest joint change between `cmd` and where the robot stood [rad].
+/// Largest joint change between `cmd` and where the robot stood \[rad\].
 fn step_from(cmd: &JointCommand, robot: &[f64; NUM_JOINTS]) -> f64 {
     (0..NUM_JOINTS)
         .map(|i| (cmd.position[i] - robot[i]).abs())

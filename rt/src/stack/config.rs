@@ -29,7 +29,7 @@ pub struct RealtimeSettings {
     pub fifo: Option<i32>,
     /// Pin each loop to this CPU.
     pub cpu: Option<usize>,
-    /// Busy-wait this long before each deadline [µs].
+    /// Busy-wait this long before each deadline \[µs\].
     pub spin_us: u64,
 }
 
@@ -50,13 +50,13 @@ pub struct RobotSettings {
     pub ticks: Option<u64>,
     /// Lockstep: step only as far as clock grants allow (a test or conductor drives time).
     pub paused: bool,
-    /// A hardware robot's newest state may be this old [ms] before nothing is commanded (the
+    /// A hardware robot's newest state may be this old \[ms\] before nothing is commanded (the
     /// sample then carries [`tactus_ipc::fault::STATE_OLD`]). Baxter reports at 100 Hz, a
     /// state every 10 ms: 30 ms lets two late or lost states pass, and at Baxter's fastest
     /// joint speed (4 rad/s, the wrist) the arm moves at most 0.12 rad unseen.
     pub max_state_age_ms: f64,
     /// The robot process passes its backend no arm command farther than this from the measured
-    /// position [rad] (nor one beyond the limits, nor a jump after a stall): it holds that arm
+    /// position \[rad\] (nor one beyond the limits, nor a jump after a stall): it holds that arm
     /// and the next state says the command was refused ([`tactus_ipc::fault::COMMAND_REFUSED`]).
     /// 0.25 rad is well above what the interpolator's commands lead the arm by (millimetres
     /// while tracking) and well below what would hurt.
@@ -114,7 +114,7 @@ pub struct StackConfig {
     pub clock: StackClock,
     /// Real-time settings of every process.
     pub realtime: RealtimeSettings,
-    /// Lockstep: a process gives up when its input stops for this long [s] (a peer died).
+    /// Lockstep: a process gives up when its input stops for this long \[s\] (a peer died).
     pub watchdog_s: f64,
     /// Ticks without robot samples after which the interpolator stops commanding (fault).
     pub sample_timeout_ticks: u64,
@@ -141,7 +141,7 @@ impl Default for StackConfig {
     }
 }
 
-/// Each role's place on the shared 1 ms grid [µs]: the robot publishes, then the sampler
+/// Each role's place on the shared 1 ms grid \[µs\]: the robot publishes, then the sampler
 /// stamps, then the interpolator commands, within one period.
 const fn phase_us(role: Role) -> u64 {
     match role {

@@ -20,7 +20,7 @@ pub struct LoopStats {
     pub lateness: Summary,
     /// Time the loop body took.
     pub step: Summary,
-    /// Lateness histogram: (bucket floor [ns], count), non-empty buckets only.
+    /// Lateness histogram: (bucket floor \[ns\], count), non-empty buckets only.
     pub lateness_buckets: Vec<(u64, u64)>,
 }
 

@@ -34,7 +34,7 @@ pub fn stop_with_parent(command: &mut Command) {
 /// What the supervisor does when a process of the stack ends without being asked to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OnExit {
-    /// Start it again (at most [`MAX_RESTARTS`] times within [`RESTART_WINDOW`], waiting
+    /// Start it again (at most `MAX_RESTARTS` times within `RESTART_WINDOW`, waiting
     /// longer before each: 0.25 s, 0.5 s, 1 s), then stop the stack.
     Restart,
     /// Stop the whole stack (the arm holds by itself after the robot's command timeout).
@@ -270,7 +270,7 @@ impl Supervisor {
     }
 
     /// Stops every process still running: SIGTERM, then, for one that has not ended within
-    /// [`STOP_TIMEOUT`] (stopped with SIGSTOP, or hung), SIGKILL.
+    /// `STOP_TIMEOUT` (stopped with SIGSTOP, or hung), SIGKILL.
     pub fn stop(&mut self) {
         for p in &mut self.processes {
             p.restart_at = None;

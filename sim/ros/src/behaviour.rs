@@ -15,7 +15,7 @@ use tactus_sim::{SimBaxter, Tool};
 
 /// Baxter's default `set_speed_ratio`.
 pub const DEFAULT_SPEED_RATIO: f64 = 0.3;
-/// How long a gripper calibration takes [s].
+/// How long a gripper calibration takes \[s\].
 pub const CALIBRATION_S: f64 = 0.5;
 /// The electric grippers' end-effector ids (left, right).
 pub const GRIPPER_IDS: [u32; 2] = [65538, 65539];
@@ -25,7 +25,7 @@ pub const GRIPPER_IDS: [u32; 2] = [65538, 65539];
 pub enum Event {
     /// An arm's `joint_command`.
     Command(Side, bx::JointCommand),
-    /// An arm's `joint_command_timeout` [s].
+    /// An arm's `joint_command_timeout` \[s\].
     CommandTimeout(Side, f64),
     /// An arm's `set_speed_ratio`.
     SpeedRatio(Side, f64),

@@ -48,7 +48,7 @@ pub struct ServeOptions {
     pub state_rate_hz: f64,
     /// Start enabled (a real Baxter starts disabled).
     pub start_enabled: bool,
-    /// Stop after this long [s] (none: until SIGINT/SIGTERM).
+    /// Stop after this long \[s\] (none: until SIGINT/SIGTERM).
     pub duration_s: Option<f64>,
 }
 

@@ -20,14 +20,14 @@ use tactus_sim::{BaxterModel, Tool};
 /// monotonic time in the stamps) the view's start plus the tick in milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TimeBase {
-    /// Unix time minus monotonic time [ns].
+    /// Unix time minus monotonic time \[ns\].
     pub monotonic_to_unix_ns: i128,
-    /// Unix time of lockstep tick 0 [ns].
+    /// Unix time of lockstep tick 0 \[ns\].
     pub lockstep_origin_unix_ns: u64,
 }
 
 impl TimeBase {
-    /// The Unix time of `stamp` [ns].
+    /// The Unix time of `stamp` \[ns\].
     pub fn unix_ns(&self, stamp: &Stamp) -> u64 {
         if stamp.monotonic_ns > 0 {
             (stamp.monotonic_ns as i128 + self.monotonic_to_unix_ns).max(0) as u64
@@ -60,17 +60,17 @@ pub const LOOP_WINDOW_TICKS: u64 = 100;
 pub struct LoopReport {
     /// `robot`, `sampler` or `interp`.
     pub process: &'static str,
-    /// The window's length [s] on the tick clock.
+    /// The window's length \[s\] on the tick clock.
     pub window_s: f64,
     /// Ticks with a message in the window.
     pub ticks: u64,
     /// Ticks of the window without one (the loop did not run or its message was lost).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub missed_ticks: Option<u64>,
-    /// Median lateness against the process's best tick so far [µs] (real time only).
+    /// Median lateness against the process's best tick so far \[µs\] (real time only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lateness_us_p50: Option<f64>,
-    /// Largest lateness in the window [µs].
+    /// Largest lateness in the window \[µs\].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lateness_us_max: Option<f64>,
 }
@@ -165,11 +165,11 @@ impl LoopTiming {
 /// A beat as [`tactus_record::channels::BEAT_SCHEMA`] says, on the stack's clock.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BeatReport {
-    /// The committed beat [s].
+    /// The committed beat \[s\].
     pub beat_s: f64,
-    /// When the tracker said it [s].
+    /// When the tracker said it \[s\].
     pub emit_s: f64,
-    /// Tempo [BPM].
+    /// Tempo \[BPM\].
     pub bpm: f64,
     /// The tracker's confidence, 0 … 1.
     pub confidence: f64,
@@ -182,16 +182,16 @@ pub struct BeatReport {
 pub struct MoveReport {
     /// The sender's goal id.
     pub goal_id: u64,
-    /// Target angles [rad], left s0 … w2 then right (the arms it did not drive: 0).
+    /// Target angles \[rad\], left s0 … w2 then right (the arms it did not drive: 0).
     pub target: Vec<f64>,
-    /// The tick it was aimed at (a beat, for a dance) [s].
+    /// The tick it was aimed at (a beat, for a dance) \[s\].
     pub beat_s: f64,
-    /// The tempo when it arrived [BPM] (absent before any beat).
+    /// The tempo when it arrived \[BPM\] (absent before any beat).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bpm: Option<f64>,
-    /// When the interpolator said it arrived [s].
+    /// When the interpolator said it arrived \[s\].
     pub arrival_s: f64,
-    /// Arrival − aim [ms].
+    /// Arrival − aim \[ms\].
     pub landing_error_ms: f64,
 }
 
@@ -239,7 +239,7 @@ pub enum Outgoing {
         joint_state: Vec<u8>,
         /// Both hands and grippers in `base`.
         transforms: FrameTransforms,
-        /// The sample's Unix time [ns].
+        /// The sample's Unix time \[ns\].
         unix_ns: u64,
     },
     /// A beat.
