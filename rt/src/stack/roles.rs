@@ -532,8 +532,8 @@ pub fn run_interp(
             } else {
                 reports.flush(os::monotonic_ns(), was.0, was.1);
             }
-            let sample = samples.latest()?.or_else(|| first_sample.take());
-            first_sample = None;
+            // `take` empties it on the first tick, whether a newer sample came or not.
+            let sample = samples.latest()?.or(first_sample.take());
             batch.fill(&goals, interp.goal_room())?;
             let now = os::monotonic_ns();
             if let Some(s) = &sample
