@@ -64,7 +64,8 @@ def main():
                   f"vs aimed beat: median {ms(j['vs_aimed_beat']['median_ms'], 5)}")
     n = len(truth_err)
     print(f"POOLED {n} moves: median {percentile(truth_err, 50):.1f} ms, p95 {percentile(truth_err, 95):.1f} ms, "
-          f"max {max(truth_err, default=float('nan')):.1f} ms, within 50 ms {sum(x <= 50 for x in truth_err) / max(n, 1):.3f}; "
+          f"max {max(truth_err, default=float('nan')):.1f} ms, within 40 ms {sum(x <= 40 for x in truth_err) / max(n, 1):.3f}, "
+          f"within 50 ms {sum(x <= 50 for x in truth_err) / max(n, 1):.3f}; "
           f"vs aimed beat: median {percentile(aim_err, 50):.1f} ms, p95 {percentile(aim_err, 95):.1f} ms")
 
 

@@ -14,6 +14,11 @@ pub struct PhaseConfig {
     /// Tightness of the transition weighting (η): larger keeps beats closer to one period apart.
     pub tightness: f64,
     /// Tightness of the preference for the next beat one period after the last committed one.
+    /// Loose (2: within the quarter period either way the beat is looked for, the preference
+    /// falls by a tenth at most) lets the beat score place each beat where the onsets put
+    /// it, so a beat committed early or late does not carry on to the next: on recordings
+    /// (GTZAN, `real/`, the Frets on Fire songs, the MIDI songs) that is worth 0.002-0.016 in F
+    /// against 4, on generated music nothing is lost (README, "Beat tracker").
     pub expectation_tightness: f64,
 }
 
@@ -22,7 +27,7 @@ impl Default for PhaseConfig {
         Self {
             memory: 0.9,
             tightness: 5.0,
-            expectation_tightness: 4.0,
+            expectation_tightness: 2.0,
         }
     }
 }
