@@ -16,9 +16,10 @@ pub struct PhaseConfig {
     /// Tightness of the preference for the next beat one period after the last committed one.
     /// Loose (2: within the quarter period either way the beat is looked for, the preference
     /// falls by a tenth at most) lets the beat score place each beat where the onsets put
-    /// it, so a beat committed early or late does not carry on to the next: on recordings
-    /// (GTZAN, `real/`, the Frets on Fire songs, the MIDI songs) that is worth 0.002-0.016 in F
-    /// against 4, on generated music nothing is lost (README, "Beat tracker").
+    /// it, so a beat committed early or late does not carry on to the next. Against 4 that is
+    /// worth 0.002-0.016 in F on recordings (GTZAN, `real/`, the Frets on Fire songs, the MIDI
+    /// songs), small beside the tracker's own noise on hard clips, and nothing is lost on
+    /// generated music (README, "Beat tracker").
     pub expectation_tightness: f64,
 }
 
