@@ -14,12 +14,9 @@ pub struct PhaseConfig {
     /// Tightness of the transition weighting (η): larger keeps beats closer to one period apart.
     pub tightness: f64,
     /// Tightness of the preference for the next beat one period after the last committed one.
-    /// Loose (2: within the quarter period either way the beat is looked for, the preference
-    /// falls by a tenth at most) lets the beat score place each beat where the onsets put
-    /// it, so a beat committed early or late does not carry on to the next. Against 4 that is
-    /// worth 0.002-0.016 in F on recordings (GTZAN, `real/`, the Frets on Fire songs, the MIDI
-    /// songs), small beside the tracker's own noise on hard clips, and nothing is lost on
-    /// generated music (README, "Beat tracker").
+    /// Looser (2) lets the beat score place each beat where the onsets put it: slightly better
+    /// F on recordings, but the first seconds' beats come less evenly and the dance starts
+    /// later (README, "Beat tracker").
     pub expectation_tightness: f64,
 }
 
@@ -28,7 +25,7 @@ impl Default for PhaseConfig {
         Self {
             memory: 0.9,
             tightness: 5.0,
-            expectation_tightness: 2.0,
+            expectation_tightness: 4.0,
         }
     }
 }

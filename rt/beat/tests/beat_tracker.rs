@@ -2,7 +2,7 @@
 //! counts, beats committed ahead of time, a tempo change followed, strict causality, and bad
 //! input (silence, noise, NaN, very short input) handled without panics.
 
-use tactus_beat::{Beat, BeatTracker, FrameReport, PhaseConfig, TrackerConfig, TrackerEvent};
+use tactus_beat::{Beat, BeatTracker, FrameReport, TrackerConfig, TrackerEvent};
 
 mod common;
 use common::drums::{Noise, beat_times, f_measure, render, render_sixteenths};
@@ -192,42 +192,19 @@ fn a_beat_grid_half_a_beat_off_is_moved_onto_the_beats() {
         seconds_to_regain_the_grid(&truth, &beats, jump)
     };
     let moved = regained(TrackerConfig::default());
+    let stuck = regained(TrackerConfig {
+        offbeat_ratio: 0.0,
+        ..TrackerConfig::default()
+    });
+    eprintln!("back on the beats {moved:.2} s after the jump ({stuck:.2} s without the check)");
     assert!(
         moved <= 5.0,
         "a beat {moved:.2} s after the jump is off the grid"
     );
-    // The loose default expectation lets the beat score drift back by itself, slowly; with a
-    // tight one only the off-beat check moves the grid.
-    let tight = TrackerConfig {
-        phase: tight_expectation(),
-        ..TrackerConfig::default()
-    };
-    let moved_tight = regained(tight.clone());
-    let stuck = regained(TrackerConfig {
-        offbeat_ratio: 0.0,
-        ..tight
-    });
-    eprintln!(
-        "back on the beats {moved:.2} s after the jump; with a tight expectation {moved_tight:.2} \
-         s, and {stuck:.2} s without the check"
-    );
     assert!(
-        moved_tight <= 5.0,
-        "tight expectation: a beat {moved_tight:.2} s after the jump is off the grid"
-    );
-    assert!(
-        stuck > moved_tight + 2.0,
+        stuck > moved + 2.0,
         "without the check: {stuck:.2} s; the test shows nothing"
     );
-}
-
-/// Phase settings that hold the next beat near one period after the last (the default before
-/// the beat score was given the say), under which a grid off the beats stays there.
-fn tight_expectation() -> PhaseConfig {
-    PhaseConfig {
-        expectation_tightness: 4.0,
-        ..PhaseConfig::default()
-    }
 }
 
 #[test]
@@ -250,20 +227,10 @@ fn a_beat_grid_a_quarter_beat_off_is_moved_onto_the_beats() {
             let locked = f_measure(&truth_before, &before, 3.0);
             (locked, f_measure(&truth, &estimate, jump + 7.0))
         };
-        let (_, moved_default) = scores(TrackerConfig::default());
-        assert!(
-            moved_default >= 0.9,
-            "shifted {shift:+.3} s: F {moved_default:.2} from 7 s after, off the grid"
-        );
-        // With a tight expectation only the off-beat check moves the grid.
-        let tight = TrackerConfig {
-            phase: tight_expectation(),
-            ..TrackerConfig::default()
-        };
-        let (locked, moved) = scores(tight.clone());
+        let (locked, moved) = scores(TrackerConfig::default());
         let (locked_without, stuck) = scores(TrackerConfig {
             offbeat_ratio: 0.0,
-            ..tight
+            ..TrackerConfig::default()
         });
         eprintln!(
             "shifted {shift:+.3} s: F {moved:.2} from 7 s after ({stuck:.2} without the check)"
