@@ -5,7 +5,7 @@
 //! `cargo bench -p tactus-rt --bench interp_worst_tick`
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
-use tactus_ipc::{JointSample, TrajectoryGoal};
+use tactus_ipc::TrajectoryGoal;
 use tactus_rt::{Interpolator, MAX_SOLVES_PER_TICK};
 
 #[path = "../tests/common/baxter.rs"]
@@ -15,10 +15,7 @@ mod samples;
 #[path = "../tests/common/worst_tick.rs"]
 mod worst_tick;
 
-/// The robot at rest at the neutral pose, tick `tick`.
-fn sample(tick: u64) -> JointSample {
-    samples::sample(tick, samples::neutral14())
-}
+use samples::at_rest as sample;
 
 fn goals() -> Vec<TrajectoryGoal> {
     worst_tick::worst_tick_goals()

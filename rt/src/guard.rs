@@ -628,7 +628,7 @@ mod with_the_interpolator {
     use tactus_sim::poses::named_pose;
     use tactus_sim::{BaxterModel, NEUTRAL, RobotConfig};
 
-    /// The robot's sample of tick `t`: the arms at `q` (perfect tracking).
+    // The robot's sample of tick `t`: the arms at `q` (perfect tracking).
     use crate::test_samples::sample as sample_at;
 
     /// The guard's verdict on the left arm of `cmd`, sent at tick `t`: it must pass.

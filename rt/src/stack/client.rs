@@ -190,12 +190,7 @@ mod tests {
     use crate::stack::GoalBatch;
     use crate::{InterpConfig, Interpolator};
 
-    use crate::test_samples as samples;
-
-    /// The robot at rest at the neutral pose, tick `tick`.
-    fn sample(tick: u64) -> JointSample {
-        samples::sample(tick, samples::neutral14())
-    }
+    use crate::test_samples::at_rest as sample;
 
     /// The goals waiting in `sub`, polled for up to 10 s until one is there; meanwhile
     /// `samples` hands its newest sample to a client that joins.

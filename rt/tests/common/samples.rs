@@ -22,3 +22,8 @@ pub fn sample(tick: u64, q: [f64; NUM_JOINTS]) -> JointSample {
         ..JointSample::default()
     }
 }
+
+/// The robot at rest at the neutral pose, tick `tick`.
+pub fn at_rest(tick: u64) -> JointSample {
+    sample(tick, neutral14())
+}
