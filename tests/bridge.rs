@@ -8,6 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use tactus_bridge::sequence::SequenceStamp;
 use tactus_bridge::{schema_of, wire};
 use tactus_ipc::bus::{BeatTopic, GoalTopic, StatusTopic};
 use tactus_ipc::clock::monotonic_ns;
@@ -523,22 +524,29 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
     assert_eq!(remote.as_slice(), tail, "statuses changed on the way");
 
     // Samples at 100 Hz: every tenth tick, each equal to the sampler's sample of that tick.
+    // Zenoh may drop samples when the link is congested (the lockstep stack runs faster than
+    // real time), but every one the bridge numbered is the next tenth tick: a missing sample
+    // is a missing number, never a skipped or repeated tick.
     let by_tick: std::collections::HashMap<u64, JointSample> = driver
         .run
         .samples
         .iter()
         .map(|s| (s.robot.tick, *s))
         .collect();
-    let mut remote_samples: Vec<JointSample> = Vec::new();
+    let mut remote_samples: Vec<(SequenceStamp, JointSample)> = Vec::new();
     let start = Instant::now();
     while remote_samples
         .last()
-        .is_none_or(|s| s.robot.tick < at + 2000)
+        .is_none_or(|(_, s)| s.robot.tick < at + 2000)
         && start.elapsed() < Duration::from_secs(20)
     {
         while let Some(s) = samples.try_recv().unwrap() {
-            remote_samples
-                .push(wire::decode(&s.payload().to_bytes(), schema_of(&s).as_deref()).unwrap());
+            let stamp = s
+                .attachment()
+                .and_then(|a| SequenceStamp::from_bytes(&a.to_bytes()))
+                .expect("the bridge numbers every sample");
+            let sample = wire::decode(&s.payload().to_bytes(), schema_of(&s).as_deref()).unwrap();
+            remote_samples.push((stamp, sample));
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -547,17 +555,17 @@ fn goals_come_in_and_statuses_and_samples_go_out_of_a_real_stack() {
         "{} samples",
         remote_samples.len()
     );
-    for pair in remote_samples.windows(2) {
+    let (first_stamp, first) = remote_samples[0];
+    for (stamp, s) in &remote_samples {
+        assert_eq!(stamp.sender, first_stamp.sender, "one sender");
         assert_eq!(
-            pair[1].robot.tick,
-            pair[0].robot.tick + 10,
-            "the 10-tick grid"
+            s.robot.tick - first.robot.tick,
+            10 * (stamp.seq - first_stamp.seq),
+            "the 10-tick grid, numbered"
         );
-    }
-    for s in &remote_samples {
-        assert_eq!(s.robot.tick % 10, 0);
         assert_eq!(Some(s), by_tick.get(&s.robot.tick), "tick {}", s.robot.tick);
     }
+    assert_eq!(first.robot.tick % 10, 0);
     session.close().wait().unwrap();
 }
 

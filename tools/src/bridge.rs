@@ -48,8 +48,9 @@ pub struct BridgeCmd {
     #[arg(long, value_name = "S", value_parser = crate::args::seconds)]
     pub duration: Option<f64>,
     /// How it joins Zenoh (`--zenoh-listen`, `--zenoh-connect`, `--zenoh-config`), and
-    /// `--zenoh-status FILE`: its figures (per route: forwarded, refused, stale; per peer: link,
-    /// clock offset and its error bound), written four times a second and at the end.
+    /// `--zenoh-status FILE`: its figures (per route: forwarded, refused, stale, lost on the
+    /// way; per peer: link, clock offset and its error bound), written four times a second and
+    /// at the end.
     #[command(flatten)]
     pub zenoh: crate::zenoh_link::ZenohArgs,
 }

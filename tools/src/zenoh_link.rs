@@ -163,7 +163,7 @@ pub fn say_stats(who: &str, stats: &BridgeStats) {
     for r in &stats.routes {
         eprintln!(
             "tactus {who}: zenoh: {}: {} forwarded, {} left out by rate, {} refused, {} stale \
-             (never acted on){}{}",
+             (never acted on){}{}{}",
             r.route,
             r.forwarded,
             r.rate_skipped,
@@ -174,6 +174,14 @@ pub fn say_stats(who: &str, stats: &BridgeStats) {
                     ", {} dropped unread (the bridge fell {} messages behind)",
                     r.overflowed,
                     tactus_bridge::bridge::IN_QUEUE
+                )
+            } else {
+                String::new()
+            },
+            if r.lost > 0 {
+                format!(
+                    ", {} lost on the way (numbered by their sender, never arrived)",
+                    r.lost
                 )
             } else {
                 String::new()

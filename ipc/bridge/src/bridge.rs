@@ -34,6 +34,7 @@ use crate::route::{
     Direction, RateGate, Route, RouteError, Service, alive_key, check_routes, check_stack_name,
     clock_key,
 };
+use crate::sequence::{LossCounter, SequenceStamp, Stamper};
 use crate::wire::{self, WireMessage};
 
 /// Zenoh's error type.
@@ -180,6 +181,10 @@ pub struct RouteStats {
     /// bridge's loop stalled); the newest are kept, and Zenoh is never held up by a slow
     /// bridge.
     pub overflowed: u64,
+    /// In-routes: messages their sender numbered that never arrived (dropped by Zenoh on
+    /// congestion, which samples allow, or sent while the link was down); see
+    /// [`crate::sequence`].
+    pub lost: u64,
 }
 
 impl RouteStats {
@@ -604,7 +609,8 @@ trait Forward {
 
 /// How a service's messages travel over Zenoh: beats, goals and statuses are few and must all
 /// arrive (blocking congestion control, high priority); samples are many and a late one is
-/// worth less than the next (dropped on congestion; a receiver counts the loss by sequence).
+/// worth less than the next (dropped on congestion; the receiving bridge counts the loss by
+/// [`crate::sequence`]).
 fn qos(service: Service) -> (CongestionControl, Priority) {
     match service {
         Service::Beats | Service::Goals => (CongestionControl::Block, Priority::RealTime),
@@ -633,6 +639,7 @@ where
 {
     local: Sub<T>,
     publisher: Publisher<'static>,
+    stamper: Stamper,
     gate: RateGate,
     stats: RouteStats,
 }
@@ -659,6 +666,7 @@ where
     Ok(Box::new(OutRoute::<T> {
         local: bus.subscriber::<T>()?,
         publisher,
+        stamper: Stamper::new(),
         gate: RateGate::new(route.max_rate_hz),
         stats: RouteStats::named(describe),
     }))
@@ -687,6 +695,7 @@ where
             msg.map_times(&|t| ctx.host.to_host(t));
             self.publisher
                 .put(wire::encode(&msg).to_vec())
+                .attachment(self.stamper.next_stamp().to_bytes().to_vec())
                 .wait()
                 .map_err(zenoh_err(format!(
                     "sending on {}",
@@ -710,6 +719,7 @@ where
     peer: Option<String>,
     inbox: Arc<ArrayQueue<Sample>>,
     overflowed: Arc<AtomicU64>,
+    lost: Arc<AtomicU64>,
     _remote: Subscriber<()>,
     local: Pub<T>,
     gate: RateGate,
@@ -730,10 +740,21 @@ where
     let local = bus.publisher::<T>()?;
     let inbox = Arc::new(ArrayQueue::new(IN_QUEUE));
     let overflowed = Arc::new(AtomicU64::new(0));
+    let lost = Arc::new(AtomicU64::new(0));
     let (queue, dropped, bell) = (inbox.clone(), overflowed.clone(), doorbell.clone());
+    // Counted as messages arrive, before the inbox, so the bridge's own overflow is not
+    // taken for loss on the way.
+    let (losses, missed) = (Mutex::new(LossCounter::new()), lost.clone());
     let remote = session
         .declare_subscriber(key.clone())
         .callback(move |sample: Sample| {
+            if let Some(stamp) = sample
+                .attachment()
+                .and_then(|a| SequenceStamp::from_bytes(&a.to_bytes()))
+            {
+                let mut losses = losses.lock().unwrap_or_else(|p| p.into_inner());
+                missed.fetch_add(losses.heard(stamp), Ordering::Relaxed);
+            }
             if queue.force_push(sample).is_some() {
                 dropped.fetch_add(1, Ordering::Relaxed);
             }
@@ -745,6 +766,7 @@ where
         peer: route.peer.clone(),
         inbox,
         overflowed,
+        lost,
         _remote: remote,
         local,
         gate: RateGate::new(route.max_rate_hz),
@@ -801,6 +823,7 @@ where
     fn stats(&self) -> RouteStats {
         RouteStats {
             overflowed: self.overflowed.load(Ordering::Relaxed),
+            lost: self.lost.load(Ordering::Relaxed),
             ..self.stats.clone()
         }
     }
@@ -824,15 +847,15 @@ mod tests {
             .port()
     }
 
-    /// A bridge whose loop does not run while messages pour in holds the newest
-    /// [`IN_QUEUE`] and counts the rest, and Zenoh is not held up meanwhile: every put of a
-    /// sender that waits on congestion returns.
-    #[test]
-    fn a_stalled_bridge_keeps_the_newest_messages_and_counts_the_dropped() {
-        let stack = format!("ut-inbox-{}", std::process::id());
+    /// A bridge taking goals in, the stack's side of it, and a sender of the test's own
+    /// (peer, no scouting) connected to it, its publisher matched.
+    fn goal_bridge_and_sender(
+        name: &str,
+    ) -> (Bridge, Sub<GoalTopic>, zenoh::Session, Publisher<'static>) {
+        let stack = format!("ut-{name}-{}", std::process::id());
         let port = free_port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let mut bridge = Bridge::start(BridgeConfig {
+        let bridge = Bridge::start(BridgeConfig {
             stack: stack.clone(),
             prefix: stack.clone(),
             routes: vec![Route::parse("goals", Direction::In).unwrap()],
@@ -846,8 +869,6 @@ mod tests {
         .unwrap();
         let bus = Bus::new(&stack, "ut-interp").unwrap();
         let arrived = bus.subscriber::<GoalTopic>().unwrap();
-
-        // A sender of the bridge's own making: peer, no scouting, connected to it.
         let config = ZenohSettings {
             listen: vec!["tcp/127.0.0.1:0".to_string()],
             connect: vec![endpoint],
@@ -870,14 +891,13 @@ mod tests {
             );
             std::thread::sleep(Duration::from_millis(1));
         }
-        let sent = IN_QUEUE as u64 + 1000;
-        for id in 1..=sent {
-            let goal = TrajectoryGoal::target(id, Side::Left, [0.0; 7], 1000);
-            publisher.put(wire::encode(&goal).to_vec()).wait().unwrap();
-        }
-        let dropped = sent - IN_QUEUE as u64;
+        (bridge, arrived, sender, publisher)
+    }
+
+    /// Waits up to 20 s for the bridge's first route to reach `done`.
+    fn route_reaches(bridge: &Bridge, done: impl Fn(&RouteStats) -> bool) {
         let start = Instant::now();
-        while bridge.stats().routes[0].overflowed < dropped {
+        while !done(&bridge.stats().routes[0]) {
             assert!(
                 start.elapsed() < Duration::from_secs(20),
                 "{:?}",
@@ -885,6 +905,21 @@ mod tests {
             );
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+
+    /// A bridge whose loop does not run while messages pour in holds the newest
+    /// [`IN_QUEUE`] and counts the rest, and Zenoh is not held up meanwhile: every put of a
+    /// sender that waits on congestion returns.
+    #[test]
+    fn a_stalled_bridge_keeps_the_newest_messages_and_counts_the_dropped() {
+        let (mut bridge, arrived, sender, publisher) = goal_bridge_and_sender("inbox");
+        let sent = IN_QUEUE as u64 + 1000;
+        for id in 1..=sent {
+            let goal = TrajectoryGoal::target(id, Side::Left, [0.0; 7], 1000);
+            publisher.put(wire::encode(&goal).to_vec()).wait().unwrap();
+        }
+        let dropped = sent - IN_QUEUE as u64;
+        route_reaches(&bridge, |r| r.overflowed >= dropped);
         assert_eq!(bridge.poll().unwrap(), IN_QUEUE);
         let stats = bridge.stats().routes[0].clone();
         assert_eq!(
@@ -893,6 +928,39 @@ mod tests {
         );
         // The newest came through: the last the stack got is the last sent.
         assert_eq!(arrived.latest().unwrap().map(|g| g.goal_id), Some(sent));
+        // A sender that stamps nothing (a program of its own) is not taken for a lossy one.
+        assert_eq!(stats.lost, 0);
+        sender.close().wait().unwrap();
+        bridge.close().unwrap();
+    }
+
+    /// Numbers a sender skipped are counted as lost on the way, apart from the bridge's own
+    /// overflow; what did arrive is forwarded as ever.
+    #[test]
+    fn numbers_a_sender_skipped_are_counted_lost() {
+        let (mut bridge, arrived, sender, publisher) = goal_bridge_and_sender("lost");
+        let mut stamper = Stamper::new();
+        let mut stamps: Vec<SequenceStamp> = (0..10).map(|_| stamper.next_stamp()).collect();
+        // Numbers 2, 3 and 7 went missing on the way.
+        stamps.retain(|s| ![2, 3, 7].contains(&s.seq));
+        for (id, stamp) in (1..).zip(&stamps) {
+            let goal = TrajectoryGoal::target(id, Side::Left, [0.0; 7], 1000);
+            publisher
+                .put(wire::encode(&goal).to_vec())
+                .attachment(stamp.to_bytes().to_vec())
+                .wait()
+                .unwrap();
+        }
+        let mut forwarded = 0;
+        let start = Instant::now();
+        while forwarded < stamps.len() {
+            assert!(start.elapsed() < Duration::from_secs(20), "{forwarded}");
+            forwarded += bridge.poll().unwrap();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let stats = bridge.stats().routes[0].clone();
+        assert_eq!((stats.forwarded, stats.lost, stats.overflowed), (7, 3, 0));
+        assert_eq!(arrived.latest().unwrap().map(|g| g.goal_id), Some(7));
         sender.close().wait().unwrap();
         bridge.close().unwrap();
     }

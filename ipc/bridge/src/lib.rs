@@ -8,6 +8,7 @@
 //! - [`wire`]: the messages' wire form (their own `Pod` bytes with a schema naming type,
 //!   version and byte order; anything else is refused by name);
 //! - [`clock`]: the NTP-style clock offset between hosts, from request/response exchanges;
+//! - [`sequence`]: every message out numbered, so an in-route counts what never arrived;
 //! - [`identity`]: goals keep their sender's identity across bridges (wire ids for goals out,
 //!   their statuses given back to their senders);
 //! - [`bridge`]: the driver (one Zenoh session, the routes, the clock service).
@@ -16,6 +17,7 @@ pub mod bridge;
 pub mod clock;
 pub mod identity;
 pub mod route;
+pub mod sequence;
 pub mod wire;
 
 pub use bridge::{
