@@ -217,9 +217,7 @@ pub fn replay(
         phase_start: None,
         settled_since: None,
         next_chunk: 0,
-        start_id: 0,
-        start_sent: 0,
-        start_heard: false,
+        start: StartMove::default(),
         events_sent: 0,
         last_gripper: None,
         gripper_motion: [None; 2],
@@ -297,7 +295,7 @@ pub fn replay(
                     goals_out.send(&keep)?;
                 }
                 while let Some(status) = statuses.next()? {
-                    if status.is_restart() && schedule.start_heard {
+                    if status.is_restart() && schedule.start.heard {
                         return Err(TaskError::Replay(format!(
                             "the interpolator of stack {prefix:?} restarted mid-replay (see \
                              `tactus up`'s output): the goals it had were lost and the arm \
@@ -500,6 +498,56 @@ impl Lease {
 /// 100 Hz robot's state periods.
 const GRIPPER_STILL_TICKS: u64 = 50;
 
+/// Ticks after which the move to the start posture is sent again while unanswered (200 ms).
+const START_RESEND_TICKS: u64 = 200;
+
+/// The move to the learned start posture, sent again every [`START_RESEND_TICKS`] until the
+/// interpolator answers for it (over iceoryx2 a message sent before the connection is made is
+/// lost, and a stack just started refuses goals until its first robot sample).
+#[derive(Debug, Default)]
+struct StartMove {
+    /// Its goal id (0 until sent).
+    id: u64,
+    /// The tick it was last sent at.
+    sent_tick: Option<u64>,
+    /// Whether the interpolator answered for it (any status but a "no sample yet" refusal).
+    heard: bool,
+    /// The interpolator's reason, when it refused or aborted the move for good.
+    refused: Option<String>,
+}
+
+impl StartMove {
+    /// Whether to send it (again) at `tick`.
+    fn due(&self, tick: u64) -> bool {
+        !self.heard
+            && self
+                .sent_tick
+                .is_none_or(|sent| tick >= sent + START_RESEND_TICKS)
+    }
+
+    /// Takes a status of the interpolator; `false` for a refusal of this move that is not
+    /// final (no robot sample yet: sent again when due), which is no answer and no rejection.
+    fn status(&mut self, status: &tactus_ipc::GoalStatus) -> bool {
+        if self.id == 0 || status.goal_id != self.id {
+            return true;
+        }
+        let state = status.goal_state();
+        let reason = tactus_ipc::GoalReason::from_u16(status.reason);
+        if state == tactus_ipc::GoalState::Rejected && reason == tactus_ipc::GoalReason::NoSampleYet
+        {
+            return false;
+        }
+        self.heard = true;
+        if state == tactus_ipc::GoalState::Rejected
+            || (state == tactus_ipc::GoalState::Aborted
+                && reason != tactus_ipc::GoalReason::Replaced)
+        {
+            self.refused = Some(format!("goal {}: {}", status.goal_id, status.text()));
+        }
+        true
+    }
+}
+
 /// What to send when: the move to the start posture, then the learned trajectory as timed
 /// waypoint goals renewed half-way and the gripper events as gripper goals, all keyed to the
 /// robot's ticks, so the same schedule drives the in-process sim and a running stack.
@@ -515,9 +563,7 @@ struct Schedule<'a> {
     phase_start: Option<u64>,
     settled_since: Option<u64>,
     next_chunk: u64,
-    start_id: u64,
-    start_sent: u64,
-    start_heard: bool,
+    start: StartMove,
     events_sent: usize,
     last_gripper: Option<[f64; 2]>,
     /// Per gripper: the tick of its last change of opening, and whether it was closing.
@@ -544,20 +590,23 @@ impl Schedule<'_> {
         let start = self.m.joints[0];
         let mut goals = Vec::new();
         let Some(t0) = self.phase_start else {
-            // The move to the start posture, sent again every 200 ms until the interpolator
-            // answers (over iceoryx2 a message sent before the connection is made is lost).
-            if !self.start_heard && (tick == first || tick >= self.start_sent + 200) {
+            if let Some(why) = &self.start.refused {
+                return Err(TaskError::Replay(format!(
+                    "the interpolator refused the move to the learned start posture: {why}"
+                )));
+            }
+            if self.start.due(tick) {
                 if tick == first {
-                    self.start_id = self.next_id();
+                    self.start.id = self.next_id();
                 }
-                let mut g = TrajectoryGoal::empty(GoalKind::Target, self.start_id);
+                let mut g = TrajectoryGoal::empty(GoalKind::Target, self.start.id);
                 for side in Side::BOTH {
                     let o = side.joint_offset();
                     // In the future even after the trip over the bus; the limits make it late.
                     g.add_target(side, std::array::from_fn(|j| start[o + j]), tick + 100);
                 }
                 goals.push(g);
-                self.start_sent = tick;
+                self.start.sent_tick = Some(tick);
                 return Ok((goals, false));
             }
             let close = (0..NUM_JOINTS)
@@ -653,8 +702,8 @@ impl Schedule<'_> {
     /// Notes a status of the interpolator (rejections and aborts other than replacement, and
     /// motions taken up again).
     fn status(&mut self, status: &tactus_ipc::GoalStatus) {
-        if status.goal_id == self.start_id {
-            self.start_heard = true;
+        if !self.start.status(status) {
+            return;
         }
         let replaced = status.reason == tactus_ipc::GoalReason::Replaced as u16;
         if status.state == tactus_ipc::GoalState::Rejected as u8
@@ -668,5 +717,82 @@ impl Schedule<'_> {
                 .disturbances
                 .push(format!("goal {}: {}", status.goal_id, status.text()));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tactus_ipc::{GoalReason, GoalState, GoalStatus, Stamp};
+
+    fn status(id: u64, state: GoalState, reason: GoalReason, text: &str) -> GoalStatus {
+        GoalStatus::new(id, state, reason, Stamp::default(), text)
+    }
+
+    /// The start move sent at tick 0 as goal 2.
+    fn sent() -> StartMove {
+        let mut start = StartMove::default();
+        assert!(start.due(0));
+        start.id = 2;
+        start.sent_tick = Some(0);
+        start
+    }
+
+    #[test]
+    fn the_start_move_is_sent_again_until_answered_and_a_no_sample_refusal_is_no_answer() {
+        let mut start = sent();
+        assert!(!start.due(199));
+        assert!(start.due(200));
+        // A stack just started refuses it for want of a robot sample: sent again when due,
+        // not listed as a rejection, not a refusal for good.
+        let early = status(
+            2,
+            GoalState::Rejected,
+            GoalReason::NoSampleYet,
+            "no sample yet",
+        );
+        assert!(!start.status(&early));
+        assert!(start.due(200));
+        assert_eq!(start.refused, None);
+        start.sent_tick = Some(200);
+        // Another goal's status says nothing of it.
+        assert!(start.status(&status(3, GoalState::Active, GoalReason::None, "moving")));
+        assert!(start.due(400));
+        assert!(start.status(&status(2, GoalState::Active, GoalReason::None, "moving")));
+        assert!(!start.due(400));
+        assert_eq!(start.refused, None);
+        // A copy sent before the answer replacing the first is no refusal either.
+        assert!(start.status(&status(
+            2,
+            GoalState::Aborted,
+            GoalReason::Replaced,
+            "replaced"
+        )));
+        assert_eq!(start.refused, None);
+    }
+
+    #[test]
+    fn a_start_move_refused_for_good_is_named_at_once() {
+        let mut start = sent();
+        let refusal = status(
+            2,
+            GoalState::Rejected,
+            GoalReason::RobotNotReady,
+            "the robot is disabled",
+        );
+        assert!(start.status(&refusal));
+        assert!(!start.due(1000), "not sent again");
+        assert_eq!(
+            start.refused.as_deref(),
+            Some("goal 2: the robot is disabled")
+        );
+        let mut aborted = sent();
+        aborted.status(&status(
+            2,
+            GoalState::Aborted,
+            GoalReason::SamplesStale,
+            "samples stopped",
+        ));
+        assert_eq!(aborted.refused.as_deref(), Some("goal 2: samples stopped"));
     }
 }
