@@ -203,11 +203,16 @@ fn the_beat_tracker_allocates_nothing_per_hop() {
         phase_onsets: PhaseOnsets::Net,
         ..TrackerConfig::default()
     };
+    let capped = TrackerConfig {
+        onset_cap: 3.0,
+        ..TrackerConfig::default()
+    };
     let runs = [
         (44_100u32, 2usize, TrackerConfig::default()),
         (22_050, 1, TrackerConfig::default()),
         (48_000, 1, TrackerConfig::default()),
         (44_100, 2, net),
+        (22_050, 1, capped),
     ];
     for (rate, channels, config) in runs {
         let phase = config.phase_onsets;

@@ -19,8 +19,8 @@ mod tracker;
 
 pub use beat_net::{BEAT_NET_INPUTS, BeatNet};
 pub use onset::{
-    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BAND_EDGES_HZ, ONSET_BANDS, OnsetDetector,
-    OnsetFrame,
+    ANALYSIS_RATE, CAP_PEAKS, FRAME_LEN, FRAME_RATE, HOP, ONSET_BAND_EDGES_HZ, ONSET_BANDS,
+    OnsetCap, OnsetDetector, OnsetFrame,
 };
 pub use phase::{BeatScore, PhaseConfig};
 pub use tempo::{FEATURE_NAMES, FEATURES, Likelihood, TempoConfig, TempoEstimate, TempoEstimator};

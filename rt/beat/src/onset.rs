@@ -303,8 +303,104 @@ fn filter_bank() -> Vec<Band> {
         .collect()
 }
 
+/// Onset peaks whose heights [`OnsetCap`] remembers.
+pub const CAP_PEAKS: usize = 32;
+/// Peaks held before [`OnsetCap`] caps anything.
+const CAP_MIN_PEAKS: usize = 8;
+/// The quantile of the remembered peak heights the cap is a multiple of.
+const CAP_QUANTILE: f64 = 0.9;
+
+/// Caps a lone transient far louder than the music (a door, a dropped glass, a knock on the
+/// microphone) at a multiple of the recent onset peaks' 90th percentile, so that one frame
+/// cannot hold the beat score for many beats. Causal (the cap comes from peaks already heard)
+/// and allocation-free.
+#[derive(Clone, Debug)]
+pub struct OnsetCap {
+    multiple: f32,
+    peaks: [f32; CAP_PEAKS],
+    count: usize,
+    previous: [f32; 2],
+    cap: f32,
+}
+
+impl OnsetCap {
+    /// A cap at `multiple` times the recent peaks' 90th percentile; 0 caps nothing.
+    pub fn new(multiple: f32) -> OnsetCap {
+        OnsetCap {
+            multiple,
+            peaks: [0.0; CAP_PEAKS],
+            count: 0,
+            previous: [0.0; 2],
+            cap: f32::INFINITY,
+        }
+    }
+
+    /// The next frame's onset strength, capped; a peak of the uncapped strength (at the frame
+    /// before) is remembered first.
+    pub fn apply(&mut self, strength: f32) -> f32 {
+        if self.multiple <= 0.0 {
+            return strength;
+        }
+        let [before, last] = self.previous;
+        if last > before && last >= strength && last > 0.0 {
+            self.peaks[self.count % CAP_PEAKS] = last;
+            self.count += 1;
+            let held = self.count.min(CAP_PEAKS);
+            if held >= CAP_MIN_PEAKS {
+                let mut sorted = self.peaks;
+                let sorted = &mut sorted[..held];
+                sorted.sort_unstable_by(f32::total_cmp);
+                let at = ((held as f64 * CAP_QUANTILE) as usize).min(held - 1);
+                self.cap = self.multiple * sorted[at];
+            }
+        }
+        self.previous = [last, strength];
+        strength.min(self.cap)
+    }
+}
+
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_lone_transient_is_capped_and_the_music_is_not() {
+        let mut cap = OnsetCap::new(2.0);
+        // Music: a peak every 10 frames, heights 1 to 1.9, silence between.
+        let music = |n: usize| {
+            if n.is_multiple_of(10) {
+                1.0 + (n / 10 % 10) as f32 * 0.1
+            } else {
+                0.0
+            }
+        };
+        for n in 0..400 {
+            assert_eq!(cap.apply(music(n)), music(n), "frame {n}");
+        }
+        // A knock 100 times the music: held to twice the peaks' 90th percentile (1.9 or 1.8).
+        let knocked = cap.apply(100.0);
+        assert!((3.59..=3.81).contains(&knocked), "{knocked}");
+        // And the music after it is untouched: one peak of 100 does not move the percentile.
+        for n in 401..600 {
+            assert_eq!(cap.apply(music(n)), music(n), "frame {n}");
+        }
+    }
+
+    #[test]
+    fn nothing_is_capped_before_enough_peaks_or_when_off() {
+        let mut cap = OnsetCap::new(2.0);
+        for n in 0..(2 * CAP_MIN_PEAKS - 2) {
+            let s = if n.is_multiple_of(2) { 1.0 } else { 0.0 };
+            assert_eq!(cap.apply(s), s);
+        }
+        assert_eq!(cap.apply(50.0), 50.0, "too few peaks yet");
+        let mut off = OnsetCap::new(0.0);
+        for n in 0..100usize {
+            let s = if n.is_multiple_of(2) { 1.0 } else { 0.0 };
+            off.apply(s);
+        }
+        assert_eq!(off.apply(1e6), 1e6);
+    }
+
     use super::*;
 
     fn run(signal: &[f32]) -> Vec<OnsetFrame> {

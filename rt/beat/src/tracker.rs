@@ -3,7 +3,7 @@
 
 use crate::BeatError;
 use crate::onset::{
-    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BANDS, OnsetDetector, OnsetFrame,
+    ANALYSIS_RATE, FRAME_LEN, FRAME_RATE, HOP, ONSET_BANDS, OnsetCap, OnsetDetector, OnsetFrame,
 };
 use crate::phase::{BeatScore, PhaseConfig};
 use crate::resample::StreamResampler;
@@ -74,6 +74,13 @@ pub struct TrackerConfig {
     /// With `phase_onsets = "net"`, the onset strength is weighted by the activation to this
     /// power (1: times the activation; nearer 0, the smaller the network's say).
     pub phase_net_power: f32,
+    /// Caps each frame's onset strength, for the beat phase (beat score, off-beat check, pulse
+    /// clarity; the tempo keeps it whole), at this many times the 90th percentile of the last
+    /// [`CAP_PEAKS`](crate::CAP_PEAKS) onset peaks; 0 caps nothing. A lone transient far
+    /// louder than the music (a door, a dropped glass, a knock on the microphone) otherwise
+    /// holds the beat score's chain for some 15 beats, and in a room with such noises the grid
+    /// follows them. Off by default: it costs the clean recordings (README, "Beat tracker").
+    pub onset_cap: f32,
 }
 
 /// The onsets the beat phase follows ([`TrackerConfig::phase_onsets`]).
@@ -105,6 +112,7 @@ impl Default for TrackerConfig {
             irregular_intervals: 0.15,
             phase_onsets: PhaseOnsets::Flux,
             phase_net_power: 1.0,
+            onset_cap: 0.0,
         }
     }
 }
@@ -235,6 +243,8 @@ struct Analysis {
     offbeat_quarters: u32,
     /// Frames of the last committed beats, oldest first (up to [`REGULARITY_BEATS`] - 1).
     recent_beats: heapless::Vec<f64, { REGULARITY_BEATS - 1 }>,
+    /// Caps transients for the phase ([`TrackerConfig::onset_cap`]).
+    onset_cap: OnsetCap,
 }
 
 const DOWNMIX_BLOCK: usize = 1024;
@@ -286,6 +296,7 @@ impl BeatTracker {
         if config.phase_onsets == PhaseOnsets::Net {
             onset = onset.with_beat_net();
         }
+        let onset_cap = OnsetCap::new(config.onset_cap);
         Ok(Self {
             input_rate,
             input_consumed: 0,
@@ -308,6 +319,7 @@ impl BeatTracker {
                 offbeat_streak: 0,
                 offbeat_quarters: 0,
                 recent_beats: heapless::Vec::new(),
+                onset_cap,
             },
             staged: vec![0.0; DOWNMIX_BLOCK],
             non_finite: 0,
@@ -539,7 +551,7 @@ impl Analysis {
         let weight = frame
             .activation
             .map_or(1.0, |a| a.powf(self.config.phase_net_power));
-        let strength = f64::from(frame.strength * weight);
+        let strength = f64::from(self.onset_cap.apply(frame.strength) * weight);
         self.tempo.push(frame.strength, frame.low_strength);
         let history_s = self.tempo.history_s();
         if history_s >= 1.5
@@ -688,7 +700,7 @@ fn past_grid(beat: f64, period: f64, now: u64) -> (f64, usize) {
 fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
     let t = &config.tempo;
     let max_bpm_period = 60.0 * FRAME_RATE / t.min_bpm;
-    let checks: [(bool, &str); 16] = [
+    let checks: [(bool, &str); 17] = [
         (
             t.min_bpm >= 20.0 && t.min_bpm < t.max_bpm,
             "tempo range: need 20 <= min_bpm < max_bpm",
@@ -744,6 +756,10 @@ fn validate(config: &TrackerConfig) -> Result<(), BeatError> {
         (
             (0.0..=4.0).contains(&config.phase_net_power),
             "phase_net_power must be 0 (the flux alone) to 4",
+        ),
+        (
+            config.onset_cap == 0.0 || (1.0..=100.0).contains(&config.onset_cap),
+            "onset_cap must be 0 (off) or 1-100",
         ),
         (
             (0.0..=60.0).contains(&t.level_memory_s),

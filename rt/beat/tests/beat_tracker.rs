@@ -386,3 +386,37 @@ fn beats_in_free_time_have_low_confidence_and_it_returns_with_the_pulse() {
         .collect();
     assert!(sure(&free) > 0.5, "tempo alone in free time: {free:.2?}");
 }
+
+#[test]
+fn loud_knocks_between_the_beats_do_not_take_the_grid_with_the_onset_cap() {
+    // A room's transients (a door, a dropped glass): a 20 ms burst every 2.7 s, between the
+    // beats at phases that wander, peaking over ten times as loud as the drums.
+    let truth = beat_times(|_| 120.0, 0.25, 30.0);
+    let mut audio = render(&truth, 22_050, 30.0, 6);
+    let mut noise = Noise::new(99);
+    let mut at = 4.1;
+    while at < 30.0 {
+        let start = (at * 22_050.0) as usize;
+        for (k, x) in audio[start..].iter_mut().take(441).enumerate() {
+            *x += 12.0 * (-(k as f32) / 90.0).exp() * noise.next();
+        }
+        at += 2.7;
+    }
+    let peak = audio.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    audio.iter_mut().for_each(|x| *x /= peak);
+    let f = |config: TrackerConfig| {
+        let (beats, _, _) = run_with(&audio, 22_050, 1, config);
+        f_measure(&truth, &times(&beats), 8.0)
+    };
+    let capped = f(TrackerConfig {
+        onset_cap: 3.0,
+        ..TrackerConfig::default()
+    });
+    let uncapped = f(TrackerConfig::default());
+    eprintln!("F with the cap {capped:.3}, without {uncapped:.3}");
+    assert!(capped >= 0.9, "F {capped:.3} with the cap");
+    assert!(
+        capped > uncapped + 0.05,
+        "without the cap F {uncapped:.3}: the test shows nothing"
+    );
+}
