@@ -442,6 +442,7 @@ fn beats_with_the_beat_network_track_the_bundled_clip_and_bad_settings_are_named
     for (name, text, named) in [
         ("typo.toml", "phase_onsets = \"nett\"\n", "nett"),
         ("power.toml", "phase_net_power = 9\n", "phase_net_power"),
+        ("cap.toml", "onset_cap = 0.5\n", "onset_cap"),
     ] {
         let out = beats_with(&settings(name, text), &[]);
         assert!(!out.status.success(), "{name} was taken");
