@@ -6,7 +6,9 @@
 //! in onto stack B, where this process receives them. The raw path: two Zenoh sessions of this
 //! process, connected over TCP loopback, the same 400-byte payload at the same rate. Latency is
 //! receive time minus this process's own send time of that sequence number (one clock, no
-//! offset estimate in the figure).
+//! offset estimate in the figure). The receiving bridge's own count of samples that never
+//! crossed Zenoh (`lost` by sequence stamp, warm-up included) stands beside the bench's count
+//! of samples that never reached this process.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -43,6 +45,9 @@ struct PathFigures {
     sent: u64,
     received: u64,
     lost: u64,
+    /// The bridged path: what the receiving bridge counted as lost on Zenoh (the whole run).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lost_on_zenoh: Option<u64>,
     per_second: f64,
     latency: Summary,
 }
@@ -122,6 +127,7 @@ fn figures(sent: &[u64], received: &[(u64, u64)], seconds: f64) -> PathFigures {
         sent: sent.len() as u64,
         received: received.len() as u64,
         lost: sent.len() as u64 - received.len() as u64,
+        lost_on_zenoh: None,
         per_second: received.len() as f64 / seconds,
         latency: hist.summary(),
     }
@@ -142,6 +148,8 @@ fn bridged(args: &BridgeBenchArgs, round: u32) -> Result<PathFigures> {
         format!("tactus-bench-{id}-b{round}"),
     );
     let (pa, pb) = (free_port()?, free_port()?);
+    let status_dir = tempfile::tempdir().context("a folder for the bridge's figures")?;
+    let status = status_dir.path().join("b.json");
     let mut children = Children(Vec::new());
     children.0.push(start_bridge(&[
         "--prefix".into(),
@@ -160,6 +168,8 @@ fn bridged(args: &BridgeBenchArgs, round: u32) -> Result<PathFigures> {
         format!("tcp/127.0.0.1:{pb}"),
         "--zenoh-connect".into(),
         format!("tcp/127.0.0.1:{pa}"),
+        "--zenoh-status".into(),
+        status.display().to_string(),
     ])?);
     let bus_a = Bus::new(&a, "bench-pub")?;
     let bus_b = Bus::new(&b, "bench-sub")?;
@@ -192,7 +202,19 @@ fn bridged(args: &BridgeBenchArgs, round: u32) -> Result<PathFigures> {
             }
         },
     )?;
-    Ok(figures(&sent, &received, args.seconds))
+    // Stopped (SIGTERM), the bridges write their final figures.
+    drop(children);
+    let text = std::fs::read_to_string(&status).with_context(|| {
+        format!(
+            "reading the receiving bridge's figures {}",
+            status.display()
+        )
+    })?;
+    let stats: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not the bridge's JSON", status.display()))?;
+    let mut figures = figures(&sent, &received, args.seconds);
+    figures.lost_on_zenoh = stats["routes"][0]["lost"].as_u64();
+    Ok(figures)
 }
 
 fn raw(args: &BridgeBenchArgs) -> Result<PathFigures> {
@@ -287,18 +309,28 @@ impl BridgeBenchArgs {
             return Ok(());
         }
         println!(
-            "{:<8} {:<10} {:>7} {:>7} {:>6} {:>9} {:>9} {:>9} {:>9}",
-            "round", "path", "sent", "recv", "lost", "per s", "p50 µs", "p99 µs", "max µs"
+            "{:<8} {:<10} {:>7} {:>7} {:>6} {:>8} {:>9} {:>9} {:>9} {:>9}",
+            "round",
+            "path",
+            "sent",
+            "recv",
+            "lost",
+            "on zenoh",
+            "per s",
+            "p50 µs",
+            "p99 µs",
+            "max µs"
         );
         for (k, (b, r)) in rounds.iter().enumerate() {
             for (name, f) in [("bridged", b), ("raw zenoh", r)] {
                 println!(
-                    "{:<8} {:<10} {:>7} {:>7} {:>6} {:>9.1} {:>9.0} {:>9.0} {:>9.0}",
+                    "{:<8} {:<10} {:>7} {:>7} {:>6} {:>8} {:>9.1} {:>9.0} {:>9.0} {:>9.0}",
                     k + 1,
                     name,
                     f.sent,
                     f.received,
                     f.lost,
+                    f.lost_on_zenoh.map_or("-".to_string(), |l| l.to_string()),
                     f.per_second,
                     f.latency.p50_us,
                     f.latency.p99_us,
