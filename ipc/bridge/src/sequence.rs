@@ -36,7 +36,9 @@ impl SequenceStamp {
     /// Reads a stamp; `None` for anything but [`STAMP_LEN`] bytes (a sender that stamps
     /// nothing, such as a program of its own, is simply not counted).
     pub fn from_bytes(bytes: &[u8]) -> Option<SequenceStamp> {
-        let bytes: &[u8; STAMP_LEN] = bytes.try_into().ok()?;
+        if bytes.len() != STAMP_LEN {
+            return None;
+        }
         let (sender, seq) = bytes.split_at(8);
         Some(SequenceStamp {
             sender: u64::from_le_bytes(sender.try_into().ok()?),

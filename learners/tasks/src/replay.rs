@@ -498,6 +498,23 @@ impl Lease {
 /// 100 Hz robot's state periods.
 const GRIPPER_STILL_TICKS: u64 = 50;
 
+/// Whether `status` ends its goal unreached: rejected, or aborted other than by a newer goal
+/// replacing it.
+fn refused_or_aborted(status: &tactus_ipc::GoalStatus) -> bool {
+    match status.goal_state() {
+        tactus_ipc::GoalState::Rejected => true,
+        tactus_ipc::GoalState::Aborted => {
+            tactus_ipc::GoalReason::from_u16(status.reason) != tactus_ipc::GoalReason::Replaced
+        }
+        _ => false,
+    }
+}
+
+/// `goal N: its text`, as the report lists it.
+fn described(status: &tactus_ipc::GoalStatus) -> String {
+    format!("goal {}: {}", status.goal_id, status.text())
+}
+
 /// Ticks after which the move to the start posture is sent again while unanswered (200 ms).
 const START_RESEND_TICKS: u64 = 200;
 
@@ -531,18 +548,15 @@ impl StartMove {
         if self.id == 0 || status.goal_id != self.id {
             return true;
         }
-        let state = status.goal_state();
-        let reason = tactus_ipc::GoalReason::from_u16(status.reason);
-        if state == tactus_ipc::GoalState::Rejected && reason == tactus_ipc::GoalReason::NoSampleYet
+        if status.goal_state() == tactus_ipc::GoalState::Rejected
+            && tactus_ipc::GoalReason::from_u16(status.reason)
+                == tactus_ipc::GoalReason::NoSampleYet
         {
             return false;
         }
         self.heard = true;
-        if state == tactus_ipc::GoalState::Rejected
-            || (state == tactus_ipc::GoalState::Aborted
-                && reason != tactus_ipc::GoalReason::Replaced)
-        {
-            self.refused = Some(format!("goal {}: {}", status.goal_id, status.text()));
+        if refused_or_aborted(status) {
+            self.refused = Some(described(status));
         }
         true
     }
@@ -705,17 +719,10 @@ impl Schedule<'_> {
         if !self.start.status(status) {
             return;
         }
-        let replaced = status.reason == tactus_ipc::GoalReason::Replaced as u16;
-        if status.state == tactus_ipc::GoalState::Rejected as u8
-            || (status.state == tactus_ipc::GoalState::Aborted as u8 && !replaced)
-        {
-            self.exec
-                .goals_rejected
-                .push(format!("goal {}: {}", status.goal_id, status.text()));
+        if refused_or_aborted(status) {
+            self.exec.goals_rejected.push(described(status));
         } else if status.reason == tactus_ipc::GoalReason::Resumed as u16 {
-            self.exec
-                .disturbances
-                .push(format!("goal {}: {}", status.goal_id, status.text()));
+            self.exec.disturbances.push(described(status));
         }
     }
 }
