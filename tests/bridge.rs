@@ -21,24 +21,8 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 
 mod common;
-use common::free_port;
 use common::lockstep::{Proc, paused_stack, unique_prefix};
-
-/// Who may run now: the tests that run real-time stacks run alone (on a 2-core machine a
-/// second stack beside one, real-time or lockstep, makes it miss its deadlines: a capture once
-/// saw its robot fall 27 ms behind in 3 s while lockstep tests ran beside it); the others run
-/// side by side.
-static TURN: std::sync::RwLock<()> = std::sync::RwLock::new(());
-
-/// A real-time test's turn: no other test of this file runs meanwhile.
-fn real_time_turn() -> std::sync::RwLockWriteGuard<'static, ()> {
-    TURN.write().unwrap_or_else(|e| e.into_inner())
-}
-
-/// A lockstep test's turn: beside other lockstep tests, never beside a real-time one.
-fn shared_turn() -> std::sync::RwLockReadGuard<'static, ()> {
-    TURN.read().unwrap_or_else(|e| e.into_inner())
-}
+use common::{free_port, real_time_turn, shared_turn};
 
 fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")

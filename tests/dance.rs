@@ -51,6 +51,7 @@ fn joint_state_names_and_positions(data: &[u8]) -> (Vec<String>, Vec<f64>) {
 
 #[test]
 fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
+    let _turn = common::shared_turn();
     let a = scratch("a");
     let b = scratch("b");
     for dir in [&a, &b] {
@@ -104,6 +105,7 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
 
 #[test]
 fn a_learned_policy_dances_and_bad_inputs_are_named() {
+    let _turn = common::shared_turn();
     let dir = scratch("policy");
     let o = tactus(
         &dir,
@@ -158,6 +160,7 @@ fn a_learned_policy_dances_and_bad_inputs_are_named() {
 /// Only that it dances is checked here; its timing figures are measured, not asserted.
 #[test]
 fn real_time_dance_runs_to_a_file_played_at_real_speed() {
+    let _turn = common::real_time_turn();
     let dir = scratch("rt");
     let o = tactus(
         &dir,
@@ -206,6 +209,7 @@ fn real_time_dance_runs_to_a_file_played_at_real_speed() {
 
 #[test]
 fn a_dance_stopped_by_sigterm_finishes_its_recording_and_the_next_takes_a_new_name() {
+    let _turn = common::real_time_turn();
     let dir = scratch("sigterm");
     // The bundled clip at real speed: long enough to be stopped half-way.
     let dance = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))

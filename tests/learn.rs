@@ -51,6 +51,7 @@ fn teacher_demos(dir: &Path, task: &str, n: &str) {
 
 #[test]
 fn teacher_demonstrations_are_learned_and_replayed() {
+    let _turn = common::shared_turn();
     let dir = scratch("teacher");
     teacher_demos(&dir, "pick-and-place", "4");
     let out = tactus(
@@ -155,6 +156,7 @@ fn teacher_demonstrations_are_learned_and_replayed() {
 
 #[test]
 fn both_arms_are_learned_when_both_move() {
+    let _turn = common::shared_turn();
     let dir = scratch("both");
     teacher_demos(&dir, "stack-cups", "3");
     let out = tactus(&dir, &["learn", "demos", "--out", "cups", "--json"]);
@@ -169,6 +171,7 @@ fn both_arms_are_learned_when_both_move() {
 
 #[test]
 fn a_lasa_shape_is_reported_with_rmse_dtw_and_swept_area() {
+    let _turn = common::shared_turn();
     let csv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/learners/lasa/Sine.csv");
     assert!(csv.exists(), "{} is missing", csv.display());
     let dir = scratch("lasa");
@@ -199,6 +202,7 @@ fn a_lasa_shape_is_reported_with_rmse_dtw_and_swept_area() {
 
 #[test]
 fn bad_input_is_named() {
+    let _turn = common::shared_turn();
     let dir = scratch("bad");
     std::fs::write(dir.join("junk.mcap"), b"not an mcap file at all").unwrap();
     let out = tactus(&dir, &["learn", "junk.mcap"]);
@@ -238,6 +242,7 @@ fn bad_input_is_named() {
 
 #[test]
 fn settings_files_change_the_learning_and_typos_are_named() {
+    let _turn = common::shared_turn();
     let dir = scratch("settings");
     teacher_demos(&dir, "pick-and-place", "2");
     std::fs::write(dir.join("dense.toml"), "[position]\ndistance = 0.03\n").unwrap();
@@ -276,6 +281,7 @@ fn settings_files_change_the_learning_and_typos_are_named() {
 
 #[test]
 fn a_truncated_demonstration_still_teaches_what_it_holds() {
+    let _turn = common::shared_turn();
     let dir = scratch("truncated");
     teacher_demos(&dir, "pick-and-place", "3");
     let file = dir.join("demos/demo_02.mcap");
@@ -292,6 +298,7 @@ fn a_truncated_demonstration_still_teaches_what_it_holds() {
 
 #[test]
 fn a_learned_task_replays_on_a_running_stack() {
+    let _turn = common::real_time_turn();
     let (dir, prefix, _stack) = model_and_stack("replay");
     let out = tactus(
         &dir,
@@ -343,6 +350,7 @@ fn interpolator_pid(prefix: &str) -> Option<i32> {
 
 #[test]
 fn a_replay_whose_interpolator_dies_fails_saying_so() {
+    let _turn = common::real_time_turn();
     let (dir, prefix, _stack) = model_and_stack("deadinterp");
     let replay = replay_on(&dir, &prefix);
     // Kill the interpolator once the replay is under way (the interpolator is up by then).
@@ -373,6 +381,7 @@ fn a_replay_whose_interpolator_dies_fails_saying_so() {
 
 #[test]
 fn an_interrupted_replay_cancels_its_motion_at_once() {
+    let _turn = common::real_time_turn();
     use tactus_ipc::bus::{SampleTopic, StatusTopic};
     use tactus_ipc::{Bus, GoalReason};
     let (dir, prefix, _stack) = model_and_stack("replayint");
@@ -424,6 +433,7 @@ fn an_interrupted_replay_cancels_its_motion_at_once() {
 
 #[test]
 fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_warning() {
+    let _turn = common::shared_turn();
     let dir = scratch("recordings");
     common::short_model(&dir);
     let again = common::SHORT_DEMOS;
@@ -466,6 +476,7 @@ fn recordings_are_never_replaced_unasked_and_a_crashed_one_is_learned_with_a_war
 
 #[test]
 fn a_replay_stopped_by_sigterm_leaves_a_finished_recording() {
+    let _turn = common::shared_turn();
     let dir = scratch("replay-sigterm");
     common::short_model(&dir);
     let replay = std::process::Command::new(env!("CARGO_BIN_EXE_tactus"))

@@ -6,12 +6,11 @@
 //! each other.
 
 mod common;
-use common::free_port;
+use common::{free_port, real_time_turn};
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use roslibrust::ros1::NodeHandle;
@@ -22,18 +21,12 @@ use tactus_ros::topics;
 use tactus_sim::poses::named_pose;
 use tactus_sim_ros::server::controls;
 
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
 /// `--max-state-age` of the stacks the tests start, unless a test says otherwise [ms]. On a 2-core CI
 /// machine that runs roscore, the simulated Baxter, the stack and the test's own client, the
 /// scheduler alone has held a 100 Hz state back past the 30 ms default (seen in a full test
 /// run: a goal aborted mid-move). 100 ms still stops a robot whose states stop (the staleness
 /// tests keep the default) and is far under Baxter's own 0.2 s command timeout.
 const LOADED_MACHINE_STATE_AGE_MS: &str = "100";
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 unsafe extern "C" {
     fn kill(pid: i32, sig: i32) -> i32;
@@ -355,7 +348,7 @@ fn wait_for_topic(world: &World, topic: &str) {
 
 #[test]
 fn a_goal_over_ros_reaches_the_pose_on_time() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("goal");
     let (_sim, mut up) = world.sim_and_stack("ros-goal", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
@@ -429,7 +422,7 @@ fn a_goal_over_ros_reaches_the_pose_on_time() {
 
 #[test]
 fn the_stack_refuses_a_disabled_robot_and_an_unreachable_master() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("refuse");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -472,7 +465,7 @@ fn the_stack_refuses_a_disabled_robot_and_an_unreachable_master() {
 
 #[test]
 fn another_commander_of_the_same_arm_is_refused() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("commander");
     let _sim = world.sim(&["--start-enabled"]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -503,7 +496,7 @@ fn another_commander_of_the_same_arm_is_refused() {
 
 #[test]
 fn an_estop_mid_move_stops_the_commands_without_a_jump() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("estop");
     let (_sim, mut up) = world.sim_and_stack("ros-estop", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
@@ -562,7 +555,7 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
 
 #[test]
 fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("stale");
     // The default bound (30 ms), which this test is about.
     let (mut sim, mut up) = world.sim_and_stack("ros-stale", &["--max-state-age", "30"]);
@@ -605,7 +598,7 @@ fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
 /// and `rostopic hz` on its joint states.
 #[test]
 fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("rospy");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -655,7 +648,7 @@ fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
 #[test]
 fn a_raw_tcpros_subscription_reads_whole_messages_and_a_wrong_type_is_refused() {
     use std::io::Read;
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("raw");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -773,7 +766,7 @@ fn generate_python_messages(out: &Path) {
 /// the first commands reaching the simulated robot start at its measured position.
 #[test]
 fn the_first_command_is_the_measured_position() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("first");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -812,7 +805,7 @@ fn the_first_command_is_the_measured_position() {
 /// (`scripts/ros_figures.sh`), not asserted.
 #[test]
 fn a_dance_over_ros_lands_its_moves() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("dance");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -862,7 +855,7 @@ fn commands_in_a_second(world: &World, side: Side) -> usize {
 
 #[test]
 fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("commander-mid-run");
     let (_sim, mut up) = world.sim_and_stack("ros-mid", &[]);
     until(
@@ -911,7 +904,7 @@ fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
 
 #[test]
 fn a_master_that_dies_is_reported_and_the_robot_keeps_its_connections() {
-    let _one = serial();
+    let _one = real_time_turn();
     let mut world = World::new("master-dies");
     let (_sim, mut up) = world.sim_and_stack("ros-master", &[]);
     // Subscribed before: once the master is gone nothing new can connect.
@@ -965,7 +958,7 @@ fn gripper_until(world: &World, side: Side, ok: impl Fn(f64) -> bool, why: &str)
 
 #[test]
 fn a_demonstration_taught_by_the_cuff_records_the_arm_free_and_its_grasps() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("cuff");
     let (_sim, mut up) = world.sim_and_stack(
         "ros-cuff",
@@ -1044,7 +1037,7 @@ fn a_demonstration_taught_by_the_cuff_records_the_arm_free_and_its_grasps() {
 
 #[test]
 fn a_learned_task_replays_on_a_baxter_over_ros() {
-    let _one = serial();
+    let _one = real_time_turn();
     let world = World::new("replay");
     let (_sim, mut up) = world.sim_and_stack(
         "ros-replay",

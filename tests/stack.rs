@@ -29,6 +29,7 @@ fn lockstep_run(name: &str, ticks: u64, goals: &[(u64, TrajectoryGoal)]) -> Run 
 
 #[test]
 fn a_paused_lockstep_stack_waits_past_its_watchdog_for_the_next_grant() {
+    let _turn = common::shared_turn();
     let (mut driver, up) = paused_stack("paused", 400, &["--watchdog", "1"]);
     driver.advance(100, &mut Vec::new());
     // The conductor pauses for over two watchdog periods: nobody died, so nobody exits.
@@ -68,6 +69,7 @@ fn arms_up() -> [f64; 7] {
 
 #[test]
 fn goal_brings_the_simulated_arm_there_on_time_and_runs_are_identical() {
+    let _turn = common::shared_turn();
     let goal = TrajectoryGoal::target(1, Side::Left, arms_up(), 1500);
     let first = lockstep_run("goal-a", 2200, &[(5, goal)]);
     let reached = first
@@ -114,6 +116,7 @@ fn goal_brings_the_simulated_arm_there_on_time_and_runs_are_identical() {
 
 #[test]
 fn bad_goals_are_rejected_through_the_stack() {
+    let _turn = common::shared_turn();
     let mut nan = arms_up();
     nan[1] = f64::NAN;
     let goals = [
@@ -151,6 +154,7 @@ fn bad_goals_are_rejected_through_the_stack() {
 
 #[test]
 fn a_sender_that_stops_renewing_its_lease_stops_the_arm() {
+    let _turn = common::shared_turn();
     let mut goal = TrajectoryGoal::target(9, Side::Left, arms_up(), 2500);
     goal.lease_ticks = 200;
     let run = lockstep_run("lease", 2000, &[(5, goal)]);
@@ -176,6 +180,7 @@ fn a_sender_that_stops_renewing_its_lease_stops_the_arm() {
 
 #[test]
 fn a_dead_interpolator_leaves_the_robot_holding_without_a_jump() {
+    let _turn = common::shared_turn();
     let prefix = unique_prefix("interp-dies");
     let mut driver = Driver::new(&prefix);
     let common = [
@@ -317,6 +322,7 @@ impl RealtimeStack {
 
 #[test]
 fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
+    let _turn = common::real_time_turn();
     let mut stack = RealtimeStack::start("rt-stale");
     let (goals, statuses, commands) = (&stack.goals, &stack.statuses, &stack.commands);
     let tick = stack.tick;
@@ -369,6 +375,7 @@ fn in_real_time_stopped_samples_stop_the_interpolator_with_a_fault() {
 
 #[test]
 fn in_real_time_a_stalled_interpolator_resumes_without_a_jump_the_robot_would_refuse() {
+    let _turn = common::real_time_turn();
     let stack = RealtimeStack::start("rt-stall");
     let (goals, statuses, samples) = (&stack.goals, &stack.statuses, &stack.samples);
     let tick = stack.tick;

@@ -138,6 +138,7 @@ fn wait_until(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
 
 #[test]
 fn a_dead_interpolator_is_restarted_and_clients_hear_their_goals_were_lost() {
+    let _turn = common::real_time_turn();
     let up = Up::start("interp");
     let bus = Bus::new(&up.prefix, "test-sup").unwrap();
     let commands = bus.subscriber::<RobotCommandTopic>().unwrap();
@@ -195,6 +196,7 @@ fn a_dead_interpolator_is_restarted_and_clients_hear_their_goals_were_lost() {
 
 #[test]
 fn a_child_that_exits_0_unasked_is_a_failure_and_one_that_keeps_dying_stops_the_stack() {
+    let _turn = common::real_time_turn();
     let mut up = Up::start("sampler");
     // Once the sampler runs its loop (it samples), its SIGTERM handler is in place.
     let bus = Bus::new(&up.prefix, "test-sup").unwrap();
@@ -229,6 +231,7 @@ fn a_child_that_exits_0_unasked_is_a_failure_and_one_that_keeps_dying_stops_the_
 
 #[test]
 fn a_dead_robot_stops_the_stack() {
+    let _turn = common::real_time_turn();
     let mut up = Up::start("robot");
     up.wait_log("running in real time", Duration::from_secs(20));
     signal(up.pid("robot").unwrap(), SIGKILL);
@@ -250,6 +253,7 @@ fn a_dead_robot_stops_the_stack() {
 
 #[test]
 fn a_child_that_does_not_stop_on_sigterm_is_killed() {
+    let _turn = common::real_time_turn();
     let mut up = Up::start("stopped");
     up.wait_log("running in real time", Duration::from_secs(20));
     let sampler = up.pid("sampler").unwrap();
@@ -281,6 +285,7 @@ fn a_child_that_does_not_stop_on_sigterm_is_killed() {
 /// figures scripts read are there, and no command broke a limit or jumped.
 #[test]
 fn a_short_fault_campaign_finds_no_jump_and_no_limit_broken() {
+    let _turn = common::real_time_turn();
     let dir = tactus_rt::fsutil::private_temp_dir("tactus-chaos-test-").unwrap();
     let trace = dir.path().join("trace.txt");
     let out = Command::new(env!("CARGO_BIN_EXE_tactus"))

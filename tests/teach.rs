@@ -108,6 +108,7 @@ impl Drop for Tmux {
 
 #[test]
 fn blink_records_lists_deletes_learns_previews_and_replays() {
+    let _turn = common::shared_turn();
     let dir = common::scratch("teach", "blink");
     let command = format!(
         "{} teach --teacher pick-and-place --speed 20 --dir demos",
@@ -175,6 +176,7 @@ fn blink_records_lists_deletes_learns_previews_and_replays() {
 /// alternate screen left).
 #[test]
 fn a_signal_mid_recording_finishes_the_recording_and_restores_the_terminal() {
+    let _turn = common::shared_turn();
     for signal in ["TERM", "HUP"] {
         let dir = common::scratch("teach", &format!("signal-{signal}"));
         let command = format!(
@@ -255,6 +257,7 @@ fn a_signal_mid_recording_finishes_the_recording_and_restores_the_terminal() {
 
 #[test]
 fn blink_records_from_a_running_stack() {
+    let _turn = common::real_time_turn();
     let dir = common::scratch("teach", "stack");
     let prefix = format!("blink{}", std::process::id());
     let _stack = common::Stack::start(&["--realtime"], &prefix);

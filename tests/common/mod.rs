@@ -6,6 +6,23 @@ pub mod lockstep;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// Who may run now, among the tests of one file (one test binary; cargo runs the binaries one
+/// after another): a test that runs a real-time stack runs alone, since on a 2-core machine a
+/// second stack beside one, real-time or lockstep, makes it miss its deadlines (a capture once
+/// saw its robot fall 27 ms behind in 3 s while lockstep tests ran beside it); the others run
+/// side by side. Every test of a file that has real-time tests takes one of the two turns.
+static TURN: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+/// A real-time test's turn: no other test of its file runs meanwhile.
+pub fn real_time_turn() -> std::sync::RwLockWriteGuard<'static, ()> {
+    TURN.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A lockstep test's turn: beside other lockstep tests, never beside a real-time one.
+pub fn shared_turn() -> std::sync::RwLockReadGuard<'static, ()> {
+    TURN.read().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The value of field `key` (e.g. `VmRSS`) in /proc/PID/status, trimmed; `None` when the
 /// process is gone or has no such field.
 pub fn proc_status_field(pid: u32, key: &str) -> Option<String> {
