@@ -535,7 +535,21 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
         "the robot process hears of the e-stop",
     );
     let mut commands = world.subscribe::<bx::JointCommand>(&topics::joint_command(Side::Left));
-    let held = world.fresh_joints();
+    // The servos trail their setpoints (some 12 ms), so the arm settles onto the last one it
+    // was given; on a loaded machine that can still be under way here (once 5.7 mrad after
+    // this point). Settled: under 1 mrad in the 50 ms between two readings.
+    let mut held = world.fresh_joints();
+    until(
+        Duration::from_secs(5),
+        &up,
+        || {
+            let next = world.fresh_joints();
+            let still = max_error(&arm(&next, Side::Left), &arm(&held, Side::Left)) < 0.001;
+            held = next;
+            still
+        },
+        "the arm settles after the e-stop",
+    );
     let received = world.runtime.block_on(async {
         let mut n = 0;
         let end = tokio::time::Instant::now() + Duration::from_secs(2);
