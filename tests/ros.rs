@@ -348,7 +348,7 @@ fn wait_for_topic(world: &World, topic: &str) {
 
 #[test]
 fn a_goal_over_ros_reaches_the_pose_on_time() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("goal");
     let (_sim, mut up) = world.sim_and_stack("ros-goal", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
@@ -422,7 +422,7 @@ fn a_goal_over_ros_reaches_the_pose_on_time() {
 
 #[test]
 fn the_stack_refuses_a_disabled_robot_and_an_unreachable_master() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("refuse");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -465,7 +465,7 @@ fn the_stack_refuses_a_disabled_robot_and_an_unreachable_master() {
 
 #[test]
 fn another_commander_of_the_same_arm_is_refused() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("commander");
     let _sim = world.sim(&["--start-enabled"]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -496,7 +496,7 @@ fn another_commander_of_the_same_arm_is_refused() {
 
 #[test]
 fn an_estop_mid_move_stops_the_commands_without_a_jump() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("estop");
     let (_sim, mut up) = world.sim_and_stack("ros-estop", &["--ros-mode", "raw-position"]);
     let mut states = world.subscribe::<sensor_msgs::JointState>(topics::JOINT_STATES);
@@ -569,7 +569,7 @@ fn an_estop_mid_move_stops_the_commands_without_a_jump() {
 
 #[test]
 fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("stale");
     // The default bound (30 ms), which this test is about.
     let (mut sim, mut up) = world.sim_and_stack("ros-stale", &["--max-state-age", "30"]);
@@ -612,7 +612,7 @@ fn states_that_stop_are_a_fault_and_nothing_is_commanded() {
 /// and `rostopic hz` on its joint states.
 #[test]
 fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("rospy");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -662,7 +662,7 @@ fn a_rospy_client_drives_the_simulated_baxter_as_rethinks_sdk_does() {
 #[test]
 fn a_raw_tcpros_subscription_reads_whole_messages_and_a_wrong_type_is_refused() {
     use std::io::Read;
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("raw");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -780,7 +780,7 @@ fn generate_python_messages(out: &Path) {
 /// the first commands reaching the simulated robot start at its measured position.
 #[test]
 fn the_first_command_is_the_measured_position() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("first");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -819,7 +819,7 @@ fn the_first_command_is_the_measured_position() {
 /// (`scripts/ros_figures.sh`), not asserted.
 #[test]
 fn a_dance_over_ros_lands_its_moves() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("dance");
     let _sim = world.sim(&[]);
     wait_for_topic(&world, topics::JOINT_STATES);
@@ -869,7 +869,7 @@ fn commands_in_a_second(world: &World, side: Side) -> usize {
 
 #[test]
 fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("commander-mid-run");
     let (_sim, mut up) = world.sim_and_stack("ros-mid", &[]);
     until(
@@ -918,7 +918,7 @@ fn a_commander_that_appears_mid_run_stops_the_commands_until_it_is_gone() {
 
 #[test]
 fn a_master_that_dies_is_reported_and_the_robot_keeps_its_connections() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let mut world = World::new("master-dies");
     let (_sim, mut up) = world.sim_and_stack("ros-master", &[]);
     // Subscribed before: once the master is gone nothing new can connect.
@@ -972,7 +972,7 @@ fn gripper_until(world: &World, side: Side, ok: impl Fn(f64) -> bool, why: &str)
 
 #[test]
 fn a_demonstration_taught_by_the_cuff_records_the_arm_free_and_its_grasps() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("cuff");
     let (_sim, mut up) = world.sim_and_stack(
         "ros-cuff",
@@ -1051,7 +1051,7 @@ fn a_demonstration_taught_by_the_cuff_records_the_arm_free_and_its_grasps() {
 
 #[test]
 fn a_learned_task_replays_on_a_baxter_over_ros() {
-    let _one = real_time_turn();
+    let _turn = real_time_turn();
     let world = World::new("replay");
     let (_sim, mut up) = world.sim_and_stack(
         "ros-replay",

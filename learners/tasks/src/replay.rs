@@ -721,7 +721,8 @@ impl Schedule<'_> {
         }
         if refused_or_aborted(status) {
             self.exec.goals_rejected.push(described(status));
-        } else if status.reason == tactus_ipc::GoalReason::Resumed as u16 {
+        } else if tactus_ipc::GoalReason::from_u16(status.reason) == tactus_ipc::GoalReason::Resumed
+        {
             self.exec.disturbances.push(described(status));
         }
     }
