@@ -560,6 +560,13 @@ fn beats_handles_bad_and_odd_audio_files() {
         "{}",
         stderr(&missing)
     );
+    // The system's reason once, not once per layer of the error that carries it.
+    assert_eq!(
+        stderr(&missing).matches("(os error").count(),
+        1,
+        "{}",
+        stderr(&missing)
+    );
 
     // Truncated mid-way: what was complete is still analysed, with a warning.
     let wav = std::fs::read(bundled_clip()).unwrap();

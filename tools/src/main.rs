@@ -140,8 +140,69 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("tactus: error: {err:#}");
+            eprintln!("tactus: error: {}", error_report(err.as_ref()));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The error and its causes on one line, `outer: inner: ...`, each said once: many of the
+/// libraries' errors already end with their source's message (so that they read whole on their
+/// own) and also return it as their source, and anyhow's `{:#}` would print it twice
+/// ("cannot open x.wav: No such file or directory (os error 2): No such file or directory
+/// (os error 2)"). A cause whose text is already in the report is left out.
+pub(crate) fn error_report(err: &(dyn std::error::Error + 'static)) -> String {
+    let mut report = String::new();
+    for cause in std::iter::successors(Some(err), |e| e.source()) {
+        let text = cause.to_string();
+        if text.is_empty() || report.contains(&text) {
+            continue;
+        }
+        if !report.is_empty() {
+            report.push_str(": ");
+        }
+        report.push_str(&text);
+    }
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_report;
+    use anyhow::Context;
+
+    /// A library error that says its source in its message and returns it as its source too.
+    #[derive(Debug, thiserror::Error)]
+    #[error("cannot open {path}: {source}")]
+    struct OpenError {
+        path: String,
+        source: std::io::Error,
+    }
+
+    #[test]
+    fn each_cause_is_said_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let err = Err::<(), _>(OpenError {
+            path: "song.wav".into(),
+            source: io,
+        })
+        .context("tracking the beats")
+        .unwrap_err();
+        assert_eq!(
+            error_report(err.as_ref()),
+            "tracking the beats: cannot open song.wav: no such file"
+        );
+    }
+
+    #[test]
+    fn causes_not_in_the_message_are_all_kept() {
+        let io = std::io::Error::new(std::io::ErrorKind::PermissionDenied, "permission denied");
+        let err = anyhow::Error::new(io)
+            .context("writing run.mcap")
+            .context("capture");
+        assert_eq!(
+            error_report(err.as_ref()),
+            "capture: writing run.mcap: permission denied"
+        );
     }
 }

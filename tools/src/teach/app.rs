@@ -209,7 +209,7 @@ impl App {
                     }
                 );
             }
-            Err(e) => self.status = format!("cannot record: {e:#}"),
+            Err(e) => self.status = format!("cannot record: {}", crate::error_report(&e)),
         }
     }
 
@@ -262,7 +262,7 @@ impl App {
                 let _ = std::fs::remove_file(&rec.path);
                 "nothing recorded: no samples arrived".into()
             }
-            Err(e) => format!("recording failed: {e:#}"),
+            Err(e) => format!("recording failed: {}", crate::error_report(e.as_ref())),
         };
         self.demos = list_demos(&self.dir);
         if !self.demos.is_empty() {

@@ -310,7 +310,7 @@ impl TeachCmd {
         std::thread::spawn(move || {
             let step_tx = tx.clone();
             let r = model
-                .map_err(|e| format!("{e:#}"))
+                .map_err(|e| crate::error_report(e.as_ref()))
                 .and_then(|model| {
                     learn_from_recordings(
                         &files,
@@ -387,7 +387,7 @@ impl TeachCmd {
                 (Ok(model), Ok(config)) => {
                     replay(&dir, &model, &config, &options, &mut |_| {}).map_err(|e| e.to_string())
                 }
-                (Err(e), _) | (_, Err(e)) => Err(format!("{e:#}")),
+                (Err(e), _) | (_, Err(e)) => Err(crate::error_report(e.as_ref())),
             }
             .map(|r| {
                 let arm = &r.arms[0];
