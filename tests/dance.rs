@@ -54,6 +54,7 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
     let _turn = common::shared_turn();
     let a = scratch("a");
     let b = scratch("b");
+    let mut said = String::new();
     for dir in [&a, &b] {
         let o = tactus(dir, &["dance", "--lockstep", "--report", "report.json"]);
         assert!(o.status.success(), "{}", text(&o));
@@ -62,10 +63,24 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
             "{}",
             text(&o)
         );
+        said = text(&o);
     }
     let (ra, rb) = (report(&a), report(&b));
     assert_eq!(ra, rb, "two lockstep runs differ");
     let moves = ra["moves"].as_u64().unwrap();
+    // Every listed move is either danced or said apart in the summary (the bundled clip's
+    // last move is aimed at a beat after its end).
+    let listed = said.lines().filter(|l| l.starts_with("move ")).count() as u64;
+    let after = ra["moves_after_music"].as_u64().unwrap();
+    let never = ra["moves_not_landed"].as_u64().unwrap();
+    assert_eq!(listed, moves + after + never, "{said}");
+    assert!(said.contains(&format!("danced {moves} moves")), "{said}");
+    if after > 0 {
+        assert!(
+            said.contains(&format!("{after} more arrived after the music ended")),
+            "{said}"
+        );
+    }
     // 20 s of music, the first move once the tempo has held and the tracker has been sure of
     // the beat for 2 s: four to six moves, as the seeded choice of the first pose (some are
     // far from the start) falls.

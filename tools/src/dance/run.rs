@@ -386,8 +386,12 @@ const LATE_WARNING_MS: f64 = 50.0;
 
 fn print_summary(r: &LandingReport, config: &ConductorConfig) {
     println!(
-        "danced {} moves to {} ({:.1} s, {} beats committed)",
-        r.moves, r.audio, r.duration_s, r.beats_committed
+        "danced {} moves to {} ({:.1} s, {} beats committed){}",
+        r.moves,
+        r.audio,
+        r.duration_s,
+        r.beats_committed,
+        uncounted_moves(r)
     );
     if r.moves == 0 && r.moves_not_landed > 0 {
         println!(
@@ -424,6 +428,27 @@ fn print_summary(r: &LandingReport, config: &ConductorConfig) {
         "landing vs the predicted beat aimed at: median {:.1} ms, p95 {:.1} ms, max {:.1} ms",
         r.vs_aimed_beat.median_ms, r.vs_aimed_beat.p95_ms, r.vs_aimed_beat.max_ms
     );
+}
+
+/// The moves that were aimed and listed but are not among those danced, said after the count
+/// so that it matches the `move N` lines: one aimed at a beat after the music ended, one that
+/// never arrived. Empty when there are none.
+fn uncounted_moves(r: &LandingReport) -> String {
+    let mut parts = Vec::new();
+    if r.moves_after_music > 0 {
+        parts.push(format!(
+            "{} more arrived after the music ended",
+            r.moves_after_music
+        ));
+    }
+    if r.moves_not_landed > 0 && r.moves > 0 {
+        parts.push(format!("{} more never arrived", r.moves_not_landed));
+    }
+    if parts.is_empty() {
+        String::new()
+    } else {
+        format!("; {} (not counted)", parts.join(", "))
+    }
 }
 
 /// `dance.mcap`, or the first `dance-N.mcap` that does not exist (with no `.partial` of a
