@@ -223,7 +223,43 @@ fn bad_input_is_named() {
     );
     let out = tactus(&dir, &["replay", "empty"]);
     assert!(!out.status.success());
-    assert!(text(&out).contains("model.json"), "{}", text(&out));
+    assert!(
+        text(&out).contains("model.json: missing (is it a model folder"),
+        "{}",
+        text(&out)
+    );
+    let out = tactus(&dir, &["replay", "no-such-model"]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("no-such-model: does not exist (is it a model folder"),
+        "{}",
+        text(&out)
+    );
+    // What `tactus teach-sim` writes is not a recording: said so, with what to run instead.
+    let sim = dir.join("sim");
+    let o = tactus(
+        &dir,
+        &[
+            "teach-sim",
+            "--task",
+            "pick-and-place",
+            "--demos",
+            "1",
+            "--out",
+            "sim",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    for arg in ["sim/demo_01.csv", "sim"] {
+        let out = tactus(&dir, &["learn", arg, "--out", "m"]);
+        assert!(!out.status.success());
+        assert!(
+            text(&out).contains("CSV") && text(&out).contains("tactus capture --teacher"),
+            "{arg}: {}",
+            text(&out)
+        );
+    }
+    assert!(sim.join("demo_01.csv").exists() && !dir.join("m").exists());
     let out = tactus(&dir, &["learn", "--print-settings"]);
     assert!(out.status.success(), "{}", text(&out));
     let printed = String::from_utf8_lossy(&out.stdout).into_owned();

@@ -76,13 +76,27 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
                 .collect();
             inside.sort();
             if inside.is_empty() {
-                return Err(TaskError::Demos(format!(
-                    "folder {} holds no .mcap demonstrations",
-                    p.display()
-                )));
+                let holds_csv = std::fs::read_dir(p)
+                    .map(|d| d.filter_map(Result::ok).any(|e| is_csv(&e.path())))
+                    .unwrap_or(false);
+                return Err(TaskError::Demos(if holds_csv {
+                    format!(
+                        "folder {} holds no .mcap demonstrations, only CSVs (as `tactus \
+                         teach-sim` writes); {MCAP_ONLY}",
+                        p.display()
+                    )
+                } else {
+                    format!("folder {} holds no .mcap demonstrations", p.display())
+                }));
             }
             out.extend(inside);
         } else if p.exists() {
+            if is_csv(p) {
+                return Err(TaskError::Demos(format!(
+                    "{} is a CSV (as `tactus teach-sim` writes); {MCAP_ONLY}",
+                    p.display()
+                )));
+            }
             out.push(p.clone());
         } else {
             return Err(TaskError::Demos(format!(
@@ -92,6 +106,16 @@ pub fn expand(paths: &[PathBuf]) -> Result<Vec<PathBuf>, TaskError> {
         }
     }
     Ok(out)
+}
+
+/// What to do with demonstrations that are not recordings.
+const MCAP_ONLY: &str = "`tactus learn` reads MCAP recordings: record the simulated teacher's \
+    demonstrations with `tactus capture --teacher TASK --demos N --out DIR`, or your own with \
+    `tactus capture` or `tactus teach`";
+
+fn is_csv(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"))
 }
 
 /// The longest gap between two samples of a demonstration \[ticks\]: a recorder that lost a

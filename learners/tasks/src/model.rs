@@ -358,9 +358,25 @@ pub struct ModelDir {
 /// Reads a model folder written by [`write_model_dir`], checking every value.
 pub fn read_model_dir(dir: &Path) -> Result<ModelDir, TaskError> {
     let json_path = dir.join("model.json");
-    let text = std::fs::read_to_string(&json_path).map_err(|source| TaskError::Io {
-        path: json_path.clone(),
-        source,
+    if !dir.is_dir() {
+        return Err(TaskError::Model {
+            path: dir.to_path_buf(),
+            reason: if dir.exists() {
+                "not a folder".into()
+            } else {
+                "does not exist".into()
+            },
+        });
+    }
+    let text = std::fs::read_to_string(&json_path).map_err(|source| match source.kind() {
+        std::io::ErrorKind::NotFound => TaskError::Model {
+            path: json_path.clone(),
+            reason: "missing".into(),
+        },
+        _ => TaskError::Io {
+            path: json_path.clone(),
+            source,
+        },
     })?;
     let meta: ModelMeta = serde_json::from_str(&text).map_err(|e| TaskError::Model {
         path: json_path.clone(),
