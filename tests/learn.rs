@@ -121,6 +121,15 @@ fn teacher_demonstrations_are_learned_and_replayed() {
     assert!(intended["path_rmse_m"].as_f64().unwrap() < 0.006, "{arm}");
     let out = tactus(&dir, &["inspect", "replay.mcap"]);
     assert!(text(&out).contains("0 lost"), "{}", text(&out));
+    // On a stack that is not running: said so, not taken for an interpolator that died.
+    let absent = format!("tactus-absent-{}", std::process::id());
+    let out = tactus(&dir, &["replay", "model", "--stack", &absent]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains(&format!("no stack \"{absent}\" is running")),
+        "{}",
+        text(&out)
+    );
 
     // Learning again replaces the model; a folder that is not a model is never overwritten.
     let out = tactus(&dir, &["learn", "demos", "--out", "model"]);

@@ -277,6 +277,9 @@ pub fn replay(
             let statuses = bus.subscriber::<StatusTopic>()?;
             let mut last_sample = std::time::Instant::now();
             let mut last_listener_check = std::time::Instant::now();
+            // Whether the stack was ever seen: one that never ran is not one whose
+            // interpolator died.
+            let (mut heard_samples, mut heard_interpolator) = (false, false);
             let mut lease = Lease::default();
             'run: loop {
                 let mut got = false;
@@ -307,6 +310,7 @@ pub fn replay(
                     }
                 }
                 if got {
+                    heard_samples = true;
                     last_sample = std::time::Instant::now();
                 } else if last_sample.elapsed() > std::time::Duration::from_secs(5) {
                     return Err(TaskError::Replay(format!(
@@ -327,10 +331,22 @@ pub fn replay(
                 if last_listener_check.elapsed() > std::time::Duration::from_millis(500) {
                     last_listener_check = std::time::Instant::now();
                     bus.cleanup_dead_nodes();
-                    if bus.subscriber_count::<GoalTopic>()? == 0 {
+                    if bus.subscriber_count::<GoalTopic>()? > 0 {
+                        heard_interpolator = true;
+                    } else if heard_interpolator {
                         return Err(TaskError::Replay(format!(
                             "the interpolator of stack {prefix:?} stopped taking goals (did it \
                              die? see `tactus up`'s output); the robot holds where it is"
+                        )));
+                    } else if heard_samples {
+                        return Err(TaskError::Replay(format!(
+                            "stack {prefix:?} has no interpolator taking goals (see `tactus \
+                             up`'s output); nothing was sent"
+                        )));
+                    } else {
+                        return Err(TaskError::Replay(format!(
+                            "no stack {prefix:?} is running (no samples, nothing takes its \
+                             goals): is `tactus up --realtime --prefix {prefix}` running?"
                         )));
                     }
                 }
