@@ -137,4 +137,10 @@ fn capture_without_a_stack_says_so() {
     );
     assert!(!o.status.success());
     assert!(text(&o).contains("is `tactus up` running?"), "{}", text(&o));
+    // Nothing heard, nothing written: the next try is not refused for an empty recording.
+    assert!(
+        !dir.join("x.mcap").exists() && !dir.join("x.mcap.partial").exists(),
+        "{}",
+        text(&o)
+    );
 }

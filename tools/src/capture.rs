@@ -260,6 +260,21 @@ impl CaptureCmd {
         let read = reader
             .join()
             .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
+        if counts.samples == 0 {
+            // Nothing heard: no empty recording left behind to block the next try (nor one
+            // that --force would have replaced with nothing).
+            recorder.discard()?;
+            read?;
+            bail!(
+                "no samples arrived from {}: is `tactus up` running{}? Nothing was written",
+                info["source"],
+                if self.zenoh.is_some() {
+                    ", with a bridge sending its samples (`tactus bridge --out samples`)"
+                } else {
+                    ""
+                }
+            );
+        }
         recorder.finish()?;
         read?;
         if let Some(bridge) = bridge {
@@ -278,17 +293,6 @@ impl CaptureCmd {
         );
         if let Some(path) = &self.stats {
             crate::dance::write_atomically(path, &serde_json::to_string_pretty(&counts.json())?)?;
-        }
-        if counts.samples == 0 {
-            bail!(
-                "no samples arrived from {}: is `tactus up` running{}?",
-                info["source"],
-                if self.zenoh.is_some() {
-                    ", with a bridge sending its samples (`tactus bridge --out samples`)"
-                } else {
-                    ""
-                }
-            );
         }
         Ok(())
     }

@@ -493,6 +493,15 @@ impl Recorder {
         Ok(self.target)
     }
 
+    /// Abandons the recording: the file being written is removed and the target, if one
+    /// exists, is left as it was. For a recording that got nothing worth keeping (a capture
+    /// that never heard a sample), which as an empty file would only block the next try.
+    pub fn discard(self) -> Result<()> {
+        let Recorder { writer, path, .. } = self;
+        drop(writer);
+        std::fs::remove_file(&path).map_err(|source| RecordError::Io { path, source })
+    }
+
     /// The file being written (until [`Recorder::finish`] renames it).
     pub fn partial(&self) -> &Path {
         &self.path
@@ -647,7 +656,14 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
         source,
     };
     let file = File::open(path).map_err(io)?;
-    let size = file.metadata().map_err(io)?.len();
+    let meta = file.metadata().map_err(io)?;
+    if meta.is_dir() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::IsADirectory,
+            "a folder, not a recording",
+        )));
+    }
+    let size = meta.len();
     let mut reader = std::io::BufReader::new(file);
     let mut magic = [0u8; 8];
     if size < 8 || reader.read_exact(&mut magic).is_err() || &magic != b"\x89MCAP0\r\n" {
@@ -724,6 +740,19 @@ pub fn read_recording(path: &Path) -> Result<Recording> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_folder_or_a_file_of_another_kind_is_named_as_such() {
+        let dir = std::env::temp_dir().join(format!("tactus-record-kind-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let err = read_recording(&dir).err().unwrap().to_string();
+        assert!(err.contains("a folder, not a recording"), "{err}");
+        let text = dir.join("notes.txt");
+        std::fs::write(&text, "not a recording at all").unwrap();
+        let err = read_recording(&text).err().unwrap().to_string();
+        assert!(err.contains("is not an MCAP file"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn samples_round_trip_through_cdr() {
@@ -862,6 +891,15 @@ mod tests {
         // An existing recording is not replaced unless asked.
         let err = Recorder::create(&path, names(), &[], false).err().unwrap();
         assert!(err.to_string().contains("--force"), "{err}");
+        // Discarded, even one that was to replace it: the existing recording stays as it was.
+        let mut rec = Recorder::create(&path, names(), &[], true)
+            .unwrap()
+            .with_samples(&info)
+            .unwrap();
+        rec.sample(&sample(7), 7).unwrap();
+        rec.discard().unwrap();
+        assert!(!partial_path(&path).exists());
+        assert_eq!(read_recording(&path).unwrap().samples.len(), 1);
         let rec = Recorder::create(&path, names(), &[], true).unwrap();
         rec.finish().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
