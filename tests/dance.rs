@@ -171,6 +171,29 @@ fn a_learned_policy_dances_and_bad_inputs_are_named() {
     assert!(text(&o).contains("bpm"), "{}", text(&o));
 }
 
+/// A dance that cannot open its music says why and leaves no recording behind (an empty
+/// one would take the next free name, `dance.mcap`, from the next dance).
+#[test]
+fn a_dance_without_its_microphone_says_so_and_records_nothing() {
+    let _turn = common::real_time_turn();
+    let dir = scratch("nomic");
+    let o = tactus(
+        &dir,
+        &["dance", "--mic", "--device", "no-such-device", "--no-plot"],
+    );
+    assert!(!o.status.success());
+    assert!(
+        text(&o).contains("no audio input device named \"no-such-device\""),
+        "{}",
+        text(&o)
+    );
+    let left: Vec<_> = std::fs::read_dir(&*dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
 /// The real-time path: audio at real speed, the stack on 1 kHz deadlines, beats over iceoryx2.
 /// Only that it dances is checked here; its timing figures are measured, not asserted.
 #[test]

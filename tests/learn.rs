@@ -123,10 +123,26 @@ fn teacher_demonstrations_are_learned_and_replayed() {
     assert!(text(&out).contains("0 lost"), "{}", text(&out));
     // On a stack that is not running: said so, not taken for an interpolator that died.
     let absent = format!("tactus-absent-{}", std::process::id());
-    let out = tactus(&dir, &["replay", "model", "--stack", &absent]);
+    let out = tactus(
+        &dir,
+        &[
+            "replay",
+            "model",
+            "--stack",
+            &absent,
+            "--record",
+            "absent.mcap",
+        ],
+    );
     assert!(!out.status.success());
     assert!(
         text(&out).contains(&format!("no stack \"{absent}\" is running")),
+        "{}",
+        text(&out)
+    );
+    // Nothing heard, nothing recorded: no empty recording, partial or finished.
+    assert!(
+        !dir.join("absent.mcap").exists() && !dir.join("absent.mcap.partial").exists(),
         "{}",
         text(&out)
     );

@@ -244,115 +244,126 @@ pub fn replay(
         Ok(())
     };
     let mut interrupted = false;
-    match &options.stack {
-        None => {
-            let sim = SimBaxter::with_pose(
-                model.clone(),
-                robot.clone(),
-                options.seed,
-                [NEUTRAL, NEUTRAL],
-            );
-            let mut stack = LockstepStack::new(sim, interp_config)?;
-            loop {
-                let sample = *stack.sample();
-                let (goals, done) = schedule.on_sample(&sample)?;
-                record(&sample)?;
-                if done {
-                    break;
-                }
-                stack.step(&goals)?;
-                while let Some(status) = stack.pop_status() {
-                    schedule.status(&status);
-                }
-                if tactus_rt::os::termination_requested() {
-                    interrupted = true;
-                    break;
-                }
-            }
-        }
-        Some(prefix) => {
-            let bus = Bus::new(prefix, &format!("tactus-replay-{}", std::process::id()))?;
-            let goals_out = bus.publisher::<GoalTopic>()?;
-            let samples = bus.subscriber::<SampleTopic>()?;
-            let statuses = bus.subscriber::<StatusTopic>()?;
-            let mut last_sample = std::time::Instant::now();
-            let mut last_listener_check = std::time::Instant::now();
-            // Whether the stack was ever seen: one that never ran is not one whose
-            // interpolator died.
-            let (mut heard_samples, mut heard_interpolator) = (false, false);
-            let mut lease = Lease::default();
-            'run: loop {
-                let mut got = false;
-                while let Some(sample) = samples.next()? {
-                    got = true;
+    let driven = (|| -> Result<(), TaskError> {
+        match &options.stack {
+            None => {
+                let sim = SimBaxter::with_pose(
+                    model.clone(),
+                    robot.clone(),
+                    options.seed,
+                    [NEUTRAL, NEUTRAL],
+                );
+                let mut stack = LockstepStack::new(sim, interp_config)?;
+                loop {
+                    let sample = *stack.sample();
                     let (goals, done) = schedule.on_sample(&sample)?;
                     record(&sample)?;
-                    for g in &goals {
-                        goals_out.send(&lease.sending(g))?;
-                    }
                     if done {
-                        break 'run;
+                        break;
                     }
-                }
-                if let Some(keep) = lease.renewal() {
-                    goals_out.send(&keep)?;
-                }
-                while let Some(status) = statuses.next()? {
-                    if status.is_restart() && schedule.start.heard {
-                        return Err(TaskError::Replay(format!(
-                            "the interpolator of stack {prefix:?} restarted mid-replay (see \
-                             `tactus up`'s output): the goals it had were lost and the arm \
-                             stopped; replay again from the start"
-                        )));
-                    }
-                    if status.sender == goals_out.id() {
+                    stack.step(&goals)?;
+                    while let Some(status) = stack.pop_status() {
                         schedule.status(&status);
                     }
+                    if tactus_rt::os::termination_requested() {
+                        interrupted = true;
+                        break;
+                    }
                 }
-                if got {
-                    heard_samples = true;
-                    last_sample = std::time::Instant::now();
-                } else if last_sample.elapsed() > std::time::Duration::from_secs(5) {
-                    return Err(TaskError::Replay(format!(
-                        "no samples from stack {prefix:?} for 5 s: is `tactus up --realtime \
+            }
+            Some(prefix) => {
+                let bus = Bus::new(prefix, &format!("tactus-replay-{}", std::process::id()))?;
+                let goals_out = bus.publisher::<GoalTopic>()?;
+                let samples = bus.subscriber::<SampleTopic>()?;
+                let statuses = bus.subscriber::<StatusTopic>()?;
+                let mut last_sample = std::time::Instant::now();
+                let mut last_listener_check = std::time::Instant::now();
+                // Whether the stack was ever seen: one that never ran is not one whose
+                // interpolator died.
+                let (mut heard_samples, mut heard_interpolator) = (false, false);
+                let mut lease = Lease::default();
+                'run: loop {
+                    let mut got = false;
+                    while let Some(sample) = samples.next()? {
+                        got = true;
+                        let (goals, done) = schedule.on_sample(&sample)?;
+                        record(&sample)?;
+                        for g in &goals {
+                            goals_out.send(&lease.sending(g))?;
+                        }
+                        if done {
+                            break 'run;
+                        }
+                    }
+                    if let Some(keep) = lease.renewal() {
+                        goals_out.send(&keep)?;
+                    }
+                    while let Some(status) = statuses.next()? {
+                        if status.is_restart() && schedule.start.heard {
+                            return Err(TaskError::Replay(format!(
+                                "the interpolator of stack {prefix:?} restarted mid-replay (see \
+                             `tactus up`'s output): the goals it had were lost and the arm \
+                             stopped; replay again from the start"
+                            )));
+                        }
+                        if status.sender == goals_out.id() {
+                            schedule.status(&status);
+                        }
+                    }
+                    if got {
+                        heard_samples = true;
+                        last_sample = std::time::Instant::now();
+                    } else if last_sample.elapsed() > std::time::Duration::from_secs(5) {
+                        return Err(TaskError::Replay(format!(
+                            "no samples from stack {prefix:?} for 5 s: is `tactus up --realtime \
                          --prefix {prefix}` running?"
-                    )));
-                }
-                if tactus_rt::os::termination_requested() {
-                    // Stop the arm now rather than when the lease runs out.
-                    if let Some(cancel) = lease.cancel() {
-                        goals_out.send(&cancel)?;
+                        )));
                     }
-                    interrupted = true;
-                    break 'run;
-                }
-                // An interpolator that died leaves the robot holding while samples still
-                // flow: say so instead of reporting a replay that never moved.
-                if last_listener_check.elapsed() > std::time::Duration::from_millis(500) {
-                    last_listener_check = std::time::Instant::now();
-                    bus.cleanup_dead_nodes();
-                    if bus.subscriber_count::<GoalTopic>()? > 0 {
-                        heard_interpolator = true;
-                    } else if heard_interpolator {
-                        return Err(TaskError::Replay(format!(
-                            "the interpolator of stack {prefix:?} stopped taking goals (did it \
+                    if tactus_rt::os::termination_requested() {
+                        // Stop the arm now rather than when the lease runs out.
+                        if let Some(cancel) = lease.cancel() {
+                            goals_out.send(&cancel)?;
+                        }
+                        interrupted = true;
+                        break 'run;
+                    }
+                    // An interpolator that died leaves the robot holding while samples still
+                    // flow: say so instead of reporting a replay that never moved.
+                    if last_listener_check.elapsed() > std::time::Duration::from_millis(500) {
+                        last_listener_check = std::time::Instant::now();
+                        bus.cleanup_dead_nodes();
+                        if bus.subscriber_count::<GoalTopic>()? > 0 {
+                            heard_interpolator = true;
+                        } else if heard_interpolator {
+                            return Err(TaskError::Replay(format!(
+                                "the interpolator of stack {prefix:?} stopped taking goals (did it \
                              die? see `tactus up`'s output); the robot holds where it is"
-                        )));
-                    } else if heard_samples {
-                        return Err(TaskError::Replay(format!(
-                            "stack {prefix:?} has no interpolator taking goals (see `tactus \
+                            )));
+                        } else if heard_samples {
+                            return Err(TaskError::Replay(format!(
+                                "stack {prefix:?} has no interpolator taking goals (see `tactus \
                              up`'s output); nothing was sent"
-                        )));
-                    } else {
-                        return Err(TaskError::Replay(format!(
-                            "no stack {prefix:?} is running (no samples, nothing takes its \
+                            )));
+                        } else {
+                            return Err(TaskError::Replay(format!(
+                                "no stack {prefix:?} is running (no samples, nothing takes its \
                              goals): is `tactus up --realtime --prefix {prefix}` running?"
-                        )));
+                            )));
+                        }
                     }
+                    std::thread::sleep(std::time::Duration::from_micros(500));
                 }
-                std::thread::sleep(std::time::Duration::from_micros(500));
             }
         }
+        Ok(())
+    })();
+    if let Err(e) = driven {
+        // A replay that failed before the robot was heard (no such stack) leaves no empty
+        // recording behind; one that failed later keeps what it recorded, partial.
+        if let Some(rec) = recorder {
+            rec.abandon()?;
+        }
+        return Err(e);
     }
     // Interrupted too: what was recorded until then is a complete recording.
     if let Some(rec) = recorder {

@@ -184,7 +184,15 @@ pub fn dance(
         None => None,
     };
     let realtime = !matches!(music, Music::Lockstep(_));
-    let stack = Stack::start(setup, realtime)?;
+    let stack = match Stack::start(setup, realtime) {
+        Ok(stack) => stack,
+        Err(e) => {
+            if let Some(rec) = recorder {
+                rec.abandon()?;
+            }
+            return Err(e);
+        }
+    };
     let result = match music {
         Music::Lockstep(source) => run_lockstep(
             setup,
@@ -216,6 +224,13 @@ pub fn dance(
         && let Some(rec) = recorder.take()
     {
         rec.finish()?;
+    }
+    if result.is_err()
+        && let Some(rec) = recorder.take()
+    {
+        // A dance that failed before the robot moved (no microphone, say) leaves no empty
+        // recording behind; one that failed later keeps what it recorded, partial.
+        rec.abandon()?;
     }
     let run = result?;
     let recorded_messages = match recorder {

@@ -256,6 +256,7 @@ pub struct Recorder {
     json: BTreeMap<&'static str, u16>,
     sequence: u32,
     messages: u64,
+    joint_states: u64,
 }
 
 impl Recorder {
@@ -328,6 +329,7 @@ impl Recorder {
             json,
             sequence: 0,
             messages: 0,
+            joint_states: 0,
         })
     }
 
@@ -357,7 +359,15 @@ impl Recorder {
     /// Records one sample on `/joint_states`.
     pub fn joint_state(&mut self, sample: &JointSample, time_ns: u64) -> Result<()> {
         let data = joint_state_cdr(&self.names, sample, time_ns);
-        self.write(self.joints, time_ns, &data)
+        self.write(self.joints, time_ns, &data)?;
+        self.joint_states += 1;
+        Ok(())
+    }
+
+    /// Joint states recorded so far (one per [`Recorder::sample`] or
+    /// [`Recorder::joint_state`]): none means the recording holds nothing of the robot.
+    pub fn joint_states(&self) -> u64 {
+        self.joint_states
     }
 
     /// Adds the `/tactus/samples` channel ([`SAMPLE_SCHEMA`]: every field and both hand
@@ -497,6 +507,21 @@ impl Recorder {
     /// exists, is left as it was. For a recording that got nothing worth keeping (a capture
     /// that never heard a sample), which as an empty file would only block the next try.
     pub fn discard(self) -> Result<()> {
+        self.discard_inner()
+    }
+
+    /// On an error that ends the recording: one that holds no joint state is
+    /// [discarded](Recorder::discard); one that does is left partial (like a crash's, it holds
+    /// everything written until the error, and `tactus inspect` reads it).
+    pub fn abandon(self) -> Result<()> {
+        if self.joint_states == 0 {
+            self.discard_inner()
+        } else {
+            Ok(())
+        }
+    }
+
+    fn discard_inner(self) -> Result<()> {
         let Recorder { writer, path, .. } = self;
         drop(writer);
         std::fs::remove_file(&path).map_err(|source| RecordError::Io { path, source })
@@ -900,6 +925,26 @@ mod tests {
         rec.discard().unwrap();
         assert!(!partial_path(&path).exists());
         assert_eq!(read_recording(&path).unwrap().samples.len(), 1);
+        // Abandoned on an error: removed when it holds nothing of the robot, else kept partial.
+        let other = dir.join("other.mcap");
+        let rec = Recorder::create(&other, names(), &[], false)
+            .unwrap()
+            .with_samples(&info)
+            .unwrap();
+        assert_eq!(rec.joint_states(), 0);
+        rec.abandon().unwrap();
+        assert!(!partial_path(&other).exists() && !other.exists());
+        let mut rec = Recorder::create(&other, names(), &[], false)
+            .unwrap()
+            .with_samples(&info)
+            .unwrap();
+        rec.sample(&sample(3), 3).unwrap();
+        assert_eq!(rec.joint_states(), 1);
+        rec.abandon().unwrap();
+        assert_eq!(
+            read_recording(&partial_path(&other)).unwrap().samples.len(),
+            1
+        );
         let rec = Recorder::create(&path, names(), &[], true).unwrap();
         rec.finish().unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
