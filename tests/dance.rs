@@ -116,6 +116,22 @@ fn lockstep_dance_lands_on_the_beats_and_repeats_bit_for_bit() {
     assert!(count["/tactus/moves"] >= moves);
     assert!((first_position.unwrap() + 0.55).abs() < 0.01);
     assert!(std::fs::metadata(a.join("dance.png")).unwrap().len() > 20_000);
+
+    // A second dance in the same folder takes the next free names for both its recording
+    // and its timeline, leaving the first one's as they were.
+    let first = std::fs::metadata(a.join("dance.mcap"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let o = tactus(&a, &["dance", "--lockstep", "-q"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("dance-2.png"), "{}", text(&o));
+    assert!(a.join("dance-2.mcap").exists() && a.join("dance-2.png").exists());
+    let again = std::fs::metadata(a.join("dance.mcap"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(first, again);
 }
 
 #[test]

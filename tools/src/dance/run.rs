@@ -97,9 +97,11 @@ pub struct DanceCmd {
     /// Write no MCAP recording.
     #[arg(long, conflicts_with = "record")]
     pub no_record: bool,
-    /// Draw the timeline (beats, joint angles, pose arrivals) into this PNG.
-    #[arg(long, value_name = "PNG", default_value = "dance.png")]
-    pub plot: PathBuf,
+    /// Draw the timeline (beats, joint angles, pose arrivals) into this PNG [default: the
+    /// recording's name with `.png`, `dance-2.png` beside `dance-2.mcap`, so a later dance
+    /// does not draw over an earlier one's timeline; `dance.png` with --no-record].
+    #[arg(long, value_name = "PNG")]
+    pub plot: Option<PathBuf>,
     /// Draw no timeline.
     #[arg(long)]
     pub no_plot: bool,
@@ -313,8 +315,13 @@ impl DanceCmd {
             eprintln!("tactus dance: report written to {}", path.display());
         }
         if !self.no_plot {
-            crate::plot::dance_timeline(&self.plot, &name, &run, truth.as_deref())?;
-            eprintln!("tactus dance: timeline drawn to {}", self.plot.display());
+            let plot = match &self.plot {
+                Some(path) => path.clone(),
+                None if self.no_record => PathBuf::from("dance.png"),
+                None => record.with_extension("png"),
+            };
+            crate::plot::dance_timeline(&plot, &name, &run, truth.as_deref())?;
+            eprintln!("tactus dance: timeline drawn to {}", plot.display());
         }
         Ok(())
     }
