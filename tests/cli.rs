@@ -605,6 +605,22 @@ fn listen_without_the_named_device_lists_devices_and_suggests_a_file() {
     );
 }
 
+/// `--duration` ends a file played live as it ends the microphone (it was ignored for files).
+#[test]
+fn listen_to_a_file_stops_after_its_duration() {
+    let clip = bundled_clip();
+    let out = tactus(&[
+        "listen",
+        "--file",
+        clip.to_str().unwrap(),
+        "--no-publish",
+        "--duration",
+        "1.5",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("1.5 s of audio"), "{}", stderr(&out));
+}
+
 #[test]
 fn durations_and_channel_counts_out_of_range_are_refused_with_the_reason_not_a_panic() {
     for args in [

@@ -73,7 +73,9 @@ impl ListenCmd {
         }
         os::install_termination_handler();
         let mut source: Box<dyn AudioSource> = match &self.file {
-            Some(path) => Box::new(PacedSource::new(FileSource::open(path)?)),
+            Some(path) => {
+                Box::new(PacedSource::new(FileSource::open(path)?).with_duration(self.duration))
+            }
             None => {
                 let mic = MicSource::open(self.device.as_deref(), self.duration)?;
                 eprintln!("tactus listen: capturing {}; Ctrl-C stops", mic.describe());

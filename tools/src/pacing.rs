@@ -8,6 +8,8 @@ pub struct PacedSource<S: AudioSource> {
     inner: S,
     start_ns: Option<u64>,
     frames: u64,
+    /// Frames after which the source ends (`--duration`), if any.
+    limit_frames: Option<u64>,
 }
 
 impl<S: AudioSource> PacedSource<S> {
@@ -17,7 +19,16 @@ impl<S: AudioSource> PacedSource<S> {
             inner,
             start_ns: None,
             frames: 0,
+            limit_frames: None,
         }
+    }
+
+    /// The same, ending after `seconds` of audio (the last block cut there), as a
+    /// microphone opened for that long does; `None` plays the whole file.
+    pub fn with_duration(mut self, seconds: Option<f64>) -> Self {
+        let rate = f64::from(self.inner.spec().rate);
+        self.limit_frames = seconds.map(|s| (s * rate).round().max(0.0) as u64);
+        self
     }
 }
 
@@ -27,13 +38,20 @@ impl<S: AudioSource> AudioSource for PacedSource<S> {
     }
 
     fn next_block(&mut self, block: &mut Vec<f32>) -> Result<bool> {
-        if tactus_rt::os::termination_requested() || !self.inner.next_block(block)? {
+        if tactus_rt::os::termination_requested()
+            || self.limit_frames.is_some_and(|limit| self.frames >= limit)
+            || !self.inner.next_block(block)?
+        {
             return Ok(false);
         }
         let start = *self
             .start_ns
             .get_or_insert_with(tactus_rt::os::monotonic_ns);
         let spec = self.inner.spec();
+        if let Some(limit) = self.limit_frames {
+            let room = (limit - self.frames) as usize * spec.channels;
+            block.truncate(room);
+        }
         self.frames += (block.len() / spec.channels) as u64;
         // A block is available once its last sample has been "captured".
         let due = start + (self.frames as f64 / f64::from(spec.rate) * 1e9) as u64;
@@ -47,5 +65,50 @@ impl<S: AudioSource> AudioSource for PacedSource<S> {
 
     fn monotonic_ns_at(&self, audio_s: f64) -> Option<u64> {
         self.start_ns.map(|s| s + (audio_s * 1e9).max(0.0) as u64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tactus_beat::source::FileSource;
+
+    /// A fifth of a second of silence, an 8 kHz mono WAV, as bytes (played at real speed).
+    fn short_wav() -> Vec<u8> {
+        let rate = 8000u32;
+        let samples = 1600usize;
+        let mut wav = Vec::new();
+        wav.extend_from_slice(b"RIFF");
+        wav.extend_from_slice(&(36 + 2 * samples as u32).to_le_bytes());
+        wav.extend_from_slice(b"WAVEfmt ");
+        wav.extend_from_slice(&16u32.to_le_bytes());
+        wav.extend_from_slice(&1u16.to_le_bytes());
+        wav.extend_from_slice(&1u16.to_le_bytes());
+        wav.extend_from_slice(&rate.to_le_bytes());
+        wav.extend_from_slice(&(2 * rate).to_le_bytes());
+        wav.extend_from_slice(&2u16.to_le_bytes());
+        wav.extend_from_slice(&16u16.to_le_bytes());
+        wav.extend_from_slice(b"data");
+        wav.extend_from_slice(&(2 * samples as u32).to_le_bytes());
+        wav.resize(wav.len() + 2 * samples, 0);
+        wav
+    }
+
+    fn frames_played(duration: Option<f64>) -> usize {
+        let file = FileSource::from_bytes("short.wav", short_wav()).unwrap();
+        let mut paced = PacedSource::new(file).with_duration(duration);
+        let mut block = Vec::new();
+        let mut frames = 0;
+        while paced.next_block(&mut block).unwrap() {
+            frames += block.len();
+        }
+        frames
+    }
+
+    #[test]
+    fn a_duration_ends_the_file_there() {
+        assert_eq!(frames_played(Some(0.05)), 400);
+        assert_eq!(frames_played(None), 1600);
+        assert_eq!(frames_played(Some(5.0)), 1600);
     }
 }
