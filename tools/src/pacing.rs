@@ -71,32 +71,13 @@ impl<S: AudioSource> AudioSource for PacedSource<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tactus_beat::source::FileSource;
-
-    /// A fifth of a second of silence, an 8 kHz mono WAV, as bytes (played at real speed).
-    fn short_wav() -> Vec<u8> {
-        let rate = 8000u32;
-        let samples = 1600usize;
-        let mut wav = Vec::new();
-        wav.extend_from_slice(b"RIFF");
-        wav.extend_from_slice(&(36 + 2 * samples as u32).to_le_bytes());
-        wav.extend_from_slice(b"WAVEfmt ");
-        wav.extend_from_slice(&16u32.to_le_bytes());
-        wav.extend_from_slice(&1u16.to_le_bytes());
-        wav.extend_from_slice(&1u16.to_le_bytes());
-        wav.extend_from_slice(&rate.to_le_bytes());
-        wav.extend_from_slice(&(2 * rate).to_le_bytes());
-        wav.extend_from_slice(&2u16.to_le_bytes());
-        wav.extend_from_slice(&16u16.to_le_bytes());
-        wav.extend_from_slice(b"data");
-        wav.extend_from_slice(&(2 * samples as u32).to_le_bytes());
-        wav.resize(wav.len() + 2 * samples, 0);
-        wav
-    }
+    use tactus_beat::source::{RawFormat, RawSource};
 
     fn frames_played(duration: Option<f64>) -> usize {
-        let file = FileSource::from_bytes("short.wav", short_wav()).unwrap();
-        let mut paced = PacedSource::new(file).with_duration(duration);
+        // A fifth of a second of silence at 8 kHz, mono (played at real speed).
+        let silence = std::io::Cursor::new(vec![0u8; 2 * 1600]);
+        let raw = RawSource::new(silence, RawFormat::S16le, 8000, 1).unwrap();
+        let mut paced = PacedSource::new(raw).with_duration(duration);
         let mut block = Vec::new();
         let mut frames = 0;
         while paced.next_block(&mut block).unwrap() {

@@ -507,7 +507,9 @@ impl Recorder {
     /// exists, is left as it was. For a recording that got nothing worth keeping (a capture
     /// that never heard a sample), which as an empty file would only block the next try.
     pub fn discard(self) -> Result<()> {
-        self.discard_inner()
+        let Recorder { writer, path, .. } = self;
+        drop(writer);
+        std::fs::remove_file(&path).map_err(|source| RecordError::Io { path, source })
     }
 
     /// On an error that ends the recording: one that holds no joint state is
@@ -515,16 +517,10 @@ impl Recorder {
     /// everything written until the error, and `tactus inspect` reads it).
     pub fn abandon(self) -> Result<()> {
         if self.joint_states == 0 {
-            self.discard_inner()
+            self.discard()
         } else {
             Ok(())
         }
-    }
-
-    fn discard_inner(self) -> Result<()> {
-        let Recorder { writer, path, .. } = self;
-        drop(writer);
-        std::fs::remove_file(&path).map_err(|source| RecordError::Io { path, source })
     }
 
     /// The file being written (until [`Recorder::finish`] renames it).

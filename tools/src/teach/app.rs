@@ -251,18 +251,19 @@ impl App {
             return;
         };
         let samples = rec.samples;
-        let done = rec.recorder.finish().map_err(anyhow::Error::from);
-        self.status = match done {
-            Ok(_) if samples > 0 => format!(
-                "recorded {}: {samples} samples ({:.1} s)",
-                rec.path.display(),
-                samples as f64 / 1000.0
-            ),
-            Ok(_) => {
-                let _ = std::fs::remove_file(&rec.path);
-                "nothing recorded: no samples arrived".into()
+        self.status = if samples == 0 {
+            // Nothing arrived: no empty recording is left in the list.
+            let _ = rec.recorder.discard();
+            "nothing recorded: no samples arrived".into()
+        } else {
+            match rec.recorder.finish() {
+                Ok(_) => format!(
+                    "recorded {}: {samples} samples ({:.1} s)",
+                    rec.path.display(),
+                    samples as f64 / 1000.0
+                ),
+                Err(e) => format!("recording failed: {}", crate::error_report(&e)),
             }
-            Err(e) => format!("recording failed: {}", crate::error_report(e.as_ref())),
         };
         self.demos = list_demos(&self.dir);
         if !self.demos.is_empty() {
